@@ -1,0 +1,67 @@
+"""The ``edge`` command: ``edge config show|check``, ``edge demo``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from edge.config.loader import ConfigError, load, load_file, profile_names, to_yaml
+
+EXIT_CONFIG = 2
+
+
+def _cmd_config_show(args: argparse.Namespace) -> int:
+    sys.stdout.write(to_yaml(load(args.profile)))
+    return 0
+
+
+def _cmd_config_check(args: argparse.Namespace) -> int:
+    load_file(args.file)
+    print(f"{args.file}: ok")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from edge.demo.mapping_demo import run
+
+    out = Path(args.out)
+    metrics = run(load(args.profile), out)
+    print(json.dumps(metrics))
+    print(f"wrote {out / 'metrics.json'} and {out / 'mapping.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="edge", description="AnyGoal Edge navigation runtime")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    cfg = sub.add_parser("config", help="inspect and validate configuration").add_subparsers(
+        dest="config_command", required=True
+    )
+    show = cfg.add_parser("show", help="print the effective config of a profile or YAML file")
+    show.add_argument("profile", help=f"profile name ({', '.join(profile_names())}) or a YAML path")
+    show.set_defaults(func=_cmd_config_show)
+    check = cfg.add_parser("check", help="validate a YAML config file")
+    check.add_argument("file")
+    check.set_defaults(func=_cmd_config_check)
+
+    demo = sub.add_parser("demo", help="run the mapping layer on a synthetic depth sequence")
+    demo.add_argument("--profile", default="go1")
+    demo.add_argument("--out", default="out/demo")
+    demo.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_CONFIG
+
+
+if __name__ == "__main__":
+    sys.exit(main())

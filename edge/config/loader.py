@@ -1,0 +1,267 @@
+"""Build an EdgeConfig from the defaults, a named profile and/or a YAML file, and validate it.
+
+Every mistake raises ConfigError with one line naming the key, the bad value and what is
+allowed, so a robot service fails at start instead of misbehaving later.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from edge.config.schema import EdgeConfig
+
+PROFILE_DIR = Path(__file__).parent / "profiles"
+
+
+class ConfigError(ValueError):
+    """A configuration mistake; ``str()`` is the one line to show the user."""
+
+
+def profile_names() -> list[str]:
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+
+
+def _where(source: str | None) -> str:
+    return f" (in {source})" if source else ""
+
+
+def _section_types() -> dict[str, type]:
+    hints = typing.get_type_hints(EdgeConfig)
+    return {f.name: hints[f.name] for f in dataclasses.fields(EdgeConfig)}
+
+
+def _all_keys() -> list[str]:
+    keys = []
+    for name, cls in _section_types().items():
+        keys.append(name)
+        keys.extend(f"{name}.{f.name}" for f in dataclasses.fields(cls))
+    return keys
+
+
+def _suggest(key: str) -> str:
+    close = difflib.get_close_matches(key, _all_keys(), n=1, cutoff=0.6)
+    if not close:
+        tail = key.rsplit(".", 1)[-1]
+        close = [k for k in _all_keys() if k.rsplit(".", 1)[-1] == tail][:1]
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
+def _describe_allowed(meta: Mapping[str, Any], kind: str) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if kind == "pair":
+        return f"a list of {meta.get('length', 2)} numbers"
+    if lo is None and hi is None:
+        return f"a {kind}"
+    left = "(" if meta.get("lo_open") else "["
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"a {kind} in {left}{lo_s}, {hi_s}]"
+
+
+def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: str | None) -> Any:
+    """Check one value against its annotation and bounds; return it in canonical form."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    optional = (origin is typing.Union or origin is types.UnionType) and type(None) in args
+    if optional:
+        if value is None:
+            return None
+        hint = next(a for a in args if a is not type(None))
+        origin = typing.get_origin(hint)
+
+    def fail(kind: str) -> ConfigError:
+        allowed = _describe_allowed(meta, kind)
+        if optional:
+            allowed += " or null"
+        return ConfigError(f"config error: {key} = {value!r}{_where(source)}: expected {allowed}")
+
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise fail("boolean (true/false)")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise fail("string")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise fail("string")
+        return value
+    if origin is tuple:
+        n = meta.get("length") or len(args)
+        if not isinstance(value, (list, tuple)) or len(value) != n or not all(_is_number(v) for v in value):
+            raise fail("pair")
+        return tuple(float(v) for v in value)
+    if hint in (int, float):
+        if not _is_number(value) or (hint is int and float(value) != int(value)):
+            raise fail("integer" if hint is int else "number")
+        num = int(value) if hint is int else float(value)
+        lo, hi = meta.get("lo"), meta.get("hi")
+        too_low = lo is not None and (num <= lo if meta.get("lo_open") else num < lo)
+        if too_low or (hi is not None and num > hi) or not math.isfinite(num):
+            raise fail("integer" if hint is int else "number")
+        return num
+    raise TypeError(f"unsupported config annotation {hint!r} for {key}")  # programming error
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def apply_overrides(base: EdgeConfig, overrides: Mapping[str, Any], source: str | None = None) -> EdgeConfig:
+    """Return ``base`` with a nested mapping of overrides applied, each value validated."""
+    if not isinstance(overrides, Mapping):
+        raise ConfigError(f"config error: top level{_where(source)}: expected a mapping of sections")
+    sections = _section_types()
+    new_sections = {}
+    for sec_name, sec_values in overrides.items():
+        if sec_name not in sections:
+            raise ConfigError(
+                f"config error: unknown section '{sec_name}'{_where(source)}{_suggest(str(sec_name))}"
+            )
+        if not isinstance(sec_values, Mapping):
+            raise ConfigError(
+                f"config error: {sec_name} = {sec_values!r}{_where(source)}: expected a mapping of keys"
+            )
+        sec_cls = sections[sec_name]
+        hints = typing.get_type_hints(sec_cls)
+        fields = {f.name: f for f in dataclasses.fields(sec_cls)}
+        changes = {}
+        for key, value in sec_values.items():
+            full = f"{sec_name}.{key}"
+            if key not in fields:
+                raise ConfigError(f"config error: unknown key '{full}'{_where(source)}{_suggest(full)}")
+            changes[key] = _coerce(full, value, hints[key], fields[key].metadata, source)
+        new_sections[sec_name] = dataclasses.replace(getattr(base, sec_name), **changes)
+    cfg = dataclasses.replace(base, **new_sections)
+    check_consistency(cfg, source)
+    return cfg
+
+
+def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
+    """Constraints between keys that per-key bounds cannot express."""
+    w = _where(source)
+    o, c = cfg.occupancy, cfg.camera
+
+    def need(ok: bool, key: str, value: Any, allowed: str) -> None:
+        if not ok:
+            raise ConfigError(f"config error: {key} = {value!r}{w}: expected {allowed}")
+
+    need(o.clip_min < 0 < o.clip_max, "occupancy.clip_min", o.clip_min, "a number < 0 < clip_max")
+    need(
+        o.publish_threshold <= o.clip_max,
+        "occupancy.publish_threshold",
+        o.publish_threshold,
+        f"a number <= occupancy.clip_max ({o.clip_max:g})",
+    )
+    need(
+        o.occupied_threshold <= o.clip_max,
+        "occupancy.occupied_threshold",
+        o.occupied_threshold,
+        f"a number <= occupancy.clip_max ({o.clip_max:g})",
+    )
+    need(
+        o.obstacle_min_height_m < o.obstacle_max_height_m,
+        "occupancy.obstacle_min_height_m",
+        o.obstacle_min_height_m,
+        f"a number < occupancy.obstacle_max_height_m ({o.obstacle_max_height_m:g})",
+    )
+    need(
+        c.min_depth_m < c.max_depth_m,
+        "camera.min_depth_m",
+        c.min_depth_m,
+        f"a number < camera.max_depth_m ({c.max_depth_m:g})",
+    )
+    need(
+        c.depth_downsample <= min(c.width, c.height),
+        "camera.depth_downsample",
+        c.depth_downsample,
+        "an integer no larger than the image",
+    )
+    for name in ("cx", "cy"):
+        val = getattr(c, name)
+        limit = c.width if name == "cx" else c.height
+        need(val is None or val <= limit, f"camera.{name}", val, f"a number in [0, {limit}] or null")
+    need(
+        cfg.fmm.dilation_kernel_cells % 2 == 1,
+        "fmm.dilation_kernel_cells",
+        cfg.fmm.dilation_kernel_cells,
+        "an odd integer",
+    )
+
+
+def load_yaml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"config error: file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(f"config error: {path}{at}: {problem}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config error: top level (in {path}): expected a mapping of sections")
+    return data
+
+
+def load_profile(name: str) -> EdgeConfig:
+    """Defaults overridden by a built-in profile (``go1``, ``sim_goat``)."""
+    path = PROFILE_DIR / f"{name}.yaml"
+    if not path.is_file():
+        close = difflib.get_close_matches(name, profile_names(), n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise ConfigError(
+            f"config error: unknown profile '{name}': expected one of {', '.join(profile_names())}{hint}"
+        )
+    return load_file(path)
+
+
+def load_file(path: str | Path) -> EdgeConfig:
+    """A YAML file of overrides; an optional top-level ``extends: PROFILE`` picks its base."""
+    path = Path(path)
+    data = load_yaml(path)
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        base = EdgeConfig()
+    elif isinstance(base_name, str):
+        if (PROFILE_DIR / f"{base_name}.yaml").resolve() == path.resolve():
+            raise ConfigError(
+                f"config error: extends = {base_name!r} (in {path}): a profile cannot extend itself"
+            )
+        base = load_profile(base_name)
+    else:
+        raise ConfigError(f"config error: extends = {base_name!r} (in {path}): expected a profile name")
+    return apply_overrides(base, data, source=str(path))
+
+
+def load(profile_or_file: str) -> EdgeConfig:
+    """A built-in profile name, or a path to a YAML file."""
+    if profile_or_file in profile_names():
+        return load_profile(profile_or_file)
+    if profile_or_file.endswith((".yaml", ".yml")) or "/" in profile_or_file:
+        return load_file(profile_or_file)
+    return load_profile(profile_or_file)
+
+
+def to_dict(cfg: EdgeConfig) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for sec in dataclasses.fields(cfg):
+        values = dataclasses.asdict(getattr(cfg, sec.name))
+        out[sec.name] = {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+    return out
+
+
+def to_yaml(cfg: EdgeConfig) -> str:
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=False)

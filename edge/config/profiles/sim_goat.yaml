@@ -1,0 +1,29 @@
+# GOAT-Bench protocol on HM3D (Habitat, Stretch embodiment) or on the built-in scene bundles.
+map:
+  size_cells: 480          # 24 x 24 m
+  resolution_m: 0.05
+  origin_xy: [-12.0, -12.0]
+camera:
+  width: 360               # portrait RGB-D, 360 wide x 640 tall
+  height: 640
+  hfov_deg: 42.0
+  height_m: 1.31
+  pitch_deg: 0.0
+  x_offset_m: 0.0
+  min_depth_m: 0.1
+  max_depth_m: 5.0
+  depth_downsample: 4      # 90 x 160 points per frame
+occupancy:
+  obstacle_min_height_m: 0.10
+  obstacle_max_height_m: 1.50   # Stretch is 1.41 m tall
+scoring:
+  gate_threshold: 0.50
+nav:
+  forward_m: 0.25
+  turn_deg: 30.0
+  max_steps: 500
+  success_distance_m: 1.0
+  stop_distance_m: 1.0
+  robot_radius_m: 0.17
+perception:
+  backend: oracle

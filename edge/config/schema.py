@@ -1,0 +1,203 @@
+"""The one source of defaults: every tunable constant of the runtime, typed and bounded.
+
+Defaults follow the paper's appendix tables (the released codebase, i.e. the simulator setting);
+constants that only the real-world appendix states carry its values. The YAML profiles in
+``profiles/`` override these for one embodiment. Each field's metadata holds its allowed range
+(or choices) and a one-line meaning; the loader validates against it and nowhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def param(
+    default: Any,
+    doc: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+    length: int | None = None,
+) -> Any:
+    """A config field with its allowed range; ``lo_open`` makes the lower bound exclusive."""
+    meta = {
+        "doc": doc,
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "choices": choices,
+        "length": length,
+    }
+    if isinstance(default, (list, tuple)):
+        value = tuple(default)
+        return field(default_factory=lambda: value, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    size_cells: int = param(480, "grid side in cells (square map)", lo=16, hi=4096)
+    resolution_m: float = param(0.05, "cell side in metres", lo=0.005, hi=1.0)
+    origin_xy: tuple[float, float] = param(
+        (-12.0, -12.0), "world (map frame) x, y of the corner of cell (0, 0), metres", length=2
+    )
+    update_hz: float = param(2.0, "mapping update rate on the robot", lo=0.1, hi=60.0)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width: int = param(360, "depth/RGB image width delivered by the source, px", lo=8, hi=4096)
+    height: int = param(640, "depth/RGB image height delivered by the source, px", lo=8, hi=4096)
+    hfov_deg: float = param(42.0, "horizontal field of view (used when fx is not given)", lo=1, hi=179)
+    fx: float | None = param(None, "focal length x, px (RealSense-reported); null: from hfov", lo=1)
+    fy: float | None = param(None, "focal length y, px; null: equal to fx", lo=1)
+    cx: float | None = param(None, "principal point x, px; null: image centre", lo=0)
+    cy: float | None = param(None, "principal point y, px; null: image centre", lo=0)
+    height_m: float = param(1.31, "optical centre height above the floor", lo=0.0, hi=3.0)
+    pitch_deg: float = param(0.0, "camera pitch, positive tilts the view down", lo=-60, hi=60)
+    x_offset_m: float = param(0.0, "camera ahead of base_link along x", lo=-1.0, hi=1.0)
+    min_depth_m: float = param(0.1, "depth below this is invalid (sensor blind zone)", lo=0.0, hi=5)
+    max_depth_m: float = param(5.0, "depth beyond this is 'no hit within range'", lo=0.2, hi=50)
+    depth_downsample: int = param(4, "integer stride applied to depth before projection", lo=1, hi=16)
+
+
+@dataclass(frozen=True)
+class OccupancyConfig:
+    l_occ: float = param(0.7, "log-odds increment for an obstacle hit", lo=0.0, lo_open=True, hi=10)
+    l_free: float = param(-0.2, "log-odds increment for a free observation", lo=-10, hi=0.0)
+    clip_min: float = param(-3.0, "lower log-odds clip", lo=-100, hi=0.0)
+    clip_max: float = param(3.5, "upper log-odds clip", lo=0.0, lo_open=True, hi=100)
+    publish_threshold: float = param(
+        1.5, "log-odds at or above which a published cell is 100 (occupied)", lo=0.0, hi=100
+    )
+    occupied_threshold: float = param(
+        0.5, "log-odds at or above which the planner treats a cell as obstacle", lo=0.0, hi=100
+    )
+    obstacle_min_height_m: float = param(
+        0.10, "points above this height (floor = 0) are obstacles", lo=-1.0, hi=3.0
+    )
+    obstacle_max_height_m: float = param(
+        1.50, "points above this height pass over the robot and are ignored", lo=0.0, hi=5.0
+    )
+    vision_range_cells: int = param(100, "max horizontal range mapped per frame, cells", lo=1, hi=2000)
+
+
+@dataclass(frozen=True)
+class BVMConfig:
+    mu0: float = param(0.5, "prior mean of every cell", lo=0.0, hi=1.0)
+    var0: float = param(0.5, "prior variance of every cell", lo=0.0, lo_open=True, hi=10)
+    min_confidence: float = param(
+        0.25,
+        "lower bound on an observation's variance (paper: 'min confidence, lower sigma^2 bound')",
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+    )
+    update_radius_px: int = param(
+        10, "neighbourhood of a projected goal that gets its evidence", lo=0, hi=200
+    )
+    beta: float = param(1.7, "UCB exploration coefficient", lo=0.0, hi=100)
+
+
+@dataclass(frozen=True)
+class ScoringConfig:
+    w: float = param(0.5, "convex blend weight of the normalised UCB term", lo=0.0, hi=1.0)
+    gate_threshold: float = param(0.5, "is-worth gate: Perception_PR below this zeroes p_VLM", lo=0, hi=1)
+
+
+@dataclass(frozen=True)
+class AllocatorConfig:
+    separation_px: int = param(100, "peer-target distance inside which the penalty applies", lo=0, hi=10000)
+    separation_penalty: float = param(0.6, "multiplicative penalty phi inside the separation", lo=0, hi=1)
+    hysteresis: float = param(1.5, "switch only if s(new) >= hysteresis * s(prev)", lo=1.0, hi=100)
+    reidentify_radius_px: int = param(
+        30, "previous target re-found among new frontiers within", lo=0, hi=1000
+    )
+    reeval_interval_steps: int = param(25, "frontier re-evaluation interval Delta", lo=1, hi=10000)
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    forward_m: float = param(0.25, "FORWARD action length", lo=0.01, hi=2.0)
+    turn_deg: float = param(30.0, "TURN_LEFT / TURN_RIGHT angle", lo=1.0, hi=180)
+    max_steps: int = param(500, "discrete actions allowed per goal", lo=1, hi=100000)
+    max_wall_s: float | None = param(None, "wall-clock cap per goal, seconds; null: none", lo=1)
+    success_distance_m: float = param(1.0, "success radius (the simulator's rule)", lo=0.0, hi=10)
+    stop_distance_m: float = param(1.0, "navigate to a goal candidate until this close", lo=0.0, hi=10)
+    robot_radius_m: float = param(0.17, "footprint radius used for inflation and collision", lo=0, hi=2)
+    detector_interval_steps: int = param(3, "run the detector every N steps", lo=1, hi=1000)
+    frontier_spacing_m: float = param(1.5, "minimum distance between frontier anchors", lo=0, hi=100)
+    min_frontier_cells: int = param(5, "frontier groups smaller than this are dropped", lo=1, hi=10000)
+
+
+@dataclass(frozen=True)
+class StopGateConfig:
+    max_stop_distance_m: float = param(3.0, "DistGate: reject STOP when projection is farther", lo=0, hi=100)
+    require_projection: bool = param(
+        True, "reject STOP when no goal projection exists (the paper's one-line patch)"
+    )
+
+
+@dataclass(frozen=True)
+class FMMConfig:
+    step_size_cells: int = param(5, "short-term goal search radius", lo=1, hi=100)
+    stop_threshold_cells: int = param(3, "planner STOP when the distance-to-goal is below", lo=0, hi=100)
+    dilation_kernel_cells: int = param(7, "traversible dilation kernel side (odd), MORPH_RECT", lo=1, hi=99)
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    backend: str = param("yolo_world", "goal detector", choices=("yolo_world", "oracle", "none"))
+    yolo_confidence: float = param(0.4, "YOLO-World detection confidence threshold", lo=0, hi=1)
+    yolo_iou: float = param(0.5, "YOLO-World NMS IoU threshold", lo=0, hi=1)
+    yolo_coco_confidence: float = param(0.55, "YOLO-World COCO-class confidence (sim table)", lo=0, hi=1)
+    yolo_text_confidence: float = param(0.55, "YOLO-World text-class confidence (sim table)", lo=0, hi=1)
+    min_mask_area_px: int = param(100, "masks smaller than this are dropped", lo=0, hi=10**7)
+    sam3_min_confidence: float = param(0.30, "SAM3 minimum goal-detection confidence", lo=0, hi=1)
+    gdino_box_threshold: float = param(0.35, "GroundingDINO box threshold (tuned: 0.55)", lo=0, hi=1)
+    gdino_text_threshold: float = param(0.25, "GroundingDINO text threshold (tuned: 0.40)", lo=0, hi=1)
+
+
+@dataclass(frozen=True)
+class ProjectorConfig:
+    confidence_threshold: float = param(0.30, "detections below this are ignored", lo=0, hi=1)
+    decay_rate: float = param(0.6, "evidence multiplier where the goal was expected but not seen", lo=0, hi=1)
+    map_threshold: float = param(0.5, "evidence at or above this makes a goal candidate", lo=0, hi=1)
+    max_depth_spread_m: float = param(
+        1.5, "P90-P10 of depth inside one mask above this: not one object", lo=0, hi=100
+    )
+    max_distance_m: float = param(5.0, "median mask depth beyond this: too far to trust", lo=0, hi=100)
+    min_valid_pixels: int = param(10, "mask pixels with valid depth needed to project", lo=1, hi=10**6)
+    min_inlier_fraction: float = param(
+        0.5, "share of mask points that must land inside the mapped area", lo=0, hi=1
+    )
+
+
+@dataclass(frozen=True)
+class VLMConfig:
+    base_url: str = param("http://127.0.0.1:8008", "OpenAI-compatible server root")
+    model: str = param("remyxai/SpaceOm", "model name sent to the server")
+    timeout_s: float = param(20.0, "per-call HTTP timeout", lo=0.01, hi=600)
+    max_tokens_classify: int = param(8, "max new tokens for Yes/No and letter answers", lo=1, hi=4096)
+    max_tokens_generate: int = param(512, "max new tokens for free generation", lo=1, hi=32768)
+    blip2_itm_threshold: float = param(0.30, "BLIP2 ITM fallback threshold (inherited)", lo=0, hi=1)
+    api_key_env: str = param("ANYGOAL_VLM_API_KEY", "environment variable holding the API key")
+
+
+@dataclass(frozen=True)
+class EdgeConfig:
+    map: MapConfig = field(default_factory=MapConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    bvm: BVMConfig = field(default_factory=BVMConfig)
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+    allocator: AllocatorConfig = field(default_factory=AllocatorConfig)
+    nav: NavConfig = field(default_factory=NavConfig)
+    stop_gate: StopGateConfig = field(default_factory=StopGateConfig)
+    fmm: FMMConfig = field(default_factory=FMMConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    projector: ProjectorConfig = field(default_factory=ProjectorConfig)
+    vlm: VLMConfig = field(default_factory=VLMConfig)

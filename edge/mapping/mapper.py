@@ -1,0 +1,93 @@
+"""One agent's mapping layer: project a frame once, then update occupancy, value map and goal evidence."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from edge.config.schema import EdgeConfig
+from edge.geometry.grid import GridSpec
+from edge.geometry.intrinsics import Intrinsics
+from edge.geometry.transforms import Pose2D
+from edge.mapping.frame import FrameProjector, ProjectedFrame
+from edge.mapping.goal_projector import GoalDetection, GoalProjector, Projection
+from edge.mapping.occupancy import OccupancyGrid
+from edge.mapping.value_map import ValueMap, observation_variance
+
+
+@dataclass(frozen=True)
+class MappingReport:
+    """What the decision layer needs from one update."""
+
+    projection_distance_m: float | None
+    projections: tuple[Projection, ...]
+    visible_cells: int
+
+
+class Mapper:
+    def __init__(self, cfg: EdgeConfig, intrinsics: Intrinsics | None = None):
+        self.cfg = cfg
+        self.grid = GridSpec.from_config(cfg.map)
+        self.projector = FrameProjector(cfg, self.grid, intrinsics)
+        self.occupancy = OccupancyGrid(self.grid, cfg.occupancy)
+        self.value_map = ValueMap(self.grid, cfg.bvm)
+        self.goals = GoalProjector(self.grid, cfg.projector)
+        r = cfg.bvm.update_radius_px
+        self._goal_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+    def update(
+        self,
+        depth: np.ndarray,
+        pose: Pose2D,
+        relevance: float | None = None,
+        detections: list[GoalDetection] | None = None,
+    ) -> MappingReport:
+        """Integrate one depth frame taken at ``pose``.
+
+        ``relevance``: the goal-relevance score of this view in [0, 1] (VLM, CLIP or oracle);
+        None means no semantic signal, and the view is observed at the prior mean mu0, which
+        leaves the mean neutral but still records coverage in the variance.
+        ``detections``: goal masks from the detector; None when it did not run this frame.
+        """
+        if relevance is not None and not 0.0 <= relevance <= 1.0:
+            raise ValueError(f"relevance must be in [0, 1] or None, got {relevance!r}")
+        frame = self.projector.project(depth, pose)
+        self.occupancy.integrate(frame)
+        self.occupancy.mark_visited(pose, self.cfg.nav.robot_radius_m)
+        self._observe_view(frame, self.cfg.bvm.mu0 if relevance is None else relevance)
+        strided = None
+        if detections is not None:
+            strided = [
+                (self.projector.strided(np.asarray(d.mask, dtype=bool)), d.confidence) for d in detections
+            ]
+        projections = self.goals.update(frame, strided, self.occupancy.explored)
+        for p in projections:
+            if p.accepted:
+                self._observe_goal(p)
+        return MappingReport(
+            projection_distance_m=self.goals.projection_distance(pose),
+            projections=tuple(projections),
+            visible_cells=int(frame.visible.sum()),
+        )
+
+    def _observe_view(self, frame: ProjectedFrame, mu_obs: float) -> None:
+        var_obs = observation_variance(frame.cone_conf, self.cfg.bvm.min_confidence).astype(np.float32)
+        self.value_map.observe(frame.window, frame.visible, mu_obs, var_obs)
+
+    def _observe_goal(self, p: Projection) -> None:
+        """The detection, as a confident observation, on its cells and their update radius."""
+        r = self.cfg.bvm.update_radius_px
+        g = self.grid
+        r0, r1 = max(0, int(p.rows.min()) - r), min(g.rows, int(p.rows.max()) + r + 1)
+        c0, c1 = max(0, int(p.cols.min()) - r), min(g.cols, int(p.cols.max()) + r + 1)
+        mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        mask[p.rows - r0, p.cols - c0] = 1
+        if r > 0:
+            mask = cv2.dilate(mask, self._goal_kernel)
+        self.value_map.observe((r0, r1, c0, c1), mask.astype(bool), p.confidence, self.cfg.bvm.min_confidence)
+
+    def start_goal(self) -> None:
+        """A new goal: goal evidence is per goal; occupancy and the value map persist."""
+        self.goals.reset()
