@@ -61,12 +61,13 @@ def _describe_allowed(meta: Mapping[str, Any], kind: str) -> str:
     lo, hi = meta.get("lo"), meta.get("hi")
     if kind == "pair":
         return f"a list of {meta.get('length', 2)} numbers"
+    article = "an" if kind[0] in "aeiou" else "a"
     if lo is None and hi is None:
-        return f"a {kind}"
+        return f"{article} {kind}"
     left = "(" if meta.get("lo_open") else "["
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
-    return f"a {kind} in {left}{lo_s}, {hi_s}]"
+    return f"{article} {kind} in {left}{lo_s}, {hi_s}]"
 
 
 def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: str | None) -> Any:

@@ -71,11 +71,22 @@ class FrameProjector:
         self.dirs = rays @ self.mount.rotation().T  # base_link direction per pixel, scaled by depth
         self.offset = self.mount.translation()
         az = np.arctan2(self.dirs[:, 1], self.dirs[:, 0])
-        self.az_min, self.az_max = float(az.min()), float(az.max())
+        # Bins are uniform in tan(azimuth), one per image column: for a level camera a column's
+        # rays share one azimuth exactly, and bin k's centre is column k's ray.
+        tan_az = np.tan(az)
+        # The span comes from the row through the principal point: under pitch, rays far below
+        # it fan out wider (and near-vertical ones arbitrarily wide), so they are clipped in.
+        centre_row = tan_az.reshape(self.intr.height, self.intr.width)[
+            int(np.clip(round(self.intr.cy), 0, self.intr.height - 1))
+        ]
+        t_min, t_max = float(centre_row.min()), float(centre_row.max())
         self.n_bins = self.intr.width
-        self.bin_width = (self.az_max - self.az_min) / self.n_bins
-        self.pixel_bin = np.clip(((az - self.az_min) / self.bin_width).astype(np.int64), 0, self.n_bins - 1)
-        self.half_fov = max(abs(self.az_min), abs(self.az_max))
+        self.bin_width = (t_max - t_min) / max(self.n_bins - 1, 1)
+        self.t_lo = t_min - 0.5 * self.bin_width
+        self.pixel_bin = np.clip(
+            np.floor((tan_az - self.t_lo) / self.bin_width).astype(np.int64), 0, self.n_bins - 1
+        )
+        self.half_fov = float(max(abs(np.arctan(t_min)), abs(np.arctan(t_max))))
 
     def strided(self, image: np.ndarray) -> np.ndarray:
         """Apply the depth stride to a full-resolution image (depth or a detection mask)."""
@@ -140,7 +151,7 @@ class FrameProjector:
             empty = np.zeros((0, 0), dtype=bool)
             return (0, 0, 0, 0), empty, empty.astype(np.float32)
         # Bounding box of the fan: the camera plus the far end of every bin's centre ray.
-        centres = self.az_min + (np.arange(self.n_bins) + 0.5) * self.bin_width + yaw
+        centres = np.arctan(self.t_lo + (np.arange(self.n_bins) + 0.5) * self.bin_width) + yaw
         xs = np.concatenate(([cam_x], cam_x + free_range * np.cos(centres)))
         ys = np.concatenate(([cam_y], cam_y + free_range * np.sin(centres)))
         margin = 2
@@ -157,8 +168,10 @@ class FrameProjector:
         dist = np.hypot(dy[:, None], dx[None, :])
         theta = np.arctan2(dy[:, None], dx[None, :]) - np.float32(yaw)
         theta = (theta + np.float32(math.pi)) % np.float32(2 * math.pi) - np.float32(math.pi)
-        b = np.floor((theta - np.float32(self.az_min)) / np.float32(self.bin_width)).astype(np.int64)
-        in_fov = (b >= 0) & (b < self.n_bins)
+        ahead = np.abs(theta) < np.float32(0.5 * math.pi - 1e-3)
+        t = np.tan(np.where(ahead, theta, np.float32(0.0)))
+        b = np.floor((t - np.float32(self.t_lo)) / np.float32(self.bin_width)).astype(np.int64)
+        in_fov = ahead & (b >= 0) & (b < self.n_bins)
         limit = free_range.astype(np.float32)[np.clip(b, 0, self.n_bins - 1)] + np.float32(0.5 * g.resolution)
         visible = in_fov & (dist <= limit)
         conf = np.where(visible, cone_confidence(theta, self.half_fov), 0.0).astype(np.float32)

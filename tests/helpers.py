@@ -1,0 +1,39 @@
+from __future__ import annotations
+
+from edge.config.loader import apply_overrides, load_profile
+from edge.config.schema import EdgeConfig
+from edge.demo.boxworld import Box, render
+from edge.geometry.transforms import CameraMount, Pose2D
+from edge.mapping.frame import intrinsics_from_config
+
+
+def make_cfg(profile: str = "go1", **overrides) -> EdgeConfig:
+    """A profile with dotted-key overrides, e.g. make_cfg(**{"camera.pitch_deg": 0.0})."""
+    nested: dict = {}
+    for key, value in overrides.items():
+        sec, name = key.split(".")
+        nested.setdefault(sec, {})[name] = value
+    return apply_overrides(load_profile(profile), nested)
+
+
+def level_cfg(**overrides) -> EdgeConfig:
+    """go1 geometry with the camera over base_link, level, 1 m high: easy hand geometry."""
+    base = {
+        "camera.x_offset_m": 0.0,
+        "camera.pitch_deg": 0.0,
+        "camera.height_m": 1.0,
+        "occupancy.obstacle_max_height_m": 1.5,
+    }
+    base.update(overrides)
+    return make_cfg("go1", **base)
+
+
+def shoot(cfg: EdgeConfig, boxes: list[Box], pose: Pose2D = Pose2D(0.0, 0.0, 0.0)):
+    """Render a frame of ``boxes`` with the config's camera: (depth, instance ids)."""
+    return render(
+        boxes, intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera), pose, max_range=20.0
+    )
+
+
+def wall_ahead(x: float, half_width: float = 6.0, height: float = 2.5, thickness: float = 0.1) -> Box:
+    return Box(x, -half_width, 0.0, x + thickness, half_width, height, id=1, label="wall")

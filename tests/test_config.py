@@ -1,0 +1,274 @@
+"""Config: every paper constant has a key and its default; profiles; each kind of mistake fails clearly."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from edge.cli import main
+from edge.config.loader import ConfigError, apply_overrides, load, load_file, load_profile, to_dict
+from edge.config.schema import EdgeConfig
+
+# (key, value) straight from the paper's appendix tables (simulation / released code).
+PAPER_DEFAULTS = [
+    ("bvm.beta", 1.7),
+    ("scoring.w", 0.5),
+    ("map.size_cells", 480),
+    ("map.resolution_m", 0.05),
+    ("bvm.mu0", 0.5),
+    ("bvm.var0", 0.5),
+    ("bvm.min_confidence", 0.25),
+    ("bvm.update_radius_px", 10),
+    ("allocator.separation_px", 100),
+    ("allocator.separation_penalty", 0.6),
+    ("allocator.hysteresis", 1.5),
+    ("allocator.reidentify_radius_px", 30),
+    ("allocator.reeval_interval_steps", 25),
+    ("camera.hfov_deg", 42.0),
+    ("camera.width", 360),
+    ("camera.height", 640),
+    ("camera.height_m", 1.31),
+    ("nav.forward_m", 0.25),
+    ("nav.turn_deg", 30.0),
+    ("nav.max_steps", 500),
+    ("nav.success_distance_m", 1.0),
+    ("nav.detector_interval_steps", 3),
+    ("occupancy.vision_range_cells", 100),
+    ("nav.frontier_spacing_m", 1.5),
+    ("perception.sam3_min_confidence", 0.30),
+    ("perception.gdino_box_threshold", 0.35),
+    ("perception.gdino_text_threshold", 0.25),
+    ("perception.yolo_coco_confidence", 0.55),
+    ("perception.yolo_text_confidence", 0.55),
+    ("vlm.model", "remyxai/SpaceOm"),
+    ("vlm.max_tokens_classify", 8),
+    ("vlm.max_tokens_generate", 512),
+    ("scoring.gate_threshold", 0.5),
+    ("vlm.blip2_itm_threshold", 0.30),
+    ("projector.confidence_threshold", 0.30),
+    ("projector.decay_rate", 0.6),
+    ("projector.map_threshold", 0.5),
+    ("stop_gate.max_stop_distance_m", 3.0),
+    ("fmm.step_size_cells", 5),
+    ("fmm.stop_threshold_cells", 3),
+    ("fmm.dilation_kernel_cells", 7),
+    # Constants only the real-world appendix gives.
+    ("occupancy.l_occ", 0.7),
+    ("occupancy.l_free", -0.2),
+    ("occupancy.clip_min", -3.0),
+    ("occupancy.clip_max", 3.5),
+    ("occupancy.publish_threshold", 1.5),
+    ("map.update_hz", 2.0),
+    ("perception.yolo_confidence", 0.4),
+    ("perception.yolo_iou", 0.5),
+    ("perception.min_mask_area_px", 100),
+    ("nav.stop_distance_m", 1.0),
+    ("vlm.timeout_s", 20.0),
+]
+
+GO1 = [
+    ("map.size_cells", 240),
+    ("map.resolution_m", 0.05),
+    ("map.origin_xy", [-6.0, -6.0]),
+    ("camera.width", 424),
+    ("camera.height", 240),
+    ("camera.depth_downsample", 2),
+    ("map.update_hz", 2.0),
+    ("perception.yolo_confidence", 0.4),
+    ("perception.yolo_iou", 0.5),
+    ("perception.min_mask_area_px", 100),
+    ("nav.robot_radius_m", 0.32),
+    ("nav.stop_distance_m", 1.0),
+    ("nav.max_steps", 300),
+    ("nav.max_wall_s", 600.0),
+    ("scoring.gate_threshold", 0.60),
+    ("vlm.timeout_s", 20.0),
+    ("occupancy.publish_threshold", 1.5),
+]
+
+SIM_GOAT = [
+    ("map.size_cells", 480),
+    ("map.resolution_m", 0.05),
+    ("camera.width", 360),
+    ("camera.height", 640),
+    ("camera.hfov_deg", 42.0),
+    ("camera.height_m", 1.31),
+    ("nav.forward_m", 0.25),
+    ("nav.turn_deg", 30.0),
+    ("nav.max_steps", 500),
+    ("nav.success_distance_m", 1.0),
+    ("scoring.gate_threshold", 0.50),
+]
+
+
+def _get(cfg_dict: dict, key: str):
+    sec, name = key.split(".")
+    return cfg_dict[sec][name]
+
+
+@pytest.mark.parametrize(("key", "value"), PAPER_DEFAULTS)
+def test_defaults_carry_the_paper_constants(key, value):
+    assert _get(to_dict(EdgeConfig()), key) == value
+
+
+@pytest.mark.parametrize(("key", "value"), GO1)
+def test_go1_profile(key, value):
+    assert _get(to_dict(load_profile("go1")), key) == value
+
+
+@pytest.mark.parametrize(("key", "value"), SIM_GOAT)
+def test_sim_goat_profile(key, value):
+    assert _get(to_dict(load_profile("sim_goat")), key) == value
+
+
+def test_every_field_documents_itself():
+    import dataclasses
+
+    for sec in dataclasses.fields(EdgeConfig):
+        for f in dataclasses.fields(getattr(EdgeConfig(), sec.name)):
+            assert f.metadata.get("doc"), f"{sec.name}.{f.name} has no doc"
+
+
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        ("bvm:\n  beta: -1\n", "config error: bvm.beta = -1 (in {p}): expected a number in [0, 100]"),
+        ("scoring:\n  w: 1.5\n", "config error: scoring.w = 1.5 (in {p}): expected a number in [0, 1]"),
+        (
+            "map:\n  size_cells: 240.5\n",
+            "config error: map.size_cells = 240.5 (in {p}): expected an integer in [16, 4096]",
+        ),
+        (
+            "map:\n  size_cells: '240'\n",
+            "config error: map.size_cells = '240' (in {p}): expected an integer in [16, 4096]",
+        ),
+        (
+            "stop_gate:\n  require_projection: 1\n",
+            "config error: stop_gate.require_projection = 1 (in {p}): expected a boolean (true/false)",
+        ),
+        (
+            "occupancy:\n  l_occ: 0\n",
+            "config error: occupancy.l_occ = 0 (in {p}): expected a number in (0, 10]",
+        ),
+        (
+            "perception:\n  backend: sam9\n",
+            "config error: perception.backend = 'sam9' (in {p}): expected one of 'yolo_world', 'oracle', 'none'",
+        ),
+        (
+            "map:\n  origin_xy: [1.0]\n",
+            "config error: map.origin_xy = [1.0] (in {p}): expected a list of 2 numbers",
+        ),
+        (
+            "nav:\n  max_wall_s: 0\n",
+            "config error: nav.max_wall_s = 0 (in {p}): expected a number in [1, inf] or null",
+        ),
+        ("bvm:\n  betta: 1.7\n", "config error: unknown key 'bvm.betta' (in {p}); did you mean 'bvm.beta'?"),
+        (
+            "bvm:\n  hysteresis: 1.5\n",
+            "config error: unknown key 'bvm.hysteresis' (in {p}); did you mean 'allocator.hysteresis'?",
+        ),
+        (
+            "alocator:\n  hysteresis: 2\n",
+            "config error: unknown section 'alocator' (in {p}); did you mean 'allocator'?",
+        ),
+        ("bvm: 3\n", "config error: bvm = 3 (in {p}): expected a mapping of keys"),
+        ("- 1\n- 2\n", "config error: top level (in {p}): expected a mapping of sections"),
+        (
+            "occupancy:\n  obstacle_min_height_m: 2.0\n  obstacle_max_height_m: 1.0\n",
+            "config error: occupancy.obstacle_min_height_m = 2.0 (in {p}): expected a number < "
+            "occupancy.obstacle_max_height_m (1)",
+        ),
+        (
+            "occupancy:\n  publish_threshold: 4.0\n",
+            "config error: occupancy.publish_threshold = 4.0 (in {p}): expected a number <= occupancy.clip_max (3.5)",
+        ),
+        (
+            "fmm:\n  dilation_kernel_cells: 6\n",
+            "config error: fmm.dilation_kernel_cells = 6 (in {p}): expected an odd integer",
+        ),
+        (
+            "extends: go2\n",
+            "config error: unknown profile 'go2': expected one of go1, sim_goat; did you mean 'go1'?",
+        ),
+        ("extends: 3\n", "config error: extends = 3 (in {p}): expected a profile name"),
+    ],
+)
+def test_each_mistake_names_key_value_and_allowed(tmp_path, body, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(body)
+    with pytest.raises(ConfigError) as exc:
+        load_file(path)
+    assert str(exc.value) == expected.format(p=path)
+
+
+def test_yaml_syntax_error_names_file_and_line(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text("bvm:\n  beta: [1.7\nscoring: {}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_file(path)
+    msg = str(exc.value)
+    assert msg.startswith(f"config error: {path} line ")
+    assert "\n" not in msg
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="file not found"):
+        load_file(tmp_path / "nope.yaml")
+
+
+def test_extends_a_profile_then_overrides(tmp_path):
+    path = tmp_path / "field.yaml"
+    path.write_text("extends: go1\nscoring:\n  gate_threshold: 0.7\n")
+    cfg = load_file(path)
+    assert cfg.scoring.gate_threshold == 0.7
+    assert cfg.map.size_cells == 240  # from go1
+    assert cfg.occupancy.l_occ == 0.7  # from the defaults
+
+
+def test_empty_file_is_the_defaults(tmp_path):
+    path = tmp_path / "empty.yaml"
+    path.write_text("")
+    assert load_file(path) == EdgeConfig()
+
+
+def test_overrides_do_not_mutate_the_base():
+    base = load_profile("go1")
+    changed = apply_overrides(base, {"bvm": {"beta": 2.0}})
+    assert base.bvm.beta == 1.7 and changed.bvm.beta == 2.0
+
+
+def test_int_accepted_for_float_and_canonicalised():
+    cfg = apply_overrides(EdgeConfig(), {"bvm": {"beta": 2}, "map": {"origin_xy": [-1, -2]}})
+    assert isinstance(cfg.bvm.beta, float) and cfg.map.origin_xy == (-1.0, -2.0)
+
+
+def test_cli_show_round_trips_through_check(tmp_path, capsys):
+    assert main(["config", "show", "go1"]) == 0
+    shown = capsys.readouterr().out
+    assert yaml.safe_load(shown)["map"]["size_cells"] == 240
+    path = tmp_path / "shown.yaml"
+    path.write_text(shown)
+    assert main(["config", "check", str(path)]) == 0
+    assert load(str(path)) == load_profile("go1")
+
+
+def test_cli_bad_config_exits_2_with_one_line(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("allocator:\n  hysteresis: 0.5\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "edge", "config", "check", str(path)], capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert (
+        proc.stderr
+        == f"config error: allocator.hysteresis = 0.5 (in {path}): expected a number in [1, 100]\n"
+    )
+
+
+def test_cli_unknown_profile_exits_2(capsys):
+    assert main(["config", "show", "sim_goatt"]) == 2
+    assert "did you mean 'sim_goat'?" in capsys.readouterr().err
