@@ -28,7 +28,10 @@ def level_cfg(**overrides) -> EdgeConfig:
     return make_cfg("go1", **base)
 
 
-def shoot(cfg: EdgeConfig, boxes: list[Box], pose: Pose2D = Pose2D(0.0, 0.0, 0.0)):
+ORIGIN = Pose2D(0.0, 0.0, 0.0)
+
+
+def shoot(cfg: EdgeConfig, boxes: list[Box], pose: Pose2D = ORIGIN):
     """Render a frame of ``boxes`` with the config's camera: (depth, instance ids)."""
     return render(
         boxes, intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera), pose, max_range=20.0

@@ -155,7 +155,8 @@ def test_every_field_documents_itself():
         ),
         (
             "perception:\n  backend: sam9\n",
-            "config error: perception.backend = 'sam9' (in {p}): expected one of 'yolo_world', 'oracle', 'none'",
+            "config error: perception.backend = 'sam9' (in {p}): "
+            "expected one of 'yolo_world', 'oracle', 'none'",
         ),
         (
             "map:\n  origin_xy: [1.0]\n",
@@ -183,7 +184,8 @@ def test_every_field_documents_itself():
         ),
         (
             "occupancy:\n  publish_threshold: 4.0\n",
-            "config error: occupancy.publish_threshold = 4.0 (in {p}): expected a number <= occupancy.clip_max (3.5)",
+            "config error: occupancy.publish_threshold = 4.0 (in {p}): "
+            "expected a number <= occupancy.clip_max (3.5)",
         ),
         (
             "fmm:\n  dilation_kernel_cells: 6\n",

@@ -106,7 +106,7 @@ def test_no_return_rays_are_free_to_max_range_but_never_obstacles():
 
 @pytest.mark.parametrize("bad", [0.0, np.nan, -1.0])
 def test_invalid_depth_is_never_projected(bad):
-    cfg, grid, proj, occ = _setup()
+    cfg, _, proj, occ = _setup()
     depth = np.full((cfg.camera.height, cfg.camera.width), bad, dtype=np.float32)
     frame = proj.project(depth, Pose2D(0.0, 0.0, 0.0))
     occ.integrate(frame)
@@ -142,7 +142,7 @@ def test_camera_offset_moves_the_view_origin():
 
 
 def test_visited_marks_the_footprint_disk():
-    cfg, grid, _, occ = _setup()
+    _, grid, _, occ = _setup()
     occ.mark_visited(Pose2D(0.0, 0.0, 0.0), 0.32)
     n = int(occ.visited.sum())
     assert abs(n - math.pi * 0.32**2 / 0.05**2) < 15
@@ -165,7 +165,7 @@ def test_fusion_is_max_over_observed_cells_and_commutative():
 
 
 def test_fusion_rejects_mismatched_grids():
-    cfg, grid, _, a = _setup()
+    cfg, _, _, a = _setup()
     other = OccupancyGrid(GridSpec(10, 10, 0.05, 0.0, 0.0), cfg.occupancy)
     with pytest.raises(ValueError, match="different geometry"):
         fuse_occupancy(a, other)
@@ -180,7 +180,7 @@ def test_fusion_rejects_mismatched_grids():
     frames=st.integers(1, 6),
 )
 def test_invariants_under_random_frames(seed, x, y, yaw, frames):
-    cfg, grid, proj, occ = _setup()
+    cfg, _, proj, occ = _setup()
     rng = np.random.default_rng(seed)
     for _ in range(frames):
         depth = rng.uniform(-1.0, 8.0, size=(cfg.camera.height, cfg.camera.width)).astype(np.float32)
