@@ -28,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def _run_sequence(cfg, n=20):
     mapper = Mapper(cfg)
     intr, mount = intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)
-    poses = list(scripted_poses(Pose2D(-3.0, -0.5, 0.0), [(-1.0, 0.0), (1.0, 0.0)], 0.25, math.radians(30)))[:n]
+    walk = scripted_poses(Pose2D(-3.0, -0.5, 0.0), [(-1.0, 0.0), (1.0, 0.0)], 0.25, math.radians(30))
+    poses = list(walk)[:n]
     reports = []
     for i, pose in enumerate(poses):
         depth, ids = render(flat_scene(), intr, mount, pose)
@@ -110,7 +111,10 @@ def test_demo_writes_metrics_and_picture(tmp_path, capsys):
 def test_mapping_bench_prints_its_json_line():
     proc = subprocess.run(
         [sys.executable, str(ROOT / "bench" / "mapping.py"), "--reps", "50"],
-        capture_output=True, text=True, check=True, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
     )
     line = json.loads(proc.stdout.strip().splitlines()[-1])
     assert {"update_ms_median_240", "update_ms_median_480"} <= set(line)

@@ -117,12 +117,13 @@ def test_one_observation_never_moves_more_than_two_thirds(mu_prior, mu_obs):
 def test_fuse_posteriors_counts_the_prior_once():
     shape = (3,)
     unobserved = (np.full(shape, 0.5), np.full(shape, 0.5))
-    observed = fuse(np.full(shape, 0.5), np.full(shape, 0.5), np.array([0.9, 0.1, 0.5]), np.array([0.25, 0.5, 1.0]))
+    prior = (np.full(shape, 0.5), np.full(shape, 0.5))
+    observed = fuse(*prior, np.array([0.9, 0.1, 0.5]), np.array([0.25, 0.5, 1.0]))
     mu, var = fuse_posteriors([observed, unobserved], 0.5, 0.5)
     np.testing.assert_allclose(mu, observed[0])
     np.testing.assert_allclose(var, observed[1])
     # The naive product would pretend the unobserved map was an observation.
-    naive_mu, naive_var = fuse(*observed, *unobserved)
+    _, naive_var = fuse(*observed, *unobserved)
     assert not np.allclose(naive_var, observed[1])
 
 
