@@ -54,7 +54,6 @@ PAPER_DEFAULTS = [
     ("stop_gate.max_stop_distance_m", 3.0),
     ("fmm.step_size_cells", 5),
     ("fmm.stop_threshold_cells", 3),
-    ("fmm.dilation_kernel_cells", 7),
     # Constants only the real-world appendix gives.
     ("occupancy.l_occ", 0.7),
     ("occupancy.l_free", -0.2),
@@ -189,7 +188,7 @@ def test_every_field_documents_itself():
         ),
         (
             "fmm:\n  dilation_kernel_cells: 6\n",
-            "config error: fmm.dilation_kernel_cells = 6 (in {p}): expected an odd integer",
+            "config error: fmm.dilation_kernel_cells = 6 (in {p}): expected an odd integer or null",
         ),
         (
             "extends: go2\n",

@@ -192,12 +192,8 @@ def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
         val = getattr(c, name)
         limit = c.width if name == "cx" else c.height
         need(val is None or val <= limit, f"camera.{name}", val, f"a number in [0, {limit}] or null")
-    need(
-        cfg.fmm.dilation_kernel_cells % 2 == 1,
-        "fmm.dilation_kernel_cells",
-        cfg.fmm.dilation_kernel_cells,
-        "an odd integer",
-    )
+    k = cfg.fmm.dilation_kernel_cells
+    need(k is None or k % 2 == 1, "fmm.dilation_kernel_cells", k, "an odd integer or null")
 
 
 def load_yaml(path: Path) -> dict[str, Any]:

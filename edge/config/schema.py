@@ -131,6 +131,9 @@ class NavConfig:
     detector_interval_steps: int = param(3, "run the detector every N steps", lo=1, hi=1000)
     frontier_spacing_m: float = param(1.5, "minimum distance between frontier anchors", lo=0, hi=100)
     min_frontier_cells: int = param(5, "frontier groups smaller than this are dropped", lo=1, hi=10000)
+    collision_threshold_m: float = param(
+        0.20, "a FORWARD that moved less than this hit something: mark it ahead", lo=0, hi=2
+    )
 
 
 @dataclass(frozen=True)
@@ -139,13 +142,44 @@ class StopGateConfig:
     require_projection: bool = param(
         True, "reject STOP when no goal projection exists (the paper's one-line patch)"
     )
+    rejected_action: str = param(
+        "turn_left",
+        "what a rejected STOP becomes (the paper's code moves forward)",
+        choices=("turn_left", "forward"),
+    )
 
 
 @dataclass(frozen=True)
 class FMMConfig:
     step_size_cells: int = param(5, "short-term goal search radius", lo=1, hi=100)
     stop_threshold_cells: int = param(3, "planner STOP when the distance-to-goal is below", lo=0, hi=100)
-    dilation_kernel_cells: int = param(7, "traversible dilation kernel side (odd), MORPH_RECT", lo=1, hi=99)
+    dilation_kernel_cells: int | None = param(
+        None,
+        "traversible dilation kernel side (odd), MORPH_RECT; null: 2 round(robot_radius / resolution) + 1,"
+        " which is the paper's 7 for the Stretch (0.17 m at 0.05 m)",
+        lo=1,
+        hi=99,
+    )
+    min_dilation_cells: int = param(1, "replanning relaxes the inflation radius down to this", lo=0, hi=50)
+
+
+@dataclass(frozen=True)
+class DecisionConfig:
+    policy: str = param(
+        "anygoal",
+        "frontier choice: the paper's blend, or classic nearest frontier",
+        choices=("anygoal", "nearest_frontier"),
+    )
+    frontier_stat_radius_px: int = param(10, "BVM mean over this disk around a frontier anchor", lo=0, hi=200)
+    trace: bool = param(True, "emit a decision trace record per step")
+
+
+@dataclass(frozen=True)
+class MemoryConfig:
+    enabled: bool = param(True, "object memory (beyond the paper); false reproduces the paper")
+    min_confidence: float = param(0.5, "detections below this are not remembered", lo=0, hi=1)
+    merge_radius_m: float = param(1.0, "same label within this distance: the same object", lo=0, hi=100)
+    match_threshold: float = param(0.8, "embedding cosine for image/description goals to match", lo=-1, hi=1)
 
 
 @dataclass(frozen=True)
@@ -198,6 +232,8 @@ class EdgeConfig:
     nav: NavConfig = field(default_factory=NavConfig)
     stop_gate: StopGateConfig = field(default_factory=StopGateConfig)
     fmm: FMMConfig = field(default_factory=FMMConfig)
+    decision: DecisionConfig = field(default_factory=DecisionConfig)
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     projector: ProjectorConfig = field(default_factory=ProjectorConfig)
     vlm: VLMConfig = field(default_factory=VLMConfig)

@@ -86,3 +86,35 @@ def room_walls(
         Box(xmin - t, ymin, 0.0, xmin, ymax, height),
         Box(xmax, ymin, 0.0, xmax + t, ymax, height),
     ]
+
+
+def blocked(boxes: list[Box], x: float, y: float, radius: float, agent_height: float) -> bool:
+    """Would a disk of ``radius`` at (x, y) touch the footprint of a box it cannot pass under?"""
+    for b in boxes:
+        if b.zmin >= agent_height:
+            continue
+        dx = max(b.xmin - x, 0.0, x - b.xmax)
+        dy = max(b.ymin - y, 0.0, y - b.ymax)
+        if dx * dx + dy * dy < radius * radius:
+            return True
+    return False
+
+
+def move(
+    boxes: list[Box],
+    pose: Pose2D,
+    action: int,
+    forward: float,
+    turn_rad: float,
+    radius: float,
+    agent_height: float = 1.5,
+) -> Pose2D:
+    """Discrete motion without sliding: a blocked FORWARD leaves the agent where it was."""
+    if action == 1:
+        nxt = pose.compose_forward(forward)
+        return pose if blocked(boxes, nxt.x, nxt.y, radius, agent_height) else nxt
+    if action == 2:
+        return Pose2D(pose.x, pose.y, pose.yaw + turn_rad)
+    if action == 3:
+        return Pose2D(pose.x, pose.y, pose.yaw - turn_rad)
+    return pose

@@ -38,6 +38,7 @@ class GoalDetection:
     mask: np.ndarray
     confidence: float
     label: str = ""
+    embedding: np.ndarray | None = None  # CLIP embedding of the detected crop, where perception has one
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.confidence) <= 1.0 or math.isnan(float(self.confidence)):
@@ -160,18 +161,23 @@ class GoalProjector:
 
     def nearest_candidate(self, pose: Pose2D) -> tuple[float, float, float] | None:
         """(x, y, distance) of the closest goal-candidate cell centre, or None."""
-        rows, cols = np.nonzero(self.candidates())
-        if rows.size == 0:
-            return None
-        x, y = self.grid.cell_to_world(rows, cols)
-        d = np.hypot(x - pose.x, y - pose.y)
-        k = int(np.argmin(d))
-        return float(x[k]), float(y[k]), float(d[k])
+        return nearest_cell(self.candidates(), self.grid, pose.x, pose.y)
 
     def projection_distance(self, pose: Pose2D) -> float | None:
         """Distance from the robot to the nearest goal candidate: what DistGate checks."""
         nearest = self.nearest_candidate(pose)
         return None if nearest is None else nearest[2]
+
+
+def nearest_cell(mask: np.ndarray, grid: GridSpec, x: float, y: float) -> tuple[float, float, float] | None:
+    """(x, y, distance) of the centre of the ``mask`` cell nearest to (x, y), or None if empty."""
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        return None
+    cx, cy = grid.cell_to_world(rows, cols)
+    d = np.hypot(cx - x, cy - y)
+    k = int(np.argmin(d))
+    return float(cx[k]), float(cy[k]), float(d[k])
 
 
 def fuse_evidence(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from edge.geometry.grid import GridSpec
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import FrameProjector, ProjectedFrame
-from edge.mapping.goal_projector import GoalDetection, GoalProjector, Projection
+from edge.mapping.goal_projector import GoalDetection, GoalProjector, Projection, check_detection
 from edge.mapping.occupancy import OccupancyGrid
 from edge.mapping.value_map import ValueMap, observation_variance
 
@@ -24,6 +24,8 @@ class MappingReport:
     projection_distance_m: float | None
     projections: tuple[Projection, ...]
     visible_cells: int
+    # Other labelled detections (for the object memory), each with its verdict.
+    others: tuple[tuple[GoalDetection, Projection], ...] = ()
 
 
 class Mapper:
@@ -43,6 +45,7 @@ class Mapper:
         pose: Pose2D,
         relevance: float | None = None,
         detections: list[GoalDetection] | None = None,
+        others: list[GoalDetection] | tuple[GoalDetection, ...] = (),
     ) -> MappingReport:
         """Integrate one depth frame taken at ``pose``.
 
@@ -50,6 +53,7 @@ class Mapper:
         None means no semantic signal, and the view is observed at the prior mean mu0, which
         leaves the mean neutral but still records coverage in the variance.
         ``detections``: goal masks from the detector; None when it did not run this frame.
+        ``others``: detections of other objects, only checked and located (object memory).
         """
         if relevance is not None and not 0.0 <= relevance <= 1.0:
             raise ValueError(f"relevance must be in [0, 1] or None, got {relevance!r}")
@@ -66,10 +70,25 @@ class Mapper:
         for p in projections:
             if p.accepted:
                 self._observe_goal(p)
+        located = tuple(
+            (
+                d,
+                check_detection(
+                    self.cfg.projector,
+                    frame,
+                    self.projector.strided(np.asarray(d.mask, dtype=bool)),
+                    d.confidence,
+                    self.occupancy.explored,
+                    self.grid,
+                ),
+            )
+            for d in others
+        )
         return MappingReport(
             projection_distance_m=self.goals.projection_distance(pose),
             projections=tuple(projections),
             visible_cells=int(frame.visible.sum()),
+            others=located,
         )
 
     def _observe_view(self, frame: ProjectedFrame, mu_obs: float) -> None:

@@ -1,0 +1,57 @@
+"""The interface between the decision layer and a frontier judge (the remote VLM, later).
+
+A judge may answer a decision with per-frontier probabilities and an is-worth gate score, or
+not at all. It must return at once (the control loop never waits); an answer that belongs to an
+earlier decision must not be returned for a later one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from edge.decision.frontiers import Frontier
+from edge.decision.goals import Goal
+from edge.geometry.transforms import Pose2D
+
+
+@dataclass(frozen=True)
+class JudgeRequest:
+    decision_id: int
+    agent: int
+    step: int
+    goal: Goal
+    pose: Pose2D
+    frontiers: tuple[Frontier, ...]
+    frontier_xy: tuple[tuple[float, float], ...]
+    rgb: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class JudgeAnswer:
+    decision_id: int
+    p_vlm: tuple[float, ...]  # aligned with the request's frontiers; unmarked frontiers get 0
+    gate: float | None  # Perception_PR in [0, 1]; None: the judge did not run the gate
+    source: str = "vlm"
+
+    def __post_init__(self) -> None:
+        for p in self.p_vlm:
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"JudgeAnswer.p_vlm values must be in [0, 1], got {p!r}")
+        if self.gate is not None and not 0.0 <= self.gate <= 1.0:
+            raise ValueError(f"JudgeAnswer.gate must be in [0, 1] or None, got {self.gate!r}")
+
+
+class FrontierJudge(Protocol):
+    def judge(self, request: JudgeRequest) -> JudgeAnswer | None: ...
+
+
+class NoJudge:
+    """No VLM: every decision is scored on the normalised UCB alone."""
+
+    name = "none"
+
+    def judge(self, request: JudgeRequest) -> JudgeAnswer | None:
+        return None

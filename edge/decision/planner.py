@@ -1,0 +1,218 @@
+"""FMM planner on the traversible map (SemExp-style), with distance-field reuse.
+
+Sizes are configured in metres and derived in cells here. ``plan`` returns a short-term goal a
+few cells ahead on the geodesic to the goal set, or says the goal is reached or unreachable.
+Reuse: a distance field stays valid for the agent while the goal set is the same and no cell
+within the agent's current geodesic distance (the only region a shortest path from the agent,
+or any shortcut, can pass through) changed traversibility.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import skfmm
+
+UNREACHABLE = np.inf
+
+
+def dilation_radius_cells(robot_radius_m: float, resolution_m: float) -> int:
+    """Cells of inflation around obstacles: 0.17 m at 0.05 m gives 3, the paper's 7x7 kernel."""
+    return max(0, round(robot_radius_m / resolution_m))
+
+
+def inflate(obstacle: np.ndarray, radius_cells: int) -> np.ndarray:
+    """Obstacles grown by a square kernel of side 2r+1 (MORPH_RECT, as the reference planner)."""
+    if radius_cells <= 0:
+        return obstacle.copy()
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius_cells + 1, 2 * radius_cells + 1))
+    return cv2.dilate(obstacle.astype(np.uint8), k).astype(bool)
+
+
+def traversible_map(
+    obstacle: np.ndarray,
+    explored: np.ndarray,
+    radius_cells: int,
+    unknown_is_free: bool,
+    keep_free: np.ndarray | None = None,
+) -> np.ndarray:
+    """Free (and, for frontier goals, unknown) cells not within ``radius_cells`` of an obstacle.
+
+    ``keep_free`` (e.g. the visited footprint) is forced traversible: the robot stood there.
+    """
+    trav = ~inflate(obstacle, radius_cells)
+    if not unknown_is_free:
+        trav &= explored
+    if keep_free is not None:
+        trav |= keep_free & ~obstacle
+    return trav
+
+
+def distance_field(traversible: np.ndarray, goal: np.ndarray, region: np.ndarray | None = None) -> np.ndarray:
+    """Geodesic distance in cells from every traversible cell to the goal set; inf where unreachable.
+
+    ``region``: optional bool mask; the march runs only on its bounding box (cells outside are
+    treated as blocked), which is what keeps skfmm's cost proportional to the mapped area.
+    """
+    goal = goal & traversible
+    out = np.full(traversible.shape, UNREACHABLE)
+    if not goal.any():
+        return out
+    if region is None:
+        box = (slice(0, traversible.shape[0]), slice(0, traversible.shape[1]))
+    else:
+        rows, cols = np.nonzero(region | goal)
+        box = (slice(int(rows.min()), int(rows.max()) + 1), slice(int(cols.min()), int(cols.max()) + 1))
+    trav, g = traversible[box], goal[box]
+    phi = np.ma.MaskedArray(np.where(g, 0.0, 1.0), mask=~trav)
+    try:
+        d = skfmm.distance(phi, dx=1.0)
+    except ValueError:  # skfmm refuses a field without a zero contour inside the mask
+        return out
+    sub = np.where(np.ma.getmaskarray(d), UNREACHABLE, np.ma.getdata(d))
+    sub[g] = 0.0
+    # skfmm leaves regions without a path to the goal at their (meaningless) initial value.
+    sub[~_connected_to(g, trav)] = UNREACHABLE
+    out[box] = sub
+    return out
+
+
+def planning_region(explored: np.ndarray, start: tuple[int, int], margin: int) -> np.ndarray:
+    """Explored cells and the agent, grown by ``margin`` cells: where paths are worth searching."""
+    region = explored.copy()
+    region[start] = True
+    rows, cols = np.nonzero(region)
+    h, w = explored.shape
+    out = np.zeros_like(explored)
+    out[
+        max(0, rows.min() - margin) : min(h, rows.max() + margin + 1),
+        max(0, cols.min() - margin) : min(w, cols.max() + margin + 1),
+    ] = True
+    return out
+
+
+def _connected_to(goal: np.ndarray, traversible: np.ndarray) -> np.ndarray:
+    _, labels = cv2.connectedComponents(traversible.astype(np.uint8), connectivity=8)
+    ids = np.unique(labels[goal])
+    ids = ids[ids > 0]
+    return np.isin(labels, ids)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """``stg``: short-term goal cell; ``reached``: within the stop threshold; ``reachable``: a path exists."""
+
+    stg: tuple[int, int] | None
+    reached: bool
+    reachable: bool
+    distance_cells: float
+    reused: bool
+    dilation_cells: int
+
+
+class FMMPlanner:
+    """Per-agent planner state: only the cached distance field (no class-level state)."""
+
+    def __init__(
+        self,
+        step_size_cells: int,
+        stop_threshold_cells: int,
+        dilation_cells: int,
+        min_dilation_cells: int,
+        margin_cells: int = 10,
+    ):
+        self.margin = margin_cells
+        self.step = step_size_cells
+        self.stop = stop_threshold_cells
+        self.dilation = dilation_cells
+        self.min_dilation = min(min_dilation_cells, dilation_cells)
+        self._cache: tuple[bytes, np.ndarray, np.ndarray, int] | None = (
+            None  # goal key, trav, field, dilation
+        )
+        self.fmm_calls = 0
+        r = np.arange(-self.step, self.step + 1)
+        self._ring = (r[:, None] ** 2 + r[None, :] ** 2) <= self.step**2
+
+    def reset(self) -> None:
+        self._cache = None
+
+    def plan(
+        self,
+        start: tuple[int, int],
+        goal: np.ndarray,
+        obstacle: np.ndarray,
+        explored: np.ndarray,
+        unknown_is_free: bool,
+        keep_free: np.ndarray | None = None,
+    ) -> PlanResult:
+        """Plan from ``start`` to the goal set, relaxing the inflation until a path exists."""
+        region = planning_region(explored, start, self.margin)
+        for dil in range(self.dilation, self.min_dilation - 1, -1):
+            trav = traversible_map(obstacle, explored, dil, unknown_is_free, keep_free)
+            trav[start] = True  # the robot's own cell
+            trav &= region
+            field, reused = self._field(goal, trav, dil, start)
+            d0 = field[start]
+            if np.isfinite(d0):
+                return self._step_from(start, field, reused, dil)
+        return PlanResult(None, False, False, UNREACHABLE, False, self.min_dilation)
+
+    def _field(self, goal: np.ndarray, trav: np.ndarray, dil: int, start: tuple[int, int]):
+        key = np.packbits(goal).tobytes()
+        if self._cache is not None:
+            c_key, c_trav, c_field, c_dil = self._cache
+            if c_key == key and c_dil == dil and c_trav.shape == trav.shape:
+                d0 = c_field[start]
+                if np.isfinite(d0):
+                    changed = np.argwhere(c_trav != trav)
+                    if changed.size == 0:
+                        return c_field, True
+                    dist = np.hypot(changed[:, 0] - start[0], changed[:, 1] - start[1])
+                    if dist.min() > d0 + 2.0:
+                        return c_field, True
+        field = distance_field(trav, goal, trav)
+        self.fmm_calls += 1
+        self._cache = (key, trav, field, dil)
+        return field, False
+
+    def _step_from(self, start: tuple[int, int], field: np.ndarray, reused: bool, dil: int) -> PlanResult:
+        d0 = float(field[start])
+        if d0 <= self.stop:
+            return PlanResult(start, True, True, d0, reused, dil)
+        r0, c0 = start
+        s = self.step
+        h, w = field.shape
+        rr0, rr1, cc0, cc1 = max(0, r0 - s), min(h, r0 + s + 1), max(0, c0 - s), min(w, c0 + s + 1)
+        win = field[rr0:rr1, cc0:cc1]
+        ring = self._ring[rr0 - (r0 - s) : rr1 - (r0 - s), cc0 - (c0 - s) : cc1 - (c0 - s)]
+        cand = np.where(ring, win, UNREACHABLE)
+        k = int(np.argmin(cand))  # first minimum in raster order: deterministic
+        kr, kc = divmod(k, cand.shape[1])
+        if not cand[kr, kc] < d0:
+            return PlanResult(None, False, True, d0, reused, dil)
+        return PlanResult((rr0 + kr, cc0 + kc), False, True, d0, reused, dil)
+
+    def reach_from(
+        self, start: tuple[int, int], obstacle: np.ndarray, explored: np.ndarray, keep_free: np.ndarray | None
+    ) -> np.ndarray:
+        """Geodesic distance from the agent (unknown as free), relaxing inflation until it can move."""
+        me = np.zeros(obstacle.shape, dtype=bool)
+        me[start] = True
+        region = planning_region(explored, start, self.margin)
+        field = np.full(obstacle.shape, UNREACHABLE)
+        for dil in range(self.dilation, self.min_dilation - 1, -1):
+            trav = traversible_map(obstacle, explored, dil, True, keep_free)
+            trav[start] = True
+            trav &= region
+            field = distance_field(trav, me, trav)
+            self.fmm_calls += 1
+            if np.isfinite(field).sum() > 1:
+                break
+        return field
+
+
+def heading_to(start_xy: tuple[float, float], target_xy: tuple[float, float]) -> float:
+    return math.atan2(target_xy[1] - start_xy[1], target_xy[0] - start_xy[0])

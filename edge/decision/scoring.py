@@ -1,0 +1,60 @@
+"""Frontier scores: UCB on the value map (Eq. 2), blended with the judge (Eq. 3), and the is-worth gate."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.config.schema import BVMConfig, ScoringConfig
+from edge.decision.frontiers import Frontier
+from edge.decision.judge import JudgeAnswer
+from edge.mapping.value_map import ucb
+
+
+@dataclass(frozen=True)
+class Scores:
+    ucb: np.ndarray
+    ucb_norm: np.ndarray
+    p_vlm: np.ndarray
+    s: np.ndarray
+    gate: float | None
+    gate_open: bool | None
+    source: str  # "vlm", "vlm_gate_closed", or "ucb_only:<why>"
+
+
+def minmax(x: np.ndarray) -> np.ndarray:
+    """Min-max normalisation; when all values tie every frontier is equally best (all ones)."""
+    if x.size == 0:
+        return x.astype(np.float64)
+    lo, hi = float(x.min()), float(x.max())
+    if hi - lo <= 1e-12:
+        return np.ones_like(x, dtype=np.float64)
+    return (x - lo) / (hi - lo)
+
+
+def score_frontiers(
+    frontiers: list[Frontier],
+    answer: JudgeAnswer | None,
+    bvm: BVMConfig,
+    cfg: ScoringConfig,
+    why_no_answer: str = "no_judge",
+) -> Scores:
+    mu = np.array([f.mu for f in frontiers], dtype=np.float64)
+    var = np.array([f.var for f in frontiers], dtype=np.float64)
+    u = ucb(mu, var, bvm.beta)
+    un = minmax(u)
+    if answer is None:
+        return Scores(u, un, np.zeros_like(u), un.copy(), None, None, f"ucb_only:{why_no_answer}")
+    if len(answer.p_vlm) != len(frontiers):
+        raise ValueError(
+            f"judge answered for {len(answer.p_vlm)} frontiers, the decision had {len(frontiers)}"
+        )
+    p = np.asarray(answer.p_vlm, dtype=np.float64)
+    gate_open = True if answer.gate is None else answer.gate >= cfg.gate_threshold
+    source = "vlm"
+    if not gate_open:
+        p = np.zeros_like(p)
+        source = "vlm_gate_closed"
+    s = (1.0 - cfg.w) * p + cfg.w * un
+    return Scores(u, un, p, s, answer.gate, gate_open, source)
