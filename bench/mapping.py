@@ -23,7 +23,7 @@ import skfmm
 
 from edge.config.loader import load_profile
 from edge.demo.boxworld import render
-from edge.demo.mapping_demo import GOAL_ID, flat_scene
+from edge.demo.flat_demo import GOAL_ID, flat_scene
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection

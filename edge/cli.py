@@ -24,12 +24,12 @@ def _cmd_config_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from edge.demo.mapping_demo import run
+    from edge.demo.flat_demo import run
 
     out = Path(args.out)
     metrics = run(load(args.profile), out)
     print(json.dumps(metrics))
-    print(f"wrote {out / 'metrics.json'} and {out / 'mapping.png'}")
+    print(f"wrote {out / 'metrics.json'} and {out / 'demo.png'}")
     return 0
 
 
@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("file")
     check.set_defaults(func=_cmd_config_check)
 
-    demo = sub.add_parser("demo", help="run the mapping layer on a synthetic depth sequence")
+    demo = sub.add_parser("demo", help="run the runtime on a built-in synthetic flat (oracle perception)")
     demo.add_argument("--profile", default="go1")
     demo.add_argument("--out", default="out/demo")
     demo.set_defaults(func=_cmd_demo)

@@ -12,11 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpers import level_cfg, make_cfg, shoot, wall_ahead
+from helpers import level_cfg, make_cfg, scripted_poses, shoot, wall_ahead
 
 from edge.cli import main
 from edge.demo.boxworld import render
-from edge.demo.mapping_demo import GOAL_ID, flat_scene, scripted_poses
+from edge.demo.flat_demo import GOAL_ID, flat_scene
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
@@ -99,13 +99,15 @@ def test_depth_of_the_wrong_size_is_named():
 def test_demo_writes_metrics_and_picture(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 0
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["goal_candidate_cells"] > 0
-    assert metrics["explored_m2"] > 20.0
-    # The walk ends about a metre from the chair; the projection sees its near face.
-    assert metrics["projection_distance_m"] < metrics["true_distance_to_goal_centre_m"]
-    img = cv2.imread(str(tmp_path / "mapping.png"))
+    assert [g["goal"] for g in metrics["goals"]] == ["chair", "sofa"]
+    assert metrics["success_rate"] == 1.0
+    assert all(g["distance_to_goal_m"] <= 1.0 for g in metrics["goals"])
+    # Lifelong: the sofa was seen while looking for the chair, so the second goal starts from memory.
+    assert "memory" in metrics["goals"][1]["steps_by_mode"]
+    assert "explore" not in metrics["goals"][1]["steps_by_mode"]
+    img = cv2.imread(str(tmp_path / "demo.png"))
     assert img is not None and img.shape[0] > 500 and img.shape[1] > 500
-    assert "mapping.png" in capsys.readouterr().out
+    assert "demo.png" in capsys.readouterr().out
 
 
 def test_mapping_bench_prints_its_json_line():

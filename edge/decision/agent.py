@@ -203,8 +203,11 @@ class Agent:
         near = shared.nearest_candidate(pose.x, pose.y)
         self.state.target = _Target(tuple(int(v) for v in self.grid.world_to_cell(near[0], near[1])), "goal")
         trace["mode"] = "goal"
-        if plan.reached:
+        if plan.reached and near is not None and near[2] <= self.cfg.nav.stop_distance_m:
             return self._propose_stop(trace, trace["proj_dist"])
+        if plan.stg is None or plan.stg == start:
+            # At the planner's goal but not yet within the stop distance: face the goal and close in.
+            return action_towards(pose.yaw, math.atan2(near[1] - pose.y, near[0] - pose.x), self._turn)
         return self._move(pose, plan, trace)
 
     def _drive_to_memory(self, start, pose, shared: SharedMap, trace) -> Action | None:

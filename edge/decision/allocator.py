@@ -55,7 +55,7 @@ def allocate(
     best = int(np.argmax(adjusted))  # first maximum: ties go to the lower index, deterministically
     prev = reidentify(anchors, prev_target, cfg.reidentify_radius_px)
     if prev is None:
-        why = "first target" if prev_target is None else "previous target vanished"
+        why = "no previous target" if prev_target is None else "previous target vanished"
         return Allocation(best, adjusted, False, why)
     if best == prev:
         return Allocation(prev, adjusted, True, "previous target is still the best")

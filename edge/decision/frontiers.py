@@ -47,7 +47,7 @@ def _pieces(rows: np.ndarray, cols: np.ndarray, spacing: float) -> list[np.ndarr
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     axis = vt[0] if vt[0][np.argmax(np.abs(vt[0]))] > 0 else -vt[0]  # sign fixed: deterministic
     t = centred @ axis
-    n = max(1, int(np.ceil((t.max() - t.min() + 1) / spacing)))
+    n = max(1, int((t.max() - t.min() + 1) // spacing))  # pieces at least one spacing long
     if n == 1:
         return [np.arange(len(pts))]
     edges = np.linspace(t.min(), t.max() + 1e-9, n + 1)

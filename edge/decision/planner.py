@@ -81,7 +81,8 @@ def distance_field(traversible: np.ndarray, goal: np.ndarray, region: np.ndarray
 
 
 def planning_region(explored: np.ndarray, start: tuple[int, int], margin: int) -> np.ndarray:
-    """Explored cells and the agent, grown by ``margin`` cells: where paths are worth searching."""
+    """The bounding box of the explored cells (plus the goal) and the agent, grown by ``margin``
+    cells: where paths are worth searching."""
     region = explored.copy()
     region[start] = True
     rows, cols = np.nonzero(region)
@@ -149,7 +150,7 @@ class FMMPlanner:
         keep_free: np.ndarray | None = None,
     ) -> PlanResult:
         """Plan from ``start`` to the goal set, relaxing the inflation until a path exists."""
-        region = planning_region(explored, start, self.margin)
+        region = planning_region(explored | goal, start, self.margin)
         for dil in range(self.dilation, self.min_dilation - 1, -1):
             trav = traversible_map(obstacle, explored, dil, unknown_is_free, keep_free)
             trav[start] = True  # the robot's own cell

@@ -48,27 +48,28 @@ def render(
     cx, cy, _ = camera_world_pose(pose, mount)
     origin = np.array([cx, cy, mount.height_m])
 
-    # t is along the z = 1 ray, so t itself is the optical depth.
+    # t is along the z = 1 ray, so t itself is the optical depth. Slab test per axis; zero direction
+    # components become tiny ones so every quotient is finite (no inf * 0 = NaN).
+    d = np.where(np.abs(d) < 1e-12, 1e-12, d)
+    inv = 1.0 / d
     best_t = np.full(d.shape[0], np.inf)
     best_id = np.zeros(d.shape[0], dtype=np.int32)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        for b in boxes:
-            lo = np.array([b.xmin, b.ymin, b.zmin])
-            hi = np.array([b.xmax, b.ymax, b.zmax])
-            t1 = (lo - origin) * inv
-            t2 = (hi - origin) * inv
-            t_near = np.nanmax(np.minimum(t1, t2), axis=1)
-            t_far = np.nanmin(np.maximum(t1, t2), axis=1)
-            ok = (t_far >= t_near) & (t_far > 0) & (t_near > 1e-9)
-            closer = ok & (t_near < best_t)
-            best_t[closer] = t_near[closer]
-            best_id[closer] = b.id
-        if floor:
-            t_floor = -origin[2] / d[:, 2]
-            hit_floor = (d[:, 2] < 0) & (t_floor < best_t)
-            best_t[hit_floor] = t_floor[hit_floor]
-            best_id[hit_floor] = 0
+    for b in boxes:
+        t_near = np.full(d.shape[0], -np.inf)
+        t_far = np.full(d.shape[0], np.inf)
+        for axis, (lo, hi) in enumerate(((b.xmin, b.xmax), (b.ymin, b.ymax), (b.zmin, b.zmax))):
+            t1 = (lo - origin[axis]) * inv[:, axis]
+            t2 = (hi - origin[axis]) * inv[:, axis]
+            np.maximum(t_near, np.minimum(t1, t2), out=t_near)
+            np.minimum(t_far, np.maximum(t1, t2), out=t_far)
+        closer = (t_far >= t_near) & (t_near > 1e-9) & (t_near < best_t)
+        best_t[closer] = t_near[closer]
+        best_id[closer] = b.id
+    if floor:
+        t_floor = -origin[2] * inv[:, 2]
+        hit_floor = (d[:, 2] < 0) & (t_floor < best_t)
+        best_t[hit_floor] = t_floor[hit_floor]
+        best_id[hit_floor] = 0
     dist = best_t * np.linalg.norm(d, axis=1)
     none = ~np.isfinite(best_t) | (dist > max_range)
     depth = np.where(none, 0.0, best_t).astype(np.float32)
