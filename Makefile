@@ -5,14 +5,25 @@ VENV := .venv
 STAMP := $(VENV)/.installed-dev
 OUT ?= out/demo
 
-.PHONY: demo test lint bench clean
+.PHONY: demo sim flat test lint bench clean
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	PY=$(PY) bash scripts/bootstrap.sh dev
 	@touch $(STAMP)
 
+# The main job: the runtime driving the built-in simulator on bundled GOAT-format episodes.
 demo: $(STAMP)
-	$(VENV)/bin/edge demo --out $(OUT)
+	$(VENV)/bin/python -m sim_harness run --limit 3 --out $(OUT)
+
+# The whole bundled set (30 episodes), N=1; AGENTS=2 or 3 for a team, POLICY=nearest_frontier for the baseline.
+AGENTS ?= 1
+POLICY ?= anygoal
+sim: $(STAMP)
+	$(VENV)/bin/python -m sim_harness run --agents $(AGENTS) --policy $(POLICY) --out out/sim_$(POLICY)_n$(AGENTS)
+
+# The runtime on a hand-built two-room flat (no episode files): a quick look at the maps.
+flat: $(STAMP)
+	$(VENV)/bin/edge demo --out out/flat
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -23,6 +34,8 @@ test: lint
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/mapping.py
+	$(VENV)/bin/python bench/step.py
+	$(VENV)/bin/python bench/sim.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .ruff_cache

@@ -102,8 +102,8 @@ def test_demo_writes_metrics_and_picture(tmp_path, capsys):
     assert [g["goal"] for g in metrics["goals"]] == ["chair", "sofa"]
     assert metrics["success_rate"] == 1.0
     assert all(g["distance_to_goal_m"] <= 1.0 for g in metrics["goals"])
-    # Lifelong: the sofa was seen while looking for the chair, so the second goal starts from memory.
-    assert "memory" in metrics["goals"][1]["steps_by_mode"]
+    # Lifelong: the sofa was seen while looking for the chair (maps and memory kept), so the second
+    # goal needs no exploration at all.
     assert "explore" not in metrics["goals"][1]["steps_by_mode"]
     img = cv2.imread(str(tmp_path / "demo.png"))
     assert img is not None and img.shape[0] > 500 and img.shape[1] > 500

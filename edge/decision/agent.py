@@ -107,8 +107,14 @@ class Agent:
         self.state: _State | None = None
         self.decisions = 0
         self._last_action: Action | None = None
+        self._last_report: MappingReport | None = None
+        self._blocked = False
         self._last_pose: Pose2D | None = None
-        stop_cells = max(1, round(cfg.nav.stop_distance_m / res))
+        # The planner calls a goal set reached within its stop threshold, and cells are coarse: grow
+        # the candidates by less than the stop distance so that "reached" means within it.
+        stop_cells = max(
+            1, math.floor(cfg.nav.stop_distance_m / res + 1e-9) - cfg.fmm.stop_threshold_cells - 1
+        )
         self._stop_kernel = cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * stop_cells + 1, 2 * stop_cells + 1)
         )
@@ -141,7 +147,8 @@ class Agent:
     def observe(self, obs: Observation) -> MappingReport:
         if self._last_action == Action.FORWARD and self._last_pose is not None:
             moved = math.hypot(obs.pose.x - self._last_pose.x, obs.pose.y - self._last_pose.y)
-            if moved < self.cfg.nav.collision_threshold_m:
+            self._blocked = moved < self.cfg.nav.collision_threshold_m
+            if self._blocked:
                 r = self.cfg.nav.robot_radius_m
                 self.mapper.occupancy.mark_blocked_ahead(obs.pose, r, 2 * self.cfg.map.resolution_m, r)
         detections = None if obs.goal_detections is None else list(obs.goal_detections)
@@ -158,6 +165,7 @@ class Agent:
                         det.label, float(x.mean()), float(y.mean()), det.confidence, step, det.embedding
                     )
         self._last_pose = obs.pose
+        self._last_report = report
         return report
 
     def decide(self, obs: Observation, shared: SharedMap, peer_targets: list[tuple[int, int]]) -> StepResult:
@@ -181,6 +189,8 @@ class Agent:
             )
         near = shared.nearest_candidate(pose.x, pose.y)
         trace["proj_dist"] = None if near is None else near[2]
+        if self._last_report is not None and self._last_report.projections:
+            trace["detections"] = [p.reason for p in self._last_report.projections]
 
         action = None
         if shared.goal_candidates.any():
@@ -206,8 +216,10 @@ class Agent:
         if plan.reached and near is not None and near[2] <= self.cfg.nav.stop_distance_m:
             return self._propose_stop(trace, trace["proj_dist"])
         if plan.stg is None or plan.stg == start:
-            # At the planner's goal but not yet within the stop distance: face the goal and close in.
-            return action_towards(pose.yaw, math.atan2(near[1] - pose.y, near[0] - pose.x), self._turn)
+            # At the planner's goal but not yet within the stop distance: face the goal and close in
+            # (and when that push was blocked, turn away and let the marked obstacle reroute us).
+            towards = action_towards(pose.yaw, math.atan2(near[1] - pose.y, near[0] - pose.x), self._turn)
+            return Action.TURN_LEFT if towards == Action.FORWARD and self._blocked else towards
         return self._move(pose, plan, trace)
 
     def _drive_to_memory(self, start, pose, shared: SharedMap, trace) -> Action | None:

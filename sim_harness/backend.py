@@ -1,0 +1,189 @@
+"""Simulator backends: the built-in renderer of scene bundles, and (where installed) Habitat.
+
+A backend owns the world: agent poses, motion with collisions (no sliding), sensor frames, and
+the ground truth the metrics need (distances to goal instances, geodesics). The runtime never
+sees it; the runner passes frames to the agents as observations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from edge.config.schema import EdgeConfig
+from edge.decision.actions import Action
+from edge.geometry.intrinsics import Intrinsics
+from edge.geometry.transforms import CameraMount, Pose2D
+from edge.mapping.frame import intrinsics_from_config
+from sim_harness.episodes import Episode, GoalInstance, ImageGoalParams
+from sim_harness.frames import hab_pose, hab_to_map_xy
+from sim_harness.renderer import Frame, Renderer
+from sim_harness.scene import Scene, find_scene, load_scene
+
+
+@dataclass(frozen=True)
+class Embodiment:
+    radius_m: float
+    height_m: float
+    forward_m: float
+    turn_rad: float
+
+    @classmethod
+    def from_config(cls, cfg: EdgeConfig, height_m: float = 1.41) -> Embodiment:
+        return cls(cfg.nav.robot_radius_m, height_m, cfg.nav.forward_m, math.radians(cfg.nav.turn_deg))
+
+
+class Backend(Protocol):
+    def load(self, episode: Episode, n_agents: int) -> list[Pose2D]: ...
+    def render(self, agent: int) -> Frame: ...
+    def act(self, agent: int, action: Action) -> Pose2D: ...
+    def pose(self, agent: int) -> Pose2D: ...
+    def image_goal(self, params: ImageGoalParams) -> np.ndarray: ...
+    def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float: ...
+    def goal_region_field(self, instances: tuple[GoalInstance, ...], rule: str, success_m: float): ...
+    def geodesic(self, field, x: float, y: float) -> float: ...
+
+
+class BuiltinBackend:
+    """Scene bundles rendered by the exact ray caster; the default everywhere."""
+
+    def __init__(self, cfg: EdgeConfig, scenes_dir: str, embodiment: Embodiment | None = None):
+        self.cfg = cfg
+        self.scenes_dir = scenes_dir
+        self.body = embodiment or Embodiment.from_config(cfg)
+        self.intr: Intrinsics = intrinsics_from_config(cfg)
+        self.mount = CameraMount.from_config(cfg.camera)
+        self.scene: Scene | None = None
+        self.renderer: Renderer | None = None
+        self._poses: list[Pose2D] = []
+        self._scenes: dict[str, Scene] = {}
+
+    # --- episode ---------------------------------------------------------------------------
+
+    def load(self, episode: Episode, n_agents: int) -> list[Pose2D]:
+        if episode.scene_id not in self._scenes:
+            self._scenes[episode.scene_id] = load_scene(find_scene(self.scenes_dir, episode.scene_id))
+        self.scene = self._scenes[episode.scene_id]
+        self.renderer = Renderer(self.scene, max_range=self.cfg.camera.max_depth_m + 5.0)
+        start = hab_pose(episode.start_position, episode.start_rotation)
+        self._poses = [start] + [self._companion_start(start, i) for i in range(1, n_agents)]
+        return list(self._poses)
+
+    def _companion_start(self, start: Pose2D, i: int) -> Pose2D:
+        """Peers start beside agent 0 (deterministic): the nearest navigable ring position."""
+        for r in (0.5, 0.75, 1.0, 1.5):
+            for k in range(12):
+                a = start.yaw + math.pi / 2 * (1 if i % 2 else -1) + k * math.pi / 6 * (1 if i % 2 else -1)
+                x, y = start.x + r * math.cos(a), start.y + r * math.sin(a)
+                if self._free(x, y) and all(math.hypot(x - p.x, y - p.y) > 0.3 for p in self._poses):
+                    return Pose2D(x, y, start.yaw)
+        return start
+
+    def _free(self, x: float, y: float) -> bool:
+        return bool(
+            self.scene.navigable(np.array([x]), np.array([y]), self.body.radius_m, self.body.height_m)[0]
+        )
+
+    # --- agents ----------------------------------------------------------------------------
+
+    def pose(self, agent: int) -> Pose2D:
+        return self._poses[agent]
+
+    def render(self, agent: int) -> Frame:
+        return self.renderer.render(self.intr, self.mount, self._poses[agent])
+
+    def act(self, agent: int, action: Action) -> Pose2D:
+        p = self._poses[agent]
+        if action == Action.FORWARD:
+            nxt = p.compose_forward(self.body.forward_m)
+            mid = p.compose_forward(self.body.forward_m / 2)
+            if self._free(nxt.x, nxt.y) and self._free(mid.x, mid.y):
+                p = nxt  # otherwise blocked: no sliding, the agent stays put
+        elif action == Action.TURN_LEFT:
+            p = Pose2D(p.x, p.y, p.yaw + self.body.turn_rad)
+        elif action == Action.TURN_RIGHT:
+            p = Pose2D(p.x, p.y, p.yaw - self.body.turn_rad)
+        self._poses[agent] = p
+        return p
+
+    # --- goals and ground truth ------------------------------------------------------------
+
+    def image_goal(self, params: ImageGoalParams) -> np.ndarray:
+        """The goal photo, rendered from the episode's camera parameters (position is the camera)."""
+        h, w = params.dimensions
+        intr = Intrinsics.from_hfov(w, h, params.hfov)
+        pose = hab_pose(params.position, params.rotation)
+        mount = CameraMount(height_m=params.position[1] - self.scene.floor_y)
+        return self.renderer.render(intr, mount, pose).rgb
+
+    def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float:
+        """Euclidean distance to the object's footprint (its box in the bundle), else its position."""
+        return float(self._footprint_distance(np.array([x]), np.array([y]), inst)[0])
+
+    def goal_region_field(self, instances: tuple[GoalInstance, ...], rule: str, success_m: float):
+        """Geodesic field to where success is possible: navigable cells within the success radius
+        of an instance (``paper``) or the instances' view points (``goat_code``)."""
+        nav, x0, y0, res = self.scene.nav_grid(self.body.radius_m, self.body.height_m)
+        targets = []
+        if rule == "goat_code":
+            for inst in instances:
+                targets += [hab_to_map_xy(vp[0][0], vp[0][2]) for vp in inst.view_points]
+        if not targets:  # paper rule, or view points missing: recompute the region
+            rows, cols = np.nonzero(nav)
+            xs, ys = x0 + cols * res, y0 + rows * res
+            near = np.zeros(xs.shape, dtype=bool)
+            for inst in instances:
+                near |= self._footprint_distance(xs, ys, inst) <= success_m
+            targets = list(zip(xs[near].tolist(), ys[near].tolist(), strict=True))
+        return self.scene.geodesic_field(targets, self.body.radius_m, self.body.height_m)
+
+    def _footprint_distance(self, xs: np.ndarray, ys: np.ndarray, inst: GoalInstance) -> np.ndarray:
+        obj = self.scene.by_id.get(inst.object_id)
+        if obj is None:
+            gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])
+            return np.hypot(xs - gx, ys - gy)
+        p = obj.prism
+        c, s = math.cos(p.yaw), math.sin(p.yaw)
+        lx, ly = c * (xs - p.cx) + s * (ys - p.cy), -s * (xs - p.cx) + c * (ys - p.cy)
+        return np.hypot(np.maximum(np.abs(lx) - p.hx, 0.0), np.maximum(np.abs(ly) - p.hy, 0.0))
+
+    def geodesic(self, field, x: float, y: float) -> float:
+        return self.scene.sample_field(field, x, y)
+
+
+def view_points_for(
+    scene: Scene, obj_id: int, radius: float, agent_height: float, within_m: float = 1.0, res: float = 0.1
+) -> list[tuple[float, float]]:
+    """Navigable positions within ``within_m`` of an object's footprint with a clear line of sight
+    to its centre (no wall in between): what the harness uses when an episode lacks view points."""
+    obj = scene.by_id[obj_id]
+    p = obj.prism
+    reach = max(p.hx, p.hy) + within_m
+    xs = np.arange(p.cx - reach, p.cx + reach + 1e-9, res)
+    ys = np.arange(p.cy - reach, p.cy + reach + 1e-9, res)
+    gx, gy = np.meshgrid(xs, ys)
+    gx, gy = gx.ravel(), gy.ravel()
+    c, s = math.cos(p.yaw), math.sin(p.yaw)
+    lx, ly = c * (gx - p.cx) + s * (gy - p.cy), -s * (gx - p.cx) + c * (gy - p.cy)
+    d = np.hypot(np.maximum(np.abs(lx) - p.hx, 0.0), np.maximum(np.abs(ly) - p.hy, 0.0))
+    ok = (d <= within_m) & scene.navigable(gx, gy, radius, agent_height)
+    out = []
+    for x, y in zip(gx[ok], gy[ok], strict=True):
+        if _line_of_sight(scene, x, y, p.cx, p.cy, obj_id):
+            out.append((float(x), float(y)))
+    return out
+
+
+def _line_of_sight(scene: Scene, x0: float, y0: float, x1: float, y1: float, target_id: int) -> bool:
+    n = max(2, int(math.hypot(x1 - x0, y1 - y0) / 0.05))
+    t = np.linspace(0.0, 1.0, n)
+    xs, ys = x0 + t * (x1 - x0), y0 + t * (y1 - y0)
+    for w in scene.walls:
+        c, s = math.cos(w.yaw), math.sin(w.yaw)
+        lx, ly = c * (xs - w.cx) + s * (ys - w.cy), -s * (xs - w.cx) + c * (ys - w.cy)
+        if np.any((np.abs(lx) <= w.hx) & (np.abs(ly) <= w.hy)):
+            return False
+    return True

@@ -1,0 +1,162 @@
+"""The Habitat backend: HM3D scenes + GOAT-Bench episodes through habitat-sim, where it is installed.
+
+habitat-sim cannot be installed on the build machines, so the import is guarded and everything
+that does not need it (the sensor and agent specification, frames, metrics) is plain Python and
+tested here. The sensor is GOAT-Bench's Stretch camera (360 wide x 640 tall, HFOV 42, 1.31 m),
+with a depth and a semantic sensor at the same pose; the agent is 1.41 m tall with radius 0.17,
+moves 0.25 m / turns 30 degrees, and does not slide.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.config.schema import EdgeConfig
+from edge.decision.actions import Action
+from edge.geometry.transforms import Pose2D
+from sim_harness.episodes import Episode, GoalInstance, ImageGoalParams
+from sim_harness.frames import hab_pose, hab_to_map_xy, map_to_hab_xz
+from sim_harness.renderer import Frame
+
+try:  # pragma: no cover - exercised only where habitat-sim exists
+    import habitat_sim
+except ImportError:  # the build machines: no compatible wheel
+    habitat_sim = None
+
+INSTALL_HINT = (
+    "habitat-sim is not installed; install it "
+    "(conda: `conda install habitat-sim headless -c conda-forge -c aihabitat`) "
+    "and HM3D + GOAT-Bench data, or use --backend builtin"
+)
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    uuid: str
+    kind: str  # "color", "depth", "semantic"
+    resolution_hw: tuple[int, int]
+    hfov_deg: float
+    position: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    height_m: float
+    radius_m: float
+    forward_m: float
+    turn_deg: float
+    sensors: tuple[SensorSpec, ...]
+    allow_sliding: bool = False
+
+
+def stretch_spec(cfg: EdgeConfig, agent_height_m: float = 1.41) -> AgentSpec:
+    """GOAT-Bench's Stretch task config, with depth and semantics added at the RGB sensor's pose."""
+    cam = cfg.camera
+    res = (cam.height, cam.width)
+    pos = (0.0, cam.height_m, 0.0)
+    sensors = tuple(
+        SensorSpec(uuid, kind, res, cam.hfov_deg, pos)
+        for uuid, kind in (("rgb", "color"), ("depth", "depth"), ("semantic", "semantic"))
+    )
+    return AgentSpec(agent_height_m, cfg.nav.robot_radius_m, cfg.nav.forward_m, cfg.nav.turn_deg, sensors)
+
+
+class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
+    def __init__(self, cfg: EdgeConfig, scenes_dir: str):
+        if habitat_sim is None:
+            raise RuntimeError(INSTALL_HINT)
+        self.cfg = cfg
+        self.scenes_dir = scenes_dir
+        self.spec = stretch_spec(cfg)
+        self.sim = None
+        self.n = 0
+        self.scene = None  # pictures need a scene bundle; Habitat runs write none
+
+    def _configure(self, scene_path: str, n_agents: int):
+        hs = habitat_sim
+        sim_cfg = hs.SimulatorConfiguration()
+        sim_cfg.scene_id = scene_path
+        sim_cfg.allow_sliding = self.spec.allow_sliding
+        kinds = {
+            "color": hs.SensorType.COLOR,
+            "depth": hs.SensorType.DEPTH,
+            "semantic": hs.SensorType.SEMANTIC,
+        }
+        agents = []
+        for _ in range(n_agents):
+            sensors = []
+            for s in self.spec.sensors:
+                cs = hs.CameraSensorSpec()
+                cs.uuid, cs.sensor_type = s.uuid, kinds[s.kind]
+                cs.resolution, cs.hfov, cs.position = list(s.resolution_hw), s.hfov_deg, list(s.position)
+                sensors.append(cs)
+            ac = hs.agent.AgentConfiguration(
+                height=self.spec.height_m, radius=self.spec.radius_m, sensor_specifications=sensors
+            )
+            ac.action_space = {
+                "move_forward": hs.agent.ActionSpec(
+                    "move_forward", hs.agent.ActuationSpec(amount=self.spec.forward_m)
+                ),
+                "turn_left": hs.agent.ActionSpec(
+                    "turn_left", hs.agent.ActuationSpec(amount=self.spec.turn_deg)
+                ),
+                "turn_right": hs.agent.ActionSpec(
+                    "turn_right", hs.agent.ActuationSpec(amount=self.spec.turn_deg)
+                ),
+            }
+            agents.append(ac)
+        return hs.Configuration(sim_cfg, agents)
+
+    def load(self, episode: Episode, n_agents: int) -> list[Pose2D]:
+        import os
+
+        path = os.path.join(self.scenes_dir, episode.scene_id)
+        if self.sim is not None:
+            self.sim.close()
+        self.sim = habitat_sim.Simulator(self._configure(path, n_agents))
+        self.n = n_agents
+        for i in range(n_agents):
+            state = habitat_sim.AgentState()
+            state.position = np.array(episode.start_position)
+            state.rotation = np.quaternion(episode.start_rotation[3], *episode.start_rotation[:3])
+            self.sim.initialize_agent(i, state)
+        return [self.pose(i) for i in range(n_agents)]
+
+    def pose(self, agent: int) -> Pose2D:
+        st = self.sim.get_agent(agent).get_state()
+        q = st.rotation
+        return hab_pose(st.position, [q.x, q.y, q.z, q.w])
+
+    def render(self, agent: int) -> Frame:
+        obs = self.sim.get_sensor_observations(agent)
+        return Frame(obs["rgb"][..., :3], obs["depth"].astype(np.float32), obs["semantic"].astype(np.int32))
+
+    def act(self, agent: int, action: Action) -> Pose2D:
+        name = {
+            Action.FORWARD: "move_forward",
+            Action.TURN_LEFT: "turn_left",
+            Action.TURN_RIGHT: "turn_right",
+        }.get(action)
+        if name:
+            self.sim.get_agent(agent).act(name)
+        return self.pose(agent)
+
+    def image_goal(self, params: ImageGoalParams) -> np.ndarray:
+        raise NotImplementedError("image goals under Habitat need a dedicated camera agent; not wired yet")
+
+    def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float:
+        gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])
+        return math.hypot(x - gx, y - gy)
+
+    def goal_region_field(self, instances, rule: str, success_m: float):
+        return [vp[0] for g in instances for vp in g.view_points] or [g.position for g in instances]
+
+    def geodesic(self, field, x: float, y: float) -> float:
+        hx, hz = map_to_hab_xz(x, y)
+        path = habitat_sim.MultiGoalShortestPath()
+        path.requested_start = np.array([hx, self.sim.get_agent(0).get_state().position[1], hz])
+        path.requested_ends = [np.array(p) for p in field]
+        return float(path.geodesic_distance) if self.sim.pathfinder.find_path(path) else math.inf

@@ -1,0 +1,148 @@
+"""The harness end to end: the CLI on the bundled set, multi-agent runs, parity replay, Habitat guard."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import pytest
+
+from edge.config.loader import load_profile
+from sim_harness.cli import main
+from sim_harness.habitat_backend import INSTALL_HINT, HabitatBackend, habitat_sim, stretch_spec
+from sim_harness.recording import replay
+
+KEYS = {
+    "subtask_sr",
+    "spl",
+    "soft_spl",
+    "dtg",
+    "episode_sr",
+    "per_modality",
+    "false_stop_share",
+    "budget_exhausted_share",
+    "n_subtasks",
+    "n_episodes",
+}
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert main(["run", "--limit", "1", "--max-steps", "40", "--out", str(out), "--record"]) == 0
+    return out
+
+
+def test_run_writes_metrics_csv_and_pictures(recorded_run):
+    m = json.loads((recorded_run / "metrics.json").read_text())
+    assert set(m) >= KEYS
+    assert set(m["per_modality"]) == {"object", "image", "description"}
+    assert m["run"]["perception"].startswith("ORACLE")
+    rows = list(csv.DictReader((recorded_run / "subtasks.csv").open()))
+    assert len(rows) == m["n_subtasks"] >= 5
+    assert {r["outcome"] for r in rows} <= {"success", "false_stop", "budget_exhausted"}
+    pics = list((recorded_run / "episodes").glob("*.png"))
+    assert len(pics) == 1 and cv2.imread(str(pics[0])) is not None
+
+
+def test_parity_replay_is_identical(recorded_run):
+    report = replay(recorded_run / "recording")
+    assert report.identical, report.mismatches
+    assert report.steps > 40
+
+
+def test_parity_replay_catches_a_changed_action(recorded_run, tmp_path):
+    copy = tmp_path / "rec"
+    shutil.copytree(recorded_run / "recording", copy)
+    lines = (copy / "events.jsonl").read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if '"type": "step"' in line and '"FORWARD"' in line)
+    lines[k] = lines[k].replace('"FORWARD"', '"TURN_LEFT"', 1)
+    (copy / "events.jsonl").write_text("\n".join(lines) + "\n")
+    report = replay(copy)
+    assert not report.identical and "actions" in report.mismatches[0]
+
+
+def test_replay_cli_exit_codes(recorded_run):
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_harness", "replay", str(recorded_run / "recording")],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0 and "replay identical" in proc.stdout
+
+
+def test_two_agents_each_drive_and_share_one_map(tmp_path):
+    assert main(["run", "--limit", "1", "--max-steps", "15", "--agents", "2", "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["run"]["agents"] == 2
+
+
+def test_nearest_frontier_baseline_runs(tmp_path):
+    assert (
+        main(
+            [
+                "run",
+                "--limit",
+                "1",
+                "--max-steps",
+                "10",
+                "--policy",
+                "nearest_frontier",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    assert json.loads((tmp_path / "metrics.json").read_text())["run"]["policy"] == "nearest_frontier"
+
+
+def test_bad_episode_file_exits_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.json.gz"
+    bad.write_bytes(b"nope")
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_harness", "run", "--episodes", str(bad), "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and str(bad) in proc.stderr and "cannot read" in proc.stderr
+
+
+def test_stretch_spec_matches_goat_bench():
+    spec = stretch_spec(load_profile("sim_goat"))
+    assert (spec.height_m, spec.radius_m, spec.forward_m, spec.turn_deg, spec.allow_sliding) == (
+        1.41,
+        0.17,
+        0.25,
+        30.0,
+        False,
+    )
+    assert [s.kind for s in spec.sensors] == ["color", "depth", "semantic"]
+    for s in spec.sensors:  # depth and semantics at the RGB sensor's pose
+        assert s.resolution_hw == (640, 360) and s.hfov_deg == 42.0 and s.position == (0.0, 1.31, 0.0)
+
+
+@pytest.mark.skipif(habitat_sim is not None, reason="habitat-sim is installed here")
+def test_habitat_backend_says_how_to_get_it():
+    with pytest.raises(RuntimeError) as exc:
+        HabitatBackend(load_profile("sim_goat"), "/data/hm3d")
+    assert str(exc.value) == INSTALL_HINT
+    assert "--backend builtin" in INSTALL_HINT
+
+
+def test_bench_sim_prints_steps_per_s():
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, str(root / "bench" / "sim.py"), "--max-steps", "10"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=root,
+    )
+    assert "steps_per_s" in json.loads(proc.stdout.strip().splitlines()[-1])
