@@ -1,4 +1,4 @@
-"""The ``edge`` command: ``edge config show|check``, ``edge demo``."""
+"""The ``edge`` command: ``edge config show|check``, ``edge vlm check``, ``edge demo``."""
 
 from __future__ import annotations
 
@@ -33,6 +33,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_vlm_check(args: argparse.Namespace) -> int:
+    from edge.vlm.check import main_check
+
+    return main_check(load(args.profile), args.url, args.model, args.image, args.goal)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="edge", description="AnyGoal Edge navigation runtime")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -46,6 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
     check = cfg.add_parser("check", help="validate a YAML config file")
     check.add_argument("file")
     check.set_defaults(func=_cmd_config_check)
+
+    vlm = sub.add_parser("vlm", help="the remote VLM judge").add_subparsers(dest="vlm_command", required=True)
+    vcheck = vlm.add_parser(
+        "check", help="run the prompt chain once against a server; non-zero exit on failure"
+    )
+    vcheck.add_argument("--url", required=True, help="server root, e.g. http://192.168.1.20:8008")
+    vcheck.add_argument("--model", default=None)
+    vcheck.add_argument("--image", default=None, help="a camera image to send (default: a grey frame)")
+    vcheck.add_argument("--goal", default="chair")
+    vcheck.add_argument("--profile", default="go1")
+    vcheck.set_defaults(func=_cmd_vlm_check)
 
     demo = sub.add_parser("demo", help="run the runtime on a built-in synthetic flat (oracle perception)")
     demo.add_argument("--profile", default="go1")

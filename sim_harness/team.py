@@ -18,7 +18,12 @@ class Team:
     def __init__(self, cfg: EdgeConfig, n_agents: int):
         if not 1 <= n_agents <= 8:
             raise ValueError(f"agents must be between 1 and 8, got {n_agents}")
-        self.agents = [Agent(cfg, i) for i in range(n_agents)]
+        judges = [None] * n_agents
+        if cfg.vlm.enabled:  # each agent asks the remote judge itself (no shared controller)
+            from edge.vlm.judge import VLMJudge
+
+            judges = [VLMJudge(cfg, seed=i) for i in range(n_agents)]
+        self.agents = [Agent(cfg, i, judge=judges[i]) for i in range(n_agents)]
 
     def start_goal(self, goal: Goal, stamp: float, max_steps: int) -> None:
         for a in self.agents:

@@ -211,13 +211,13 @@ def test_judge_answer_enters_the_blend_and_the_trace():
 
 def test_stale_judge_answer_is_never_applied():
     ev = _first_eval(make_cfg("go1"), ScriptedJudge(stale=True))
-    assert ev["scoring"] == "ucb_only:no_answer"
+    assert ev["scoring"] == "ucb_only:stale"
     assert all(f["p_vlm"] == 0.0 for f in ev["frontiers"])
 
 
 def test_without_a_judge_the_trace_says_ucb_only():
     ev = _first_eval(make_cfg("go1"))
-    assert ev["scoring"] == "ucb_only:no_answer"
+    assert ev["scoring"] == "ucb_only:no_judge"
     assert ev["reason"] == "no previous target"
 
 

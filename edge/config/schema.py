@@ -212,13 +212,36 @@ class ProjectorConfig:
 
 @dataclass(frozen=True)
 class VLMConfig:
+    enabled: bool = param(False, "ask the remote VLM judge at frontier decisions")
     base_url: str = param("http://127.0.0.1:8008", "OpenAI-compatible server root")
     model: str = param("remyxai/SpaceOm", "model name sent to the server")
-    timeout_s: float = param(20.0, "per-call HTTP timeout", lo=0.01, hi=600)
+    timeout_s: float = param(20.0, "per-call HTTP timeout (read), the paper's 20 s", lo=0.01, hi=600)
+    connect_timeout_s: float = param(2.0, "per-call connect timeout", lo=0.01, hi=60)
+    decision_budget_s: float = param(
+        30.0, "longest a decision waits for the chain; later answers are dropped", lo=0.0, hi=600
+    )
+    max_retries: int = param(1, "retries of a failed call, only while the budget lasts", lo=0, hi=10)
+    retry_jitter_s: float = param(0.05, "random pause before a retry, up to this", lo=0, hi=10)
+    breaker_failures: int = param(3, "consecutive failed calls that open the circuit breaker", lo=1, hi=1000)
+    breaker_backoff_s: float = param(
+        30.0, "how long the open breaker stops calls before a probe", lo=0, hi=3600
+    )
+    max_body_bytes: int = param(1_000_000, "responses larger than this are rejected", lo=1024, hi=10**9)
+    verify_tls: bool = param(True, "verify the server's TLS certificate")
+    top_logprobs: int = param(5, "alternatives per token asked for (Yes/No, A-D probabilities)", lo=0, hi=20)
+    image_max_side: int = param(
+        512, "images are downscaled to this longest side before sending", lo=32, hi=4096
+    )
+    jpeg_quality: int = param(85, "JPEG quality of images sent", lo=10, hi=100)
+    stages: str = param(
+        "caption,gate,frontier,select",
+        "chain stages to run (gate and select feed the blend; caption and frontier go to the trace)",
+    )
     max_tokens_classify: int = param(8, "max new tokens for Yes/No and letter answers", lo=1, hi=4096)
     max_tokens_generate: int = param(512, "max new tokens for free generation", lo=1, hi=32768)
     blip2_itm_threshold: float = param(0.30, "BLIP2 ITM fallback threshold (inherited)", lo=0, hi=1)
     api_key_env: str = param("ANYGOAL_VLM_API_KEY", "environment variable holding the API key")
+    api_key_file: str | None = param(None, "file holding the API key (used when the variable is unset)")
 
 
 @dataclass(frozen=True)

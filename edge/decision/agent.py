@@ -37,7 +37,8 @@ from edge.decision.scoring import score_frontiers
 from edge.decision.shared_map import SharedMap
 from edge.decision.stop_gate import check_stop
 from edge.geometry.intrinsics import Intrinsics
-from edge.geometry.transforms import Pose2D
+from edge.geometry.transforms import CameraMount, Pose2D
+from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
 from edge.mapping.mapper import Mapper, MappingReport
 
@@ -82,6 +83,7 @@ class _State:
     force_eval: str | None = None
     blacklist: list[tuple[int, int]] = field(default_factory=list)
     memory_target: MemoryEntry | None = None
+    goal_index: int = 0
 
 
 class Agent:
@@ -95,7 +97,8 @@ class Agent:
         self.cfg = cfg
         self.id = agent_id
         self.judge = judge or NoJudge()
-        self.mapper = Mapper(cfg, intrinsics)
+        self._intrinsics = intrinsics or intrinsics_from_config(cfg)
+        self.mapper = Mapper(cfg, self._intrinsics)
         self.grid = self.mapper.grid
         res = cfg.map.resolution_m
         k = cfg.fmm.dilation_kernel_cells
@@ -109,6 +112,7 @@ class Agent:
         self._last_action: Action | None = None
         self._last_report: MappingReport | None = None
         self._blocked = False
+        self._goals_started = 0
         self._last_pose: Pose2D | None = None
         # The planner calls a goal set reached within its stop threshold, and cells are coarse: grow
         # the candidates by less than the stop distance so that "reached" means within it.
@@ -133,7 +137,8 @@ class Agent:
             nav.max_steps if max_steps is None else max_steps,
             nav.max_wall_s if max_wall_s is None else max_wall_s,
         )
-        self.state = _State(session)
+        self.state = _State(session, goal_index=self._goals_started)
+        self._goals_started += 1
         self.mapper.start_goal()
         self.planner.reset()
 
@@ -327,10 +332,11 @@ class Agent:
             ev.update(policy="nearest_frontier", frontiers=[_frontier_record(f) for f in frontiers], choice=k)
             st.target = _Target(frontiers[k].anchor, "frontier", -frontiers[k].distance_cells)
             return
-        answer = self._ask_judge(obs, frontiers)
-        scores = score_frontiers(
-            frontiers, answer, cfg.bvm, cfg.scoring, "no_answer" if answer is None else ""
-        )
+        answer, why = self._ask_judge(obs, frontiers, shared)
+        scores = score_frontiers(frontiers, answer, cfg.bvm, cfg.scoring, why)
+        detail = getattr(self.judge, "last_detail", None) if why != "no_judge" else None
+        if detail:
+            ev["vlm"] = detail
         alloc = allocate(scores.s, anchors, list(peer_targets), prev, cfg.allocator)
         ev.update(
             policy="anygoal",
@@ -355,23 +361,41 @@ class Agent:
         )
         st.target = _Target(frontiers[alloc.index].anchor, "frontier", float(alloc.adjusted[alloc.index]))
 
-    def _ask_judge(self, obs: Observation, frontiers: list[Frontier]):
+    def _ask_judge(self, obs: Observation, frontiers: list[Frontier], shared: SharedMap):
+        """(answer or None, why there is none). The judge returns within its own budget."""
+        if isinstance(self.judge, NoJudge):
+            return None, "no_judge"
         self.decisions += 1
+        st = self.state
         xs, ys = self.grid.cell_to_world([f.anchor[0] for f in frontiers], [f.anchor[1] for f in frontiers])
+        occupancy = np.where(shared.obstacle, 1, np.where(shared.explored, 0, -1)).astype(np.int8)
+        labels = (
+            ()
+            if self._last_report is None
+            else tuple(d.label for d, p in self._last_report.others if p.accepted and d.label)
+        )
         request = JudgeRequest(
             decision_id=self.decisions,
             agent=self.id,
-            step=self.state.session.steps,
-            goal=self.state.session.goal,
+            step=st.session.steps,
+            goal=st.session.goal,
             pose=obs.pose,
             frontiers=tuple(frontiers),
             frontier_xy=tuple(zip(map(float, xs), map(float, ys), strict=True)),
             rgb=obs.rgb,
+            goal_index=st.goal_index,
+            steps_left=st.session.max_steps - st.session.steps,
+            occupancy=occupancy,
+            grid=self.grid,
+            camera=(self._intrinsics, CameraMount.from_config(self.cfg.camera)),
+            detections=labels,
         )
         answer = self.judge.judge(request)
-        if answer is not None and answer.decision_id != request.decision_id:
-            return None  # an answer to an earlier decision is never applied to this one
-        return answer
+        if answer is None:
+            return None, getattr(self.judge, "last_status", "no_answer")
+        if answer.decision_id != request.decision_id:
+            return None, "stale"  # an answer to an earlier decision is never applied to this one
+        return answer, ""
 
     def _plan(self, start, goal: np.ndarray, shared: SharedMap, trace) -> PlanResult:
         plan = self.planner.plan(start, goal, shared.obstacle, shared.explored, True, shared.visited)

@@ -14,7 +14,9 @@ import numpy as np
 
 from edge.decision.frontiers import Frontier
 from edge.decision.goals import Goal
-from edge.geometry.transforms import Pose2D
+from edge.geometry.grid import GridSpec
+from edge.geometry.intrinsics import Intrinsics
+from edge.geometry.transforms import CameraMount, Pose2D
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,12 @@ class JudgeRequest:
     frontiers: tuple[Frontier, ...]
     frontier_xy: tuple[tuple[float, float], ...]
     rgb: np.ndarray | None
+    goal_index: int = 0  # subtask index within the mission (the paper's GOAT header)
+    steps_left: int = 0
+    occupancy: np.ndarray | None = None  # int8 trinary map (-1 unknown, 0 free, 1 obstacle)
+    grid: GridSpec | None = None
+    camera: tuple[Intrinsics, CameraMount] | None = None
+    detections: tuple[str, ...] = ()  # labels the detector reported in this view
 
 
 @dataclass(frozen=True)
@@ -45,6 +53,10 @@ class JudgeAnswer:
 
 
 class FrontierJudge(Protocol):
+    """``last_status`` says why the last decision got no answer ("late", "breaker_open", ...)."""
+
+    last_status: str
+
     def judge(self, request: JudgeRequest) -> JudgeAnswer | None: ...
 
 
@@ -52,6 +64,7 @@ class NoJudge:
     """No VLM: every decision is scored on the normalised UCB alone."""
 
     name = "none"
+    last_status = "no_judge"
 
     def judge(self, request: JudgeRequest) -> JudgeAnswer | None:
         return None
