@@ -123,6 +123,11 @@ def test_sim_goat_profile(key, value):
     assert _get(to_dict(load_profile("sim_goat")), key) == value
 
 
+def test_go1_vlm_budget_fits_the_control_loop():
+    cfg = load_profile("go1")
+    assert cfg.vlm.decision_budget_s < 1.0 / cfg.map.update_hz
+
+
 def test_every_field_documents_itself():
     import dataclasses
 

@@ -36,4 +36,5 @@ perception:
   yolo_iou: 0.5
   min_mask_area_px: 100
 vlm:
-  timeout_s: 20.0
+  timeout_s: 20.0          # the paper's per-call HTTP timeout; a call never outlives the decision budget
+  decision_budget_s: 0.35  # fits the 2 Hz loop: a later answer is dropped and the step uses UCB alone
