@@ -18,8 +18,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2
-import numpy as np
-import skfmm
+from _baseline import skfmm_240_ms
 
 from edge.config.loader import load_profile
 from edge.demo.boxworld import render
@@ -65,24 +64,13 @@ def bench_update(size: int, reps: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def bench_skfmm(reps: int) -> float:
-    phi = np.ones((240, 240))
-    phi[120, 120] = -1
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        skfmm.distance(phi, dx=1)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--reps", type=int, default=100)
     args = parser.parse_args()
     reps = max(50, args.reps)
     cv2.setNumThreads(1)
-    base = bench_skfmm(reps)
+    base = skfmm_240_ms(reps)
     u240 = bench_update(240, reps)
     u480 = bench_update(480, reps)
     print(

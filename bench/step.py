@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import statistics
 import time
@@ -21,16 +20,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2
 import numpy as np
-import skfmm
+from _baseline import skfmm_240_ms
 
 from edge.config.loader import load_profile
 from edge.decision.agent import Agent, Observation
 from edge.decision.goals import Goal
-from edge.demo.boxworld import move, render
+from edge.demo.box_loop import drive
 from edge.demo.flat_demo import GOAL_ID, flat_scene
-from edge.geometry.transforms import CameraMount, Pose2D
-from edge.mapping.frame import intrinsics_from_config
-from edge.mapping.goal_projector import GoalDetection
+from edge.geometry.transforms import Pose2D
 
 
 def _config(size: int):
@@ -42,29 +39,12 @@ def _config(size: int):
 
 
 def record(cfg, steps: int) -> list[Observation]:
-    boxes = flat_scene()
-    intr, mount = intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)
     agent = Agent(cfg)
     agent.start_goal(Goal("object", "chair"), 0.0)
-    pose, out = Pose2D(-3.0, -0.5, 0.0), []
-    for t in range(steps):
-        depth, ids = render(boxes, intr, mount, pose, max_range=cfg.camera.max_depth_m + 3.0)
-        goal = ids == GOAL_ID
-        dets = None if t % 3 else ((GoalDetection(goal, 0.8, "chair"),) if goal.sum() >= 100 else ())
-        obs = Observation(depth, pose, 0.5 * t, goal_detections=dets)
-        out.append(obs)
-        res = agent.step(obs)
-        if res.action is None or res.action.name == "STOP":
-            break
-        pose = move(
-            boxes,
-            pose,
-            int(res.action),
-            cfg.nav.forward_m,
-            math.radians(cfg.nav.turn_deg),
-            cfg.nav.robot_radius_m,
-        )
-    return out
+    rec = drive(
+        agent, cfg, flat_scene(), Pose2D(-3.0, -0.5, 0.0), GOAL_ID, steps, "chair", keep_observations=True
+    )
+    return rec.observations
 
 
 def bench_steps(cfg, observations: list[Observation], repeats: int) -> tuple[list[float], float]:
@@ -80,24 +60,13 @@ def bench_steps(cfg, observations: list[Observation], repeats: int) -> tuple[lis
     return times, fmm / (repeats * len(observations))
 
 
-def bench_skfmm(reps: int) -> float:
-    phi = np.ones((240, 240))
-    phi[120, 120] = -1
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        skfmm.distance(phi, dx=1)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=120, help="max steps of the recorded run")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    base = bench_skfmm(30)
+    base = skfmm_240_ms(30)
     line = {"baseline_skfmm_240_ms_median": round(base, 3)}
     for size in (240, 480):
         cfg = _config(size)

@@ -44,40 +44,13 @@ def wall_ahead(x: float, half_width: float = 6.0, height: float = 2.5, thickness
     return Box(x, -half_width, 0.0, x + thickness, half_width, height, id=1, label="wall")
 
 
-def closed_loop(agent, cfg, boxes, pose, goal_id, max_steps=200, others=(), detect_every=3, t0=0.0):
+def closed_loop(agent, cfg, boxes, pose, goal_id, max_steps=200, others=(), t0=0.0):
     """Drive ``agent`` in a box world with oracle goal masks until STOP or budget; returns
     (results, poses). ``others``: (instance id, label) pairs reported as object detections."""
-    import math as _m
+    from edge.demo.box_loop import drive
 
-    from edge.decision.agent import Observation
-    from edge.demo.boxworld import move
-    from edge.mapping.goal_projector import GoalDetection
-
-    intr, mount = intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)
-    results, poses = [], [pose]
-    for t in range(max_steps):
-        depth, ids = render(boxes, intr, mount, pose, max_range=cfg.camera.max_depth_m + 3.0)
-        dets, objs = None, ()
-        if t % detect_every == 0:
-            g = ids == goal_id
-            dets = (GoalDetection(g, 0.8, "goal"),) if g.sum() >= 100 else ()
-            objs = tuple(
-                GoalDetection(ids == i, 0.8, label) for i, label in others if (ids == i).sum() >= 100
-            )
-        res = agent.step(Observation(depth, pose, t0 + 0.5 * t, goal_detections=dets, object_detections=objs))
-        results.append(res)
-        if res.action is None or res.action.name == "STOP":
-            break
-        pose = move(
-            boxes,
-            pose,
-            int(res.action),
-            cfg.nav.forward_m,
-            _m.radians(cfg.nav.turn_deg),
-            cfg.nav.robot_radius_m,
-        )
-        poses.append(pose)
-    return results, poses
+    rec = drive(agent, cfg, boxes, pose, goal_id, max_steps, others=list(others), t0=t0)
+    return rec.results, rec.poses
 
 
 def scripted_poses(start, waypoints, forward, turn):

@@ -11,19 +11,17 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 
 from edge.config.schema import EdgeConfig
-from edge.decision.agent import Agent, Observation
+from edge.decision.agent import Agent
 from edge.decision.goals import Goal
-from edge.demo.boxworld import Box, move, render, room_walls
+from edge.demo.box_loop import drive
+from edge.demo.boxworld import Box, room_walls
 from edge.demo.render_maps import render_maps
-from edge.geometry.transforms import CameraMount, Pose2D
-from edge.mapping.frame import intrinsics_from_config
-from edge.mapping.goal_projector import GoalDetection
+from edge.geometry.transforms import Pose2D
 
 GOAL_ID = 7
 
@@ -52,50 +50,22 @@ def run(cfg: EdgeConfig, out_dir: Path, goals: tuple[str, ...] = ("chair", "sofa
     out_dir.mkdir(parents=True, exist_ok=True)
     boxes = flat_scene()
     by_label = {b.label: b for b in boxes if b.id}
-    intr, mount = intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)
     agent = Agent(cfg)
     pose, stamp, poses, per_goal, step_ms = Pose2D(-3.0, -0.5, 0.0), 0.0, [], [], []
     for label in goals:
         target = by_label[label]
         agent.start_goal(Goal("object", label), stamp)
+        others = [(b.id, b.label) for b in boxes if b.id and b.id != target.id]
+        rec = drive(
+            agent, cfg, boxes, pose, target.id, cfg.nav.max_steps + 1, label, others, (0.9, 0.2), stamp
+        )
+        pose, stamp, res = rec.poses[-1], rec.stamp, rec.results[-1]
+        poses += rec.poses
+        step_ms += rec.step_ms
         modes: dict[str, int] = {}
-        for t in range(cfg.nav.max_steps + 1):
-            depth, ids = render(boxes, intr, mount, pose, max_range=cfg.camera.max_depth_m + 3.0)
-            seen = ids == target.id
-            visible = seen.sum() >= cfg.perception.min_mask_area_px
-            dets = others = None
-            if t % cfg.nav.detector_interval_steps == 0:
-                dets = (GoalDetection(seen, 0.8, label),) if visible else ()
-                others = tuple(
-                    GoalDetection(ids == b.id, 0.8, b.label)
-                    for b in boxes
-                    if b.id and b.id != target.id and (ids == b.id).sum() >= cfg.perception.min_mask_area_px
-                )
-            obs = Observation(
-                depth,
-                pose,
-                stamp,
-                goal_detections=dets,
-                object_detections=others or (),
-                relevance=0.9 if visible else 0.2,
-            )
-            t0 = time.perf_counter()
-            res = agent.step(obs)
-            step_ms.append((time.perf_counter() - t0) * 1e3)
-            poses.append(pose)
-            stamp += 1.0 / cfg.map.update_hz
-            if res.trace and res.trace.get("mode"):
-                modes[res.trace["mode"]] = modes.get(res.trace["mode"], 0) + 1
-            if res.action is None or res.action.name == "STOP":
-                break
-            pose = move(
-                boxes,
-                pose,
-                int(res.action),
-                cfg.nav.forward_m,
-                math.radians(cfg.nav.turn_deg),
-                cfg.nav.robot_radius_m,
-            )
+        for r in rec.results:
+            if r.trace and r.trace.get("mode"):
+                modes[r.trace["mode"]] = modes.get(r.trace["mode"], 0) + 1
         dist = box_distance(target, pose.x, pose.y)
         stopped = res.action is not None and res.action.name == "STOP"
         per_goal.append(
