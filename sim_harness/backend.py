@@ -172,12 +172,12 @@ def view_points_for(
     ok = (d <= within_m) & scene.navigable(gx, gy, radius, agent_height)
     out = []
     for x, y in zip(gx[ok], gy[ok], strict=True):
-        if _line_of_sight(scene, x, y, p.cx, p.cy, obj_id):
+        if _line_of_sight(scene, x, y, p.cx, p.cy):
             out.append((float(x), float(y)))
     return out
 
 
-def _line_of_sight(scene: Scene, x0: float, y0: float, x1: float, y1: float, target_id: int) -> bool:
+def _line_of_sight(scene: Scene, x0: float, y0: float, x1: float, y1: float) -> bool:
     n = max(2, int(math.hypot(x1 - x0, y1 - y0) / 0.05))
     t = np.linspace(0.0, 1.0, n)
     xs, ys = x0 + t * (x1 - x0), y0 + t * (y1 - y0)

@@ -120,12 +120,6 @@ class Scene:
         out[ok] = self._floor[r[ok], c[ok]]
         return out
 
-    def room_at(self, x: float, y: float) -> str | None:
-        for r in self.rooms:
-            if cv2.pointPolygonTest(r.polygon.astype(np.float32), (float(x), float(y)), False) >= 0:
-                return r.name
-        return None
-
     # --- collision and navigability ---------------------------------------------------------
 
     def blocking(self, agent_height: float) -> list[Prism]:

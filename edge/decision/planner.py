@@ -9,7 +9,6 @@ or any shortcut, can pass through) changed traversibility.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -213,7 +212,3 @@ class FMMPlanner:
             if np.isfinite(field).sum() > 1:
                 break
         return field
-
-
-def heading_to(start_xy: tuple[float, float], target_xy: tuple[float, float]) -> float:
-    return math.atan2(target_xy[1] - start_xy[1], target_xy[0] - start_xy[0])

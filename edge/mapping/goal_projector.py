@@ -20,16 +20,6 @@ from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import ProjectedFrame
 
-REASONS = (
-    "accepted",
-    "low_confidence",
-    "empty_mask",
-    "no_depth",
-    "too_far",
-    "depth_spread",
-    "outside_map",
-)
-
 
 @dataclass(frozen=True)
 class GoalDetection:

@@ -100,13 +100,6 @@ class OccupancyGrid:
         out[~self.explored] = -1
         return out
 
-    def copy(self) -> OccupancyGrid:
-        other = OccupancyGrid(self.grid, self.cfg)
-        other.logodds[...] = self.logodds
-        other.explored[...] = self.explored
-        other.visited[...] = self.visited
-        return other
-
 
 def fuse_occupancy(a: OccupancyGrid, b: OccupancyGrid) -> OccupancyGrid:
     """The paper's merge: element-wise max of the obstacle evidence, union of explored and visited.

@@ -91,12 +91,6 @@ class ValueMap:
     def ucb(self, beta: float | None = None) -> np.ndarray:
         return ucb(self.mu, self.var, self.cfg.beta if beta is None else beta)
 
-    def copy(self) -> ValueMap:
-        other = ValueMap(self.grid, self.cfg)
-        other.mu[...] = self.mu
-        other.var[...] = self.var
-        return other
-
 
 def fuse_value_maps(maps: list[ValueMap]) -> ValueMap:
     """The swarm posterior from agent-local maps (see ``fuse_posteriors``)."""
