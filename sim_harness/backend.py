@@ -130,8 +130,13 @@ class BuiltinBackend:
         targets = []
         if rule == "goat_code":
             for inst in instances:
-                targets += [hab_to_map_xy(vp[0][0], vp[0][2]) for vp in inst.view_points]
-        if not targets:  # paper rule, or view points missing: recompute the region
+                if inst.view_points:
+                    targets += [hab_to_map_xy(vp[0][0], vp[0][2]) for vp in inst.view_points]
+                elif inst.object_id in self.scene.by_id:  # the episode lacks them: recompute
+                    targets += view_points_for(
+                        self.scene, inst.object_id, self.body.radius_m, self.body.height_m
+                    )
+        if not targets:  # the paper rule: anywhere navigable within the success radius
             rows, cols = np.nonzero(nav)
             xs, ys = x0 + cols * res, y0 + rows * res
             near = np.zeros(xs.shape, dtype=bool)

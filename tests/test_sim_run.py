@@ -146,3 +146,26 @@ def test_bench_sim_prints_steps_per_s():
         cwd=root,
     )
     assert "steps_per_s" in json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_goat_code_rule_recomputes_missing_view_points():
+    import dataclasses
+
+    from sim_harness.backend import BuiltinBackend
+    from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
+    from sim_harness.episodes import load_episodes
+
+    cfg = load_profile("sim_goat")
+    ep = load_episodes(BUNDLED_EPISODES)[0]
+    be = BuiltinBackend(cfg, str(BUNDLED_SCENES))
+    be.load(ep, 1)
+    inst = ep.subtasks[0].instances[0]
+    bare = dataclasses.replace(inst, view_points=())
+    with_vp = be.goal_region_field((inst,), "goat_code", 1.0)
+    recomputed = be.goal_region_field((bare,), "goat_code", 1.0)
+    vx, vy = inst.view_points[0][0][0], inst.view_points[0][0][2]
+    from sim_harness.frames import hab_to_map_xy
+
+    x, y = hab_to_map_xy(vx, vy)
+    assert be.geodesic(with_vp, x, y) == 0.0
+    assert be.geodesic(recomputed, x, y) < 0.3  # the generator's view points are the same construction
