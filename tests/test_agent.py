@@ -87,7 +87,7 @@ def _closed_room():
 
 
 def test_nothing_left_to_explore_stop_is_rejected_without_depth_evidence():
-    cfg = level_cfg()
+    cfg = level_cfg(**{"decision.revisit": False})
     agent = Agent(cfg)
     agent.start_goal(Goal("object", "unicorn"), 0.0)
     results, _ = closed_loop(agent, cfg, _closed_room(), Pose2D(0.0, 0.0, 0.0), 999, max_steps=40)
@@ -98,12 +98,24 @@ def test_nothing_left_to_explore_stop_is_rejected_without_depth_evidence():
 
 
 def test_unpatched_gate_lets_the_blind_stop_through():
-    cfg = level_cfg(**{"stop_gate.require_projection": False})
+    cfg = level_cfg(**{"stop_gate.require_projection": False, "decision.revisit": False})
     agent = Agent(cfg)
     agent.start_goal(Goal("object", "unicorn"), 0.0)
     results, _ = closed_loop(agent, cfg, _closed_room(), Pose2D(0.0, 0.0, 0.0), 999, max_steps=40)
     assert results[-1].action == Action.STOP
     assert results[-1].trace["stop_gate"]["reason"] == "no_projection_allowed"
+
+
+def test_with_nothing_unknown_left_the_agent_tours_what_this_goal_has_not_seen():
+    cfg = level_cfg()
+    agent = Agent(cfg)
+    agent.start_goal(Goal("object", "unicorn"), 0.0)
+    results, poses = closed_loop(agent, cfg, _closed_room(), Pose2D(0.0, 0.0, 0.0), 999, max_steps=60)
+    kinds = [r.trace["eval"]["kind"] for r in results if "eval" in r.trace]
+    assert kinds[0] == "frontier" and "revisit" in kinds
+    assert not any(r.trace.get("nothing_to_explore") for r in results)
+    assert all(r.action != Action.STOP for r in results)
+    assert len({(round(p.x, 2), round(p.y, 2)) for p in poses}) > 3  # it keeps moving, not spinning
 
 
 def test_step_budget_ends_the_goal_without_a_stop():
@@ -172,9 +184,14 @@ def test_collision_marks_an_obstacle_ahead():
     agent._last_pose = pose  # a FORWARD that did not move
     agent.observe(Observation(blank, pose, 0.0))
     r, c = (int(v) for v in agent.grid.world_to_cell(0.32 + 0.05, 0.0))
-    assert agent.mapper.occupancy.obstacle_mask()[r, c]
+    from edge.decision.shared_map import SharedMap
+
+    planning = agent._obstacles(SharedMap.from_mappers([agent.mapper]))
+    assert planning[r, c] and not agent.mapper.occupancy.obstacle_mask()[r, c]  # the agent's own mark
     behind = tuple(int(v) for v in agent.grid.world_to_cell(-0.5, 0.0))
-    assert not agent.mapper.occupancy.obstacle_mask()[behind]
+    assert not planning[behind]
+    agent._forget_collisions_near((r, c), 1.0)
+    assert not agent._obstacles(SharedMap.from_mappers([agent.mapper]))[r, c]
 
 
 class ScriptedJudge:

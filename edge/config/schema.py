@@ -160,7 +160,12 @@ class FMMConfig:
         lo=1,
         hi=99,
     )
-    min_dilation_cells: int = param(1, "replanning relaxes the inflation radius down to this", lo=0, hi=50)
+    min_dilation_cells: int = param(
+        2,
+        "replanning relaxes the inflation radius down to this (below the footprint paths collide)",
+        lo=0,
+        hi=50,
+    )
 
 
 @dataclass(frozen=True)
@@ -172,6 +177,9 @@ class DecisionConfig:
     )
     frontier_stat_radius_px: int = param(10, "BVM mean over this disk around a frontier anchor", lo=0, hi=200)
     trace: bool = param(True, "emit a decision trace record per step")
+    revisit: bool = param(
+        True, "when nothing is unknown, tour free space unseen since the goal began (false: the paper)"
+    )
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
 from edge.mapping.mapper import Mapper, MappingReport
+from edge.mapping.occupancy import cells_ahead
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,7 @@ class _State:
     blacklist: list[tuple[int, int]] = field(default_factory=list)
     memory_target: MemoryEntry | None = None
     goal_index: int = 0
+    seen: np.ndarray | None = None  # cells in view since this goal started (for re-visiting)
 
 
 class Agent:
@@ -113,6 +115,9 @@ class Agent:
         self._last_report: MappingReport | None = None
         self._blocked = False
         self._goals_started = 0
+        # Where FORWARD was blocked though the camera saw nothing: this agent's own obstacles, kept
+        # out of the shared map and forgotten around it when they box the agent in.
+        self._collisions = np.zeros(self.grid.shape, dtype=bool)
         self._last_pose: Pose2D | None = None
         # The planner calls a goal set reached within its stop threshold, and cells are coarse: grow
         # the candidates by less than the stop distance so that "reached" means within it.
@@ -137,7 +142,9 @@ class Agent:
             nav.max_steps if max_steps is None else max_steps,
             nav.max_wall_s if max_wall_s is None else max_wall_s,
         )
-        self.state = _State(session, goal_index=self._goals_started)
+        self.state = _State(
+            session, goal_index=self._goals_started, seen=np.zeros(self.grid.shape, dtype=bool)
+        )
         self._goals_started += 1
         self.mapper.start_goal()
         self.planner.reset()
@@ -155,7 +162,8 @@ class Agent:
             self._blocked = moved < self.cfg.nav.collision_threshold_m
             if self._blocked:
                 r = self.cfg.nav.robot_radius_m
-                self.mapper.occupancy.mark_blocked_ahead(obs.pose, r, 2 * self.cfg.map.resolution_m, r)
+                rows, cols = cells_ahead(self.grid, obs.pose, r, 2 * self.cfg.map.resolution_m, r)
+                self._collisions[rows, cols] = True
         detections = None if obs.goal_detections is None else list(obs.goal_detections)
         report = self.mapper.update(obs.depth, obs.pose, obs.relevance, detections, obs.object_detections)
         if self.memory is not None and self.state is not None:
@@ -171,6 +179,10 @@ class Agent:
                     )
         self._last_pose = obs.pose
         self._last_report = report
+        frame = self.mapper.last_frame
+        if self.state is not None and frame is not None and frame.visible.size:
+            r0, r1, c0, c1 = frame.window
+            self.state.seen[r0:r1, c0:c1] |= frame.visible
         return report
 
     def decide(self, obs: Observation, shared: SharedMap, peer_targets: list[tuple[int, int]]) -> StepResult:
@@ -283,7 +295,7 @@ class Agent:
         st = self.state
         if st.force_eval is not None:
             return st.force_eval
-        if st.target is None or st.target.kind != "frontier":
+        if st.target is None or st.target.kind not in ("frontier", "revisit"):
             return "no target"
         if (
             st.last_eval is None
@@ -293,7 +305,11 @@ class Agent:
         r = self.cfg.allocator.reidentify_radius_px
         r0, c0 = st.target.cell
         win = (slice(max(0, r0 - r), r0 + r + 1), slice(max(0, c0 - r), c0 + r + 1))
-        if not frontier_mask(shared.free[win], shared.unknown[win]).any():
+        if st.target.kind == "revisit":
+            free, unknown = shared.free[win] & st.seen[win], shared.free[win] & ~st.seen[win]
+        else:
+            free, unknown = shared.free[win], shared.unknown[win]
+        if not frontier_mask(free, unknown).any():
             return "target vanished"
         return None
 
@@ -302,27 +318,29 @@ class Agent:
         cfg = self.cfg
         st.force_eval = None
         st.last_eval = st.session.steps
-        reach = self.planner.reach_from(start, shared.obstacle, shared.explored, shared.visited)
-        res = cfg.map.resolution_m
-        frontiers = extract_frontiers(
-            shared.free,
-            shared.unknown,
-            reach,
-            shared.mu,
-            shared.var,
-            cfg.nav.min_frontier_cells,
-            cfg.nav.frontier_spacing_m / res,
-            cfg.decision.frontier_stat_radius_px,
-        )
-        r_black = cfg.allocator.reidentify_radius_px
-        frontiers = [
-            f
-            for f in frontiers
-            if reidentify(np.array(st.blacklist).reshape(-1, 2), f.anchor, r_black) is None
-        ]
-        ev: dict[str, Any] = {"due": due, "n_frontiers": len(frontiers)}
+        reach = self.planner.reach_from(start, self._obstacles(shared), shared.explored, shared.visited)
+        if np.isfinite(reach).sum() < 100 and self._collisions.any():
+            self._forget_collisions_near(start, 1.0)
+            ev_note = "collision marks around the agent forgotten"
+            reach = self.planner.reach_from(start, self._obstacles(shared), shared.explored, shared.visited)
+            trace["unstuck"] = ev_note
+        kind = "frontier"
+        frontiers = self._frontiers(shared.free, shared.unknown, reach, shared)
+        if not frontiers and cfg.decision.revisit:
+            # Nothing unknown is left: the goal may still be somewhere not looked at since it was
+            # given (the maps persist, the goal evidence does not). Tour the free space this goal has
+            # not seen; when that is exhausted too, start a fresh tour from here.
+            kind = "revisit"
+            frontiers = self._frontiers(shared.free & st.seen, shared.free & ~st.seen, reach, shared)
+            if not frontiers:
+                st.seen[...] = False
+                r0, r1, c0, c1 = self.mapper.last_frame.window if self.mapper.last_frame else (0, 0, 0, 0)
+                if r1 > r0:
+                    st.seen[r0:r1, c0:c1] = self.mapper.last_frame.visible
+                frontiers = self._frontiers(shared.free & st.seen, shared.free & ~st.seen, reach, shared)
+        ev: dict[str, Any] = {"due": due, "n_frontiers": len(frontiers), "kind": kind}
         trace["eval"] = ev
-        prev = st.target.cell if st.target is not None and st.target.kind == "frontier" else None
+        prev = st.target.cell if st.target is not None and st.target.kind == kind else None
         if not frontiers:
             st.target = None
             return
@@ -330,7 +348,7 @@ class Agent:
         if cfg.decision.policy == "nearest_frontier":
             k = int(np.argmin([f.distance_cells for f in frontiers]))
             ev.update(policy="nearest_frontier", frontiers=[_frontier_record(f) for f in frontiers], choice=k)
-            st.target = _Target(frontiers[k].anchor, "frontier", -frontiers[k].distance_cells)
+            st.target = _Target(frontiers[k].anchor, kind, -frontiers[k].distance_cells)
             return
         answer, why = self._ask_judge(obs, frontiers, shared)
         scores = score_frontiers(frontiers, answer, cfg.bvm, cfg.scoring, why)
@@ -359,7 +377,30 @@ class Agent:
             held=alloc.held,
             reason=alloc.reason,
         )
-        st.target = _Target(frontiers[alloc.index].anchor, "frontier", float(alloc.adjusted[alloc.index]))
+        st.target = _Target(frontiers[alloc.index].anchor, kind, float(alloc.adjusted[alloc.index]))
+
+    def _obstacles(self, shared: SharedMap) -> np.ndarray:
+        return shared.obstacle | self._collisions if self._collisions.any() else shared.obstacle
+
+    def _forget_collisions_near(self, cell: tuple[int, int], radius_m: float) -> None:
+        r = max(1, round(radius_m / self.cfg.map.resolution_m))
+        r0, c0 = cell
+        self._collisions[max(0, r0 - r) : r0 + r + 1, max(0, c0 - r) : c0 + r + 1] = False
+
+    def _frontiers(self, free: np.ndarray, unknown: np.ndarray, reach: np.ndarray, shared: SharedMap):
+        cfg = self.cfg
+        found = extract_frontiers(
+            free,
+            unknown,
+            reach,
+            shared.mu,
+            shared.var,
+            cfg.nav.min_frontier_cells,
+            cfg.nav.frontier_spacing_m / cfg.map.resolution_m,
+            cfg.decision.frontier_stat_radius_px,
+        )
+        black = np.array(self.state.blacklist).reshape(-1, 2)
+        return [f for f in found if reidentify(black, f.anchor, cfg.allocator.reidentify_radius_px) is None]
 
     def _ask_judge(self, obs: Observation, frontiers: list[Frontier], shared: SharedMap):
         """(answer or None, why there is none). The judge returns within its own budget."""
@@ -368,7 +409,7 @@ class Agent:
         self.decisions += 1
         st = self.state
         xs, ys = self.grid.cell_to_world([f.anchor[0] for f in frontiers], [f.anchor[1] for f in frontiers])
-        occupancy = np.where(shared.obstacle, 1, np.where(shared.explored, 0, -1)).astype(np.int8)
+        occupancy = np.where(self._obstacles(shared), 1, np.where(shared.explored, 0, -1)).astype(np.int8)
         labels = (
             ()
             if self._last_report is None
@@ -398,7 +439,7 @@ class Agent:
         return answer, ""
 
     def _plan(self, start, goal: np.ndarray, shared: SharedMap, trace) -> PlanResult:
-        plan = self.planner.plan(start, goal, shared.obstacle, shared.explored, True, shared.visited)
+        plan = self.planner.plan(start, goal, self._obstacles(shared), shared.explored, True, shared.visited)
         trace["plan"] = {
             "dist": plan.distance_cells if math.isfinite(plan.distance_cells) else None,
             "stg": None if plan.stg is None else list(plan.stg),

@@ -198,17 +198,23 @@ class FMMPlanner:
     def reach_from(
         self, start: tuple[int, int], obstacle: np.ndarray, explored: np.ndarray, keep_free: np.ndarray | None
     ) -> np.ndarray:
-        """Geodesic distance from the agent (unknown as free), relaxing inflation until it can move."""
+        """Geodesic distance from the agent (unknown as free).
+
+        Inflation is relaxed while it boxes the agent in: the largest inflation is used whose
+        connected space around the agent is at least half of what the smallest one allows (an
+        agent beside furniture must not conclude that the whole flat is out of reach).
+        """
         me = np.zeros(obstacle.shape, dtype=bool)
         me[start] = True
         region = planning_region(explored, start, self.margin)
-        field = np.full(obstacle.shape, UNREACHABLE)
+        levels = []
         for dil in range(self.dilation, self.min_dilation - 1, -1):
             trav = traversible_map(obstacle, explored, dil, True, keep_free)
             trav[start] = True
             trav &= region
-            field = distance_field(trav, me, trav)
-            self.fmm_calls += 1
-            if np.isfinite(field).sum() > 1:
-                break
-        return field
+            _, labels = cv2.connectedComponents(trav.astype(np.uint8), connectivity=8)
+            levels.append((trav, int((labels == labels[start]).sum())))
+        most = max(size for _, size in levels)
+        trav = next(t for t, size in levels if size >= 0.5 * most)
+        self.fmm_calls += 1
+        return distance_field(trav, me, trav)

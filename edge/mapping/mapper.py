@@ -36,6 +36,7 @@ class Mapper:
         self.occupancy = OccupancyGrid(self.grid, cfg.occupancy)
         self.value_map = ValueMap(self.grid, cfg.bvm)
         self.goals = GoalProjector(self.grid, cfg.projector)
+        self.last_frame: ProjectedFrame | None = None
         r = cfg.bvm.update_radius_px
         self._goal_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
@@ -58,6 +59,7 @@ class Mapper:
         if relevance is not None and not 0.0 <= relevance <= 1.0:
             raise ValueError(f"relevance must be in [0, 1] or None, got {relevance!r}")
         frame = self.projector.project(depth, pose)
+        self.last_frame = frame
         self.occupancy.integrate(frame)
         self.occupancy.mark_visited(pose, self.cfg.nav.robot_radius_m)
         self._observe_view(frame, self.cfg.bvm.mu0 if relevance is None else relevance)

@@ -56,19 +56,6 @@ class OccupancyGrid:
         ) & g.in_bounds(rr, cc)
         self.visited[rr[keep], cc[keep]] = True
 
-    def mark_blocked_ahead(self, pose: Pose2D, start_m: float, depth_m: float, half_width_m: float) -> None:
-        """A FORWARD that did not move hit something the camera missed: mark it as a sure obstacle."""
-        g = self.grid
-        step = 0.5 * g.resolution
-        ahead = np.arange(start_m, start_m + depth_m + 1e-9, step)
-        side = np.arange(-half_width_m, half_width_m + 1e-9, step)
-        a, s = np.meshgrid(ahead, side)
-        c, sn = math.cos(pose.yaw), math.sin(pose.yaw)
-        rows, cols = g.world_to_cell(pose.x + c * a - sn * s, pose.y + sn * a + c * s)
-        ok = g.in_bounds(rows, cols)
-        self.logodds[rows[ok], cols[ok]] = self.cfg.clip_max
-        self.explored[rows[ok], cols[ok]] = True
-
     # --- views for the planner and for publishing -------------------------------------------
 
     def obstacle_mask(self) -> np.ndarray:
@@ -99,6 +86,19 @@ class OccupancyGrid:
         out[self.logodds >= self.cfg.publish_threshold] = 100
         out[~self.explored] = -1
         return out
+
+
+def cells_ahead(grid: GridSpec, pose: Pose2D, start_m: float, depth_m: float, half_width_m: float):
+    """(rows, cols) of the in-bounds cells of a rectangle ahead of the robot, ``start_m`` to
+    ``start_m + depth_m`` forward and ``half_width_m`` to each side."""
+    step = 0.5 * grid.resolution
+    ahead = np.arange(start_m, start_m + depth_m + 1e-9, step)
+    side = np.arange(-half_width_m, half_width_m + 1e-9, step)
+    a, s = np.meshgrid(ahead, side)
+    c, sn = math.cos(pose.yaw), math.sin(pose.yaw)
+    rows, cols = grid.world_to_cell(pose.x + c * a - sn * s, pose.y + sn * a + c * s)
+    ok = grid.in_bounds(rows, cols)
+    return rows[ok], cols[ok]
 
 
 def fuse_occupancy(a: OccupancyGrid, b: OccupancyGrid) -> OccupancyGrid:
