@@ -179,10 +179,7 @@ class Agent:
                     )
         self._last_pose = obs.pose
         self._last_report = report
-        frame = self.mapper.last_frame
-        if self.state is not None and frame is not None and frame.visible.size:
-            r0, r1, c0, c1 = frame.window
-            self.state.seen[r0:r1, c0:c1] |= frame.visible
+        self._mark_seen()
         return report
 
     def decide(self, obs: Observation, shared: SharedMap, peer_targets: list[tuple[int, int]]) -> StepResult:
@@ -321,9 +318,8 @@ class Agent:
         reach = self.planner.reach_from(start, self._obstacles(shared), shared.explored, shared.visited)
         if np.isfinite(reach).sum() < 100 and self._collisions.any():
             self._forget_collisions_near(start, 1.0)
-            ev_note = "collision marks around the agent forgotten"
             reach = self.planner.reach_from(start, self._obstacles(shared), shared.explored, shared.visited)
-            trace["unstuck"] = ev_note
+            trace["unstuck"] = "collision marks around the agent forgotten"
         kind = "frontier"
         frontiers = self._frontiers(shared.free, shared.unknown, reach, shared)
         if not frontiers and cfg.decision.revisit:
@@ -334,9 +330,7 @@ class Agent:
             frontiers = self._frontiers(shared.free & st.seen, shared.free & ~st.seen, reach, shared)
             if not frontiers:
                 st.seen[...] = False
-                r0, r1, c0, c1 = self.mapper.last_frame.window if self.mapper.last_frame else (0, 0, 0, 0)
-                if r1 > r0:
-                    st.seen[r0:r1, c0:c1] = self.mapper.last_frame.visible
+                self._mark_seen()
                 frontiers = self._frontiers(shared.free & st.seen, shared.free & ~st.seen, reach, shared)
         ev: dict[str, Any] = {"due": due, "n_frontiers": len(frontiers), "kind": kind}
         trace["eval"] = ev
@@ -378,6 +372,13 @@ class Agent:
             reason=alloc.reason,
         )
         st.target = _Target(frontiers[alloc.index].anchor, kind, float(alloc.adjusted[alloc.index]))
+
+    def _mark_seen(self) -> None:
+        """Add the last frame's visible cells to what this goal has seen."""
+        frame = self.mapper.last_frame
+        if self.state is not None and frame is not None and frame.visible.size:
+            r0, r1, c0, c1 = frame.window
+            self.state.seen[r0:r1, c0:c1] |= frame.visible
 
     def _obstacles(self, shared: SharedMap) -> np.ndarray:
         return shared.obstacle | self._collisions if self._collisions.any() else shared.obstacle
