@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edge.decision.goals import Goal
 from edge.mapping.goal_projector import GoalDetection
+from edge.perception.interface import PerceptionInput, PerceptionOutput
 from sim_harness.episodes import Subtask
 from sim_harness.scene import Scene
 
@@ -35,11 +37,46 @@ class OracleConfig:
 
 
 class OraclePerception:
+    """Implements ``edge.perception.Perception`` (after ``begin_subtask`` gives it the ground truth)."""
+
     name = "oracle"
 
-    def __init__(self, cfg: OracleConfig, seed: int):
+    def __init__(self, cfg: OracleConfig, seed: int, objects: bool = True):
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
+        self.want_objects = objects
+        self._subtask: Subtask | None = None
+        self._scene: Scene | None = None
+
+    # --- the Perception interface ------------------------------------------------------------
+
+    def describe(self) -> dict:
+        return {
+            "name": "ORACLE",
+            "summary": (
+                f"ORACLE (instance masks; miss {self.cfg.miss_rate:.2f}, "
+                f"false positive {self.cfg.false_positive_rate:.2f})"
+            ),
+            "params": {k: getattr(self.cfg, k) for k in self.cfg.__dataclass_fields__},
+        }
+
+    def begin_subtask(self, subtask: Subtask, scene: Scene) -> None:
+        self._subtask, self._scene = subtask, scene
+
+    def prepare_goal(self, goal: Goal) -> Goal:
+        return goal
+
+    def perceive(self, frame: PerceptionInput, goal: Goal, detect: bool) -> PerceptionOutput:
+        if self._subtask is None or frame.instance is None:
+            raise RuntimeError("OraclePerception needs begin_subtask() and frames with instance ids")
+        sub, scene = self._subtask, self._scene
+        return PerceptionOutput(
+            goal_detections=self.detect(frame.instance, sub, scene) if detect else None,
+            object_detections=self.objects(frame.instance, scene) if detect and self.want_objects else (),
+            relevance=self.relevance(frame.instance, sub),
+        )
+
+    # --- the oracle itself -------------------------------------------------------------------
 
     def goal_ids(self, subtask: Subtask) -> set[int]:
         return {g.object_id for g in subtask.instances}

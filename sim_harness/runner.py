@@ -18,8 +18,9 @@ from pathlib import Path
 
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
-from edge.decision.agent import Observation
+from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
+from edge.perception.interface import PerceptionInput
 from sim_harness.backend import Backend
 from sim_harness.episodes import Episode, Subtask
 from sim_harness.metrics import SubtaskOutcome, aggregate, subtask_row
@@ -63,93 +64,152 @@ def goal_for(subtask: Subtask, backend: Backend) -> Goal:
     return Goal("object", subtask.category)
 
 
-def run_episode(
-    episode: Episode, backend: Backend, cfg: EdgeConfig, opts: RunOptions, recorder: Recorder | None = None
-) -> EpisodeLog:
-    team = Team(cfg, opts.agents)
-    poses = backend.load(episode, opts.agents)
-    oracle = OraclePerception(
-        opts.oracle, seed=hash((opts.seed, episode.scene_id, episode.episode_id)) & 0x7FFFFFFF
-    )
-    max_steps = opts.max_steps or cfg.nav.max_steps
-    dt = 1.0 / cfg.map.update_hz
-    stamp = 0.0
-    log = EpisodeLog(episode, [[(p.x, p.y)] for p in poses], [], [])
-    scene = getattr(backend, "scene", None)
-    for subtask in episode.subtasks:
-        goal = goal_for(subtask, backend)
-        team.start_goal(goal, stamp, max_steps)
-        if recorder:
-            recorder.goal(goal, stamp, max_steps)
-        region = backend.goal_region_field(subtask.instances, opts.rule, cfg.nav.success_distance_m)
-        start_d = [backend.geodesic(region, backend.pose(i).x, backend.pose(i).y) for i in range(opts.agents)]
-        path = [0.0] * opts.agents
-        stopper, steps = None, 0
-        for t in range(max_steps + 1):
-            frames = [backend.render(i) for i in range(opts.agents)]
-            detect = t % cfg.nav.detector_interval_steps == 0
-            obs = []
-            for i, fr in enumerate(frames):
-                obs.append(
-                    Observation(
-                        depth=fr.depth,
-                        pose=backend.pose(i),
-                        stamp=stamp,
-                        rgb=fr.rgb,
-                        goal_detections=oracle.detect(fr.instance, subtask, scene) if detect else None,
-                        object_detections=oracle.objects(fr.instance, scene)
-                        if detect and cfg.memory.enabled
-                        else (),
-                        relevance=oracle.relevance(fr.instance, subtask),
-                    )
+class EpisodeSim:
+    """The simulator's side of one episode: the world, perception, the clock and the bookkeeping
+    of each subtask (start distance, path, success, outcome).
+
+    The harness loop below and the runtime's simulator source drive this same object, so both
+    judge success, count steps and measure paths identically. Per subtask: ``begin`` -> (``observe``
+    -> the team decides -> ``apply``) until ``apply`` says the subtask ended -> ``end``.
+    """
+
+    def __init__(
+        self, episode: Episode, backend: Backend, cfg: EdgeConfig, opts: RunOptions, perception=None
+    ):
+        self.episode, self.backend, self.cfg, self.opts = episode, backend, cfg, opts
+        poses = backend.load(episode, opts.agents)
+        self.perception = perception or OraclePerception(
+            opts.oracle,
+            seed=hash((opts.seed, episode.scene_id, episode.episode_id)) & 0x7FFFFFFF,
+            objects=cfg.memory.enabled,
+        )
+        self.max_steps = opts.max_steps or cfg.nav.max_steps
+        self.dt = 1.0 / cfg.map.update_hz
+        self.stamp = 0.0
+        self.log = EpisodeLog(episode, [[(p.x, p.y)] for p in poses], [], [])
+        self._subtask: Subtask | None = None
+        self._goal: Goal | None = None
+
+    @property
+    def n_agents(self) -> int:
+        return self.opts.agents
+
+    def begin(self, subtask: Subtask) -> Goal:
+        """Start a subtask: the goal the agents get (prepared by perception) and its budget."""
+        b, n = self.backend, self.opts.agents
+        begin = getattr(self.perception, "begin_subtask", None)
+        if begin is not None:
+            begin(subtask, getattr(b, "scene", None))
+        self._subtask = subtask
+        self._goal = self.perception.prepare_goal(goal_for(subtask, b))
+        self._region = b.goal_region_field(subtask.instances, self.opts.rule, self.cfg.nav.success_distance_m)
+        self._start_d = [b.geodesic(self._region, b.pose(i).x, b.pose(i).y) for i in range(n)]
+        self._path = [0.0] * n
+        self._t = 0
+        self._steps = 0
+        self._stopper: int | None = None
+        return self._goal
+
+    def observe(self) -> list[Observation]:
+        """Render every agent's frame and run perception on it (the detector every k-th step)."""
+        detect = self._t % self.cfg.nav.detector_interval_steps == 0
+        obs = []
+        for i in range(self.opts.agents):
+            fr = self.backend.render(i)
+            out = self.perception.perceive(
+                PerceptionInput(fr.rgb, fr.depth, self.stamp, fr.instance), self._goal, detect
+            )
+            obs.append(
+                Observation(
+                    depth=fr.depth,
+                    pose=self.backend.pose(i),
+                    stamp=self.stamp,
+                    rgb=fr.rgb,
+                    goal_detections=out.goal_detections,
+                    object_detections=out.object_detections,
+                    relevance=out.relevance,
                 )
-            results = team.step(obs)
-            if recorder:
-                recorder.step(obs, results)
-            stamp += dt
-            if any(r.action == Action.STOP for r in results):
-                stopper = next(i for i, r in enumerate(results) if r.action == Action.STOP)
-                break
-            if all(r.action is None for r in results):
-                break
-            steps += 1
-            for i, r in enumerate(results):
-                if r.action is None:
-                    continue
-                before = backend.pose(i)
-                after = backend.act(i, r.action)
-                path[i] += math.hypot(after.x - before.x, after.y - before.y)
-                log.paths[i].append((after.x, after.y))
-        end_d = [backend.geodesic(region, backend.pose(i).x, backend.pose(i).y) for i in range(opts.agents)]
+            )
+        return obs
+
+    def apply(self, results: list[StepResult]) -> bool:
+        """Execute the team's actions; True when the subtask has ended (a STOP, or every budget spent)."""
+        self.stamp += self.dt
+        self._t += 1
+        if any(r.action == Action.STOP for r in results):
+            self._stopper = next(i for i, r in enumerate(results) if r.action == Action.STOP)
+            return True
+        if all(r.action is None for r in results):
+            return True
+        self._steps += 1
+        for i, r in enumerate(results):
+            if r.action is None:
+                continue
+            before = self.backend.pose(i)
+            after = self.backend.act(i, r.action)
+            self._path[i] += math.hypot(after.x - before.x, after.y - before.y)
+            self.log.paths[i].append((after.x, after.y))
+        return self._t > self.max_steps
+
+    def end(self) -> SubtaskOutcome:
+        b, opts, subtask, stopper = self.backend, self.opts, self._subtask, self._stopper
+        end_d = [b.geodesic(self._region, b.pose(i).x, b.pose(i).y) for i in range(opts.agents)]
         who = stopper if stopper is not None else min(range(opts.agents), key=lambda i: end_d[i])
-        p = backend.pose(who)
+        p = b.pose(who)
         if stopper is None:
             success = False
         elif opts.rule == "paper":
             success = (
-                min(backend.distance_to_instance(p.x, p.y, g) for g in subtask.instances)
-                <= cfg.nav.success_distance_m
+                min(b.distance_to_instance(p.x, p.y, g) for g in subtask.instances)
+                <= self.cfg.nav.success_distance_m
             )
         else:
             success = end_d[who] < GOAT_CODE_SUCCESS_M
         outcome = SubtaskOutcome(
-            episode_id=episode.episode_id,
-            scene_id=episode.scene_id,
+            episode_id=self.episode.episode_id,
+            scene_id=self.episode.scene_id,
             index=subtask.index,
             modality=subtask.modality,
             category=subtask.category,
             stopped=stopper is not None,
             success=success,
-            start_distance_m=start_d[who],
-            path_length_m=path[who],
+            start_distance_m=self._start_d[who],
+            path_length_m=self._path[who],
             end_distance_m=end_d[who],
-            steps=steps,
+            steps=self._steps,
             agent=who,
         )
-        log.outcomes.append(outcome)
+        self.log.outcomes.append(outcome)
         if stopper is not None:
-            log.stops.append((p.x, p.y, success, subtask.index))
-    return log
+            self.log.stops.append((p.x, p.y, success, subtask.index))
+        self._subtask = None
+        return outcome
+
+
+def run_episode(
+    episode: Episode,
+    backend: Backend,
+    cfg: EdgeConfig,
+    opts: RunOptions,
+    recorder: Recorder | None = None,
+    perception=None,
+) -> EpisodeLog:
+    team = Team(cfg, opts.agents)
+    sim = EpisodeSim(episode, backend, cfg, opts, perception)
+    for subtask in episode.subtasks:
+        goal = sim.begin(subtask)
+        team.start_goal(goal, sim.stamp, sim.max_steps)
+        if recorder:
+            recorder.goal(goal, sim.stamp, sim.max_steps)
+        while True:
+            obs = sim.observe()
+            results = team.step(obs)
+            if recorder:
+                recorder.step(obs, results)
+            if sim.apply(results):
+                break
+        sim.end()
+    return sim.log
 
 
 class Progress:

@@ -29,10 +29,17 @@ class GoalDetection:
     confidence: float
     label: str = ""
     embedding: np.ndarray | None = None  # CLIP embedding of the detected crop, where perception has one
+    # How well this candidate matches an image or description goal (CLIP similarity mapped to
+    # [0, 1]); None for object goals and where perception has no matcher. Wrong-instance matches
+    # are the dominant failure, so the projector and the stop logic can see this.
+    match_score: float | None = None
+    box: tuple[float, float, float, float] | None = None  # x1, y1, x2, y2 in full-resolution pixels
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.confidence) <= 1.0 or math.isnan(float(self.confidence)):
             raise ValueError(f"GoalDetection.confidence must be in [0, 1], got {self.confidence!r}")
+        if self.match_score is not None and not 0.0 <= float(self.match_score) <= 1.0:
+            raise ValueError(f"GoalDetection.match_score must be in [0, 1] or None, got {self.match_score!r}")
         if np.ndim(self.mask) != 2:
             raise ValueError(f"GoalDetection.mask must be a 2-D array, got shape {np.shape(self.mask)}")
 
