@@ -48,10 +48,30 @@ class Backend(Protocol):
 
 
 class BuiltinBackend:
-    """Scene bundles rendered by the exact ray caster; the default everywhere."""
+    """Scene bundles rendered by the exact ray caster; the default everywhere.
 
-    def __init__(self, cfg: EdgeConfig, scenes_dir: str, embodiment: Embodiment | None = None):
+    Frames carry what the run consumes: one ray per ``stride`` x ``stride`` block (default the
+    runtime's depth stride, ``camera.depth_downsample``) for depth and instance ids, and RGB only
+    when ``rgb`` (default: when the VLM judge is on, the one consumer of colour in simulation).
+    """
+
+    def __init__(
+        self,
+        cfg: EdgeConfig,
+        scenes_dir: str,
+        embodiment: Embodiment | None = None,
+        stride: int | None = None,
+        rgb: bool | None = None,
+    ):
         self.cfg = cfg
+        ds = cfg.camera.depth_downsample
+        self.stride = ds if stride is None else stride
+        if self.stride < 1 or ds % self.stride:
+            raise ValueError(
+                f"render stride {self.stride} must divide camera.depth_downsample ({ds}): the runtime "
+                "must read rendered rays, not held ones"
+            )
+        self.rgb = cfg.vlm.enabled if rgb is None else rgb
         self.scenes_dir = scenes_dir
         self.body = embodiment or Embodiment.from_config(cfg)
         self.intr: Intrinsics = intrinsics_from_config(cfg)
@@ -93,7 +113,7 @@ class BuiltinBackend:
         return self._poses[agent]
 
     def render(self, agent: int) -> Frame:
-        return self.renderer.render(self.intr, self.mount, self._poses[agent])
+        return self.renderer.render(self.intr, self.mount, self._poses[agent], self.stride, self.rgb)
 
     def act(self, agent: int, action: Action) -> Pose2D:
         p = self._poses[agent]

@@ -2,9 +2,16 @@
 
 For a level camera every image column is a vertical plane, so each prism is intersected in 2D
 once per column and only the columns whose ray crosses its footprint are tested per row: the
-cost follows what is in view, not rows x columns x prisms. A pitched camera takes the general
-per-pixel path (slower, same answers). Depth is the optical-frame z of the first hit (what
-RealSense and Habitat report); rays that hit nothing within range return 0.
+cost follows what is in view, not rows x columns x prisms. Two exact shortcuts keep it so: a
+column's nearest wall hides every prism behind it whose height range the wall spans (such a
+prism cannot reach a row the wall does not already cover, nearer), and a prism is tested only on
+the rows its height range can project to. A pitched camera takes the general per-pixel path
+(slower, same answers). Depth is the optical-frame z of the first hit (what RealSense and Habitat
+report); rays that hit nothing within range return 0.
+
+Only what the run consumes is rendered: ``stride`` casts one ray per stride x stride block (the
+runtime strides depth by ``camera.depth_downsample``), and RGB only when asked for (a model or
+the VLM judge looks at it). Strided samples are the very rays of the full-resolution render.
 """
 
 from __future__ import annotations
@@ -24,9 +31,27 @@ CEILING_RGB = np.array([235, 235, 230], np.float32)
 
 @dataclass(frozen=True)
 class Frame:
-    rgb: np.ndarray  # (H, W, 3) uint8
+    """One camera frame at the camera's resolution (H, W).
+
+    ``depth`` and ``instance`` hold the ray cast at the top-left pixel of each ``stride`` x ``stride``
+    block over the whole block, so ``image[::stride, ::stride]`` is exactly what was rendered (and
+    what a runtime striding by ``stride`` or a multiple of it reads). ``rgb`` is None when nobody
+    asked for colour.
+    """
+
+    rgb: np.ndarray | None  # (H, W, 3) uint8
     depth: np.ndarray  # (H, W) float32, metres, 0 = no return
     instance: np.ndarray  # (H, W) int32, 0 = walls, floor, nothing
+    stride: int = 1
+
+
+def hold(image: np.ndarray, stride: int, shape: tuple[int, int]) -> np.ndarray:
+    """Each sample repeated over its stride x stride block, cropped to ``shape`` (H, W)."""
+    if stride == 1:
+        return image
+    h, w = image.shape[:2]
+    big = np.broadcast_to(image[:, None, :, None], (h, stride, w, stride)).reshape(h * stride, w * stride)
+    return np.ascontiguousarray(big[: shape[0], : shape[1]])
 
 
 def _slab_2d(px, py, dx, dy, p: Prism):
@@ -44,31 +69,100 @@ def _slab_2d(px, py, dx, dy, p: Prism):
     return t_in, t_out, txn >= tyn
 
 
+class _Prisms:
+    """The scene's prisms as arrays, for the all-prisms-at-once slab test of the level path."""
+
+    def __init__(self, prisms: list[Prism]):
+        f = np.array
+        self.cx, self.cy = f([p.cx for p in prisms]), f([p.cy for p in prisms])
+        self.hx, self.hy = f([p.hx for p in prisms]), f([p.hy for p in prisms])
+        # math.cos per prism, as _slab_2d does, so both paths compute the same bits.
+        self.c, self.s = f([math.cos(p.yaw) for p in prisms]), f([math.sin(p.yaw) for p in prisms])
+        self.z0, self.z1 = f([p.z0 for p in prisms]), f([p.z1 for p in prisms])
+        walls = f([p.id == 0 for p in prisms], dtype=bool)
+        self.walls = np.flatnonzero(walls)
+        # Walls hide what lies behind them when they span its height range (see _occluded).
+        if self.walls.size:
+            lo, hi = float(self.z0[self.walls].max()), float(self.z1[self.walls].min())
+        else:
+            lo, hi = math.inf, -math.inf
+        self.wall_lo, self.wall_hi = lo, hi
+        self.hideable = (self.z0 >= lo) & (self.z1 <= hi)
+
+    def slabs(self, px: float, py: float, dx: np.ndarray, dy: np.ndarray):
+        """_slab_2d for every prism at once: (P, W) entry/exit and entry-face arrays."""
+        c, s = self.c[:, None], self.s[:, None]
+        lx = (self.c * (px - self.cx) + self.s * (py - self.cy))[:, None]
+        ly = (-self.s * (px - self.cx) + self.c * (py - self.cy))[:, None]
+        ldx, ldy = c * dx[None, :] + s * dy[None, :], -s * dx[None, :] + c * dy[None, :]
+        ldx = np.where(np.abs(ldx) < 1e-12, 1e-12, ldx)
+        ldy = np.where(np.abs(ldy) < 1e-12, 1e-12, ldy)
+        hx, hy = self.hx[:, None], self.hy[:, None]
+        tx1, tx2 = (-hx - lx) / ldx, (hx - lx) / ldx
+        ty1, ty2 = (-hy - ly) / ldy, (hy - ly) / ldy
+        txn, tyn = np.minimum(tx1, tx2), np.minimum(ty1, ty2)
+        t_in = np.maximum(txn, tyn)
+        t_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+        return t_in, t_out, txn >= tyn
+
+    def occluded(self, t_in: np.ndarray, crosses: np.ndarray, h: float) -> np.ndarray:
+        """(P, W): pairs certainly hidden by a nearer wall in the same column.
+
+        A wall entered at t_w > 0 whose height range [z0, z1] contains the camera covers, at depth
+        t_w, every row whose ray is within [z0, z1] at t_w. A prism entered farther away whose
+        height range lies inside the wall's reaches only rows inside that set (its rows' slopes
+        scale with 1/t), so none of its hits can be nearer: skipping it changes no pixel.
+        """
+        if not self.walls.size or not (self.wall_lo <= h <= self.wall_hi):
+            return np.zeros(t_in.shape, dtype=bool)
+        tw = t_in[self.walls]
+        block = np.where(crosses[self.walls] & (tw > 0.0), tw, np.inf).min(axis=0)
+        return self.hideable[:, None] & (t_in > block[None, :])
+
+
 class Renderer:
     def __init__(self, scene: Scene, max_range: float = 10.0):
         self.scene = scene
         self.max_range = max_range
         self._rays: dict[Intrinsics, np.ndarray] = {}
         self._lut: tuple[np.ndarray, np.ndarray] | None = None
+        self._arrays = _Prisms(scene.prisms) if scene.prisms else None
 
     def _pixel_rays(self, intr: Intrinsics) -> np.ndarray:
         if intr not in self._rays:
             self._rays[intr] = pixel_rays(intr)
         return self._rays[intr]
 
-    def render(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D) -> Frame:
+    def render(
+        self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, stride: int = 1, rgb: bool = True
+    ) -> Frame:
+        """A frame at ``intr``'s resolution; with ``rgb`` the colour image at full resolution
+        (depth and instance are then its rays sampled at ``stride``)."""
+        if stride < 1:
+            raise ValueError(f"render: stride must be >= 1, got {stride}")
+        step = 1 if rgb else stride
         if abs(mount.pitch_deg) > 1e-9:
-            return self._render_general(intr, mount, pose)
-        return self._render_level(intr, mount, pose)
+            depth, code, too_far = self._render_general(intr, mount, pose, step)
+        else:
+            depth, code, too_far = self._render_level(intr, mount, pose, step)
+        rgb_lut, id_lut = self._luts()
+        none = (code < 0) | too_far | ~np.isfinite(depth)
+        code = np.where(none, len(rgb_lut) - 1, code)
+        depth = np.where(none, 0.0, depth).astype(np.float32)
+        colour = rgb_lut[code] if rgb else None
+        if rgb and stride > 1:
+            depth, code = depth[::stride, ::stride], code[::stride, ::stride]
+        shape = (intr.height, intr.width)
+        return Frame(colour, hold(depth, stride, shape), hold(id_lut[code], stride, shape), stride)
 
     # --- level camera: column-wise ----------------------------------------------------------
 
-    def _render_level(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D) -> Frame:
-        H, W = intr.height, intr.width
+    def _render_level(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, stride: int):
         cam_x, cam_y, yaw = camera_world_pose(pose, mount)
         h = mount.height_m
-        xo = (np.arange(W) - intr.cx) / intr.fx  # optical x per column
-        yo = (np.arange(H) - intr.cy) / intr.fy  # optical y per row (down positive)
+        xo = (np.arange(0, intr.width, stride) - intr.cx) / intr.fx  # optical x per column
+        yo = (np.arange(0, intr.height, stride) - intr.cy) / intr.fy  # optical y per row (down positive)
+        W, H = xo.size, yo.size
         c, s = math.cos(yaw), math.sin(yaw)
         dx = c * 1.0 - s * (-xo)  # world horizontal direction per column (t = optical depth)
         dy = s * 1.0 + c * (-xo)
@@ -80,37 +174,49 @@ class Renderer:
         code = np.full((W, H), -1, np.int64)  # 3 * prism index + face (0 top/bottom, 1 x side, 2 y side)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_yo = 1.0 / yo
+        pr = self._arrays
+        if pr is not None:
+            T_in, T_out, X_face = pr.slabs(cam_x, cam_y, dx, dy)
+            crosses = (T_out >= np.maximum(T_in, 0.0)) & (T_in < t_max[None, :])
+            todo = crosses & ~pr.occluded(T_in, crosses, h)
         for k, p in enumerate(self.scene.prisms):
-            t_in, t_out, x_face = _slab_2d(cam_x, cam_y, dx, dy, p)
-            cols = np.flatnonzero((t_out >= np.maximum(t_in, 0.0)) & (t_in < t_max))
+            cols = np.flatnonzero(todo[k])
             if cols.size == 0:
                 continue
+            t_in, t_out = T_in[k, cols], T_out[k, cols]
+            r0, r1 = _row_window(yo, t_in, t_out, h, p)
+            if r0 >= r1:
+                continue
+            rows = slice(r0, r1)
             # Vertical slab: z(t) = h - yo t stays within [z0, z1].
-            ta, tb = (h - p.z1) * inv_yo, (h - p.z0) * inv_yo
+            ta, tb = (h - p.z1) * inv_yo[rows], (h - p.z0) * inv_yo[rows]
+            y = yo[rows]
             level_in = p.z0 <= h <= p.z1
-            tz_lo = np.where(yo > 0, ta, np.where(yo < 0, tb, -np.inf if level_in else np.inf))
-            tz_hi = np.where(yo > 0, tb, np.where(yo < 0, ta, np.inf if level_in else -np.inf))
-            ti = t_in[cols][:, None]
+            tz_lo = np.where(y > 0, ta, np.where(y < 0, tb, -np.inf if level_in else np.inf))
+            tz_hi = np.where(y > 0, tb, np.where(y < 0, ta, np.inf if level_in else -np.inf))
+            ti = t_in[:, None]
             lo = np.maximum(ti, tz_lo[None, :])
-            hi = np.minimum(t_out[cols][:, None], tz_hi[None, :])
+            hi = np.minimum(t_out[:, None], tz_hi[None, :])
             t_hit = np.maximum(lo, 1e-6)
-            sub = depth[cols]
+            sub = depth[cols, rows]
             closer = (lo <= hi) & (hi > 1e-6) & (t_hit < sub)
             if not closer.any():
                 continue
-            depth[cols] = np.where(closer, t_hit, sub)
-            face = np.where(tz_lo[None, :] >= ti, 0, np.where(x_face[cols][:, None], 1, 2))
-            code[cols] = np.where(closer, 3 * k + face, code[cols])
+            depth[cols, rows] = np.where(closer, t_hit, sub)
+            face = np.where(tz_lo[None, :] >= ti, 0, np.where(X_face[k, cols][:, None], 1, 2))
+            code[cols, rows] = np.where(closer, 3 * k + face, code[cols, rows])
 
         depth, code = np.ascontiguousarray(depth.T), np.ascontiguousarray(code.T)
         self._planes(depth, code, yo[:, None], cam_x, cam_y, dx[None, :], dy[None, :], h)
         too_far = depth * np.sqrt(horiz[None, :] ** 2 + yo[:, None] ** 2) > self.max_range
-        return self._compose(depth, code, too_far)
+        return depth, code, too_far
 
     # --- general camera: per pixel ----------------------------------------------------------
 
-    def _render_general(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D) -> Frame:
-        rays = self._pixel_rays(intr).reshape(-1, 3) @ mount.rotation().T
+    def _render_general(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, stride: int):
+        grid = self._pixel_rays(intr)[::stride, ::stride]
+        H, W = grid.shape[:2]
+        rays = grid.reshape(-1, 3) @ mount.rotation().T
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         dx = c * rays[:, 0] - s * rays[:, 1]
         dy = s * rays[:, 0] + c * rays[:, 1]
@@ -129,11 +235,10 @@ class Renderer:
             closer = (lo <= hi) & (hi > 1e-6) & (t_hit < depth)
             depth[closer] = t_hit[closer]
             code[closer] = 3 * k + np.where(tz_lo >= t_in, 0, np.where(x_face, 1, 2))[closer]
-        H, W = intr.height, intr.width
         depth, code = depth.reshape(H, W), code.reshape(H, W)
         self._planes(depth, code, -dz.reshape(H, W), cam_x, cam_y, dx.reshape(H, W), dy.reshape(H, W), h)
         too_far = depth * np.linalg.norm(rays, axis=1).reshape(H, W) > self.max_range
-        return self._compose(depth, code, too_far)
+        return depth, code, too_far
 
     # --- shared: planes and colour ----------------------------------------------------------
 
@@ -184,8 +289,15 @@ class Renderer:
             self._lut = (rgb, ids)
         return self._lut
 
-    def _compose(self, depth, code, too_far) -> Frame:
-        rgb_lut, id_lut = self._luts()
-        none = (code < 0) | too_far | ~np.isfinite(depth)
-        code = np.where(none, len(rgb_lut) - 1, code)
-        return Frame(rgb_lut[code], np.where(none, 0.0, depth).astype(np.float32), id_lut[code])
+
+def _row_window(yo: np.ndarray, t_in: np.ndarray, t_out: np.ndarray, h: float, p: Prism) -> tuple[int, int]:
+    """Rows [r0, r1) whose rays can meet the prism in these columns: at distance t a ray of slope yo
+    is at height h - yo t, so only slopes between (h - z1) / t and (h - z0) / t for some t in
+    [t_in, t_out] can. One row of margin each side keeps the per-row test the judge."""
+    if t_in.min() <= 1e-6:  # the camera is over or under the footprint: any row may see it
+        return 0, yo.size
+    a = min(((h - p.z1) / t_in).min(), ((h - p.z1) / t_out).min())
+    b = max(((h - p.z0) / t_in).max(), ((h - p.z0) / t_out).max())
+    r0 = int(np.searchsorted(yo, a, side="left")) - 1
+    r1 = int(np.searchsorted(yo, b, side="right")) + 1
+    return max(0, r0), min(yo.size, r1)
