@@ -32,6 +32,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not episodes:
         print(f"sim_harness: no episodes in {args.episodes}", file=sys.stderr)
         return 2
+    vlm = None
+    if args.vlm:
+        from sim_harness.sim_vlm import open_vlm
+
+        vlm = open_vlm(args.vlm)
+        cfg = vlm.configure(cfg)
+        print(f"VLM: {vlm.describe()['summary']} at {vlm.url}", file=sys.stderr)
     backend = _backend(args, cfg)
     opts = RunOptions(
         agents=args.agents,
@@ -41,10 +48,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
         oracle=OracleConfig(miss_rate=args.miss_rate, false_positive_rate=args.false_positive_rate),
     )
     out = Path(args.out)
-    metrics = run(episodes, backend, cfg, opts, out, record_first=args.record)
+    try:
+        metrics = run(episodes, backend, cfg, opts, out, record_first=args.record, vlm=vlm)
+    finally:
+        if vlm:
+            vlm.close()
     keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
     print(json.dumps({k: metrics[k] for k in keys}))
     print(f"results: {out / 'metrics.json'}, {out / 'subtasks.csv'}, pictures in {out / 'episodes'}")
+    if vlm:
+        share = metrics["vlm_decisions"]["answered_share"]
+        answered = "n/a" if share is None else f"{share:.2f}"
+        print(f"vlm: {metrics['run']['vlm']}; decisions answered: {answered}")
     return 0
 
 
@@ -109,6 +124,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-memory", action="store_true", help="object memory off (the paper's behaviour)")
     r.add_argument("--record", action="store_true", help="record the first episode for parity replay")
     r.add_argument("--backend", default="builtin", choices=("builtin", "habitat"))
+    r.add_argument(
+        "--vlm",
+        default=None,
+        help="the frontier judge: 'sim[:key=value,...]' starts the SIMULATED VLM (sim_harness/sim_vlm.py), "
+        "an http(s):// URL uses a real OpenAI-compatible server; default none (UCB only)",
+    )
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="replay a recording through the runtime; exit 1 on any difference")
     rp.add_argument("recording")

@@ -2,9 +2,10 @@
 
 Format (a directory, no pickle anywhere): ``meta.json`` (effective config, agents), ``events.jsonl``
 (goal switches and per-step actions + traces, one JSON object per line, flushed as it goes, so a
-crash loses at most the current step) and ``obs/NNNNNN.npz`` (the exact arrays each agent was given:
+crash loses at most the current step; with a VLM, each step also carries the judge's answers under
+``judge``, one list per agent) and ``obs/NNNNNN.npz`` (the exact arrays each agent was given:
 depth, pose, stamp, relevance, detection masks). Replaying feeds those arrays to a fresh Team and
-compares every action and trace.
+compares every action and trace (the judge's recorded answers stand in for the VLM).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection
+from sim_harness.judge_record import ReplayJudge
 from sim_harness.team import Team
 
 
@@ -75,7 +77,12 @@ class Recorder:
             rec["image"] = name
         self._write(rec)
 
-    def step(self, observations: list[Observation], results: list[StepResult]) -> None:
+    def step(
+        self,
+        observations: list[Observation],
+        results: list[StepResult],
+        judged: list[list[dict]] | None = None,
+    ) -> None:
         arrays: dict[str, np.ndarray] = {}
         for i, o in enumerate(observations):
             arrays[f"a{i}_depth"] = np.asarray(o.depth)
@@ -85,14 +92,15 @@ class Recorder:
             _pack_dets(f"a{i}_goal", o.goal_detections, arrays)
             _pack_dets(f"a{i}_obj", o.object_detections, arrays)
         np.savez_compressed(self.root / "obs" / f"{self._step:06d}.npz", **arrays)
-        self._write(
-            {
-                "type": "step",
-                "index": self._step,
-                "actions": [None if r.action is None else r.action.name for r in results],
-                "traces": [r.trace for r in results],
-            }
-        )
+        rec = {
+            "type": "step",
+            "index": self._step,
+            "actions": [None if r.action is None else r.action.name for r in results],
+            "traces": [r.trace for r in results],
+        }
+        if judged and any(judged):
+            rec["judge"] = judged
+        self._write(rec)
         self._step += 1
 
     def _write(self, rec: dict) -> None:
@@ -138,7 +146,8 @@ def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
     meta = json.loads((root / "meta.json").read_text())
     cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(root / "meta.json"))
     n = int(meta["agents"])
-    team = Team(cfg, n)
+    judges = [ReplayJudge(i) for i in range(n)] if cfg.vlm.enabled else None
+    team = Team(cfg, n, judges=judges)
     mismatches: list[str] = []
     steps = 0
     with (root / "events.jsonl").open(encoding="utf-8") as f:
@@ -150,9 +159,14 @@ def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
                     Goal(rec["modality"], rec["category"], rec["text"], image), rec["stamp"], rec["max_steps"]
                 )
                 continue
+            for i, j in enumerate(judges or ()):
+                j.expect((rec.get("judge") or [[]] * n)[i], f"events.jsonl:{line_no}")
             with np.load(root / "obs" / f"{rec['index']:06d}.npz", allow_pickle=False) as z:
                 results = team.step(load_observations(z, n))
             steps += 1
+            for j in judges or ():
+                j.expect([], f"events.jsonl:{line_no}")  # every answer recorded for this step was asked for
+                mismatches.extend(j.drain())
             actions = [None if r.action is None else r.action.name for r in results]
             if actions != rec["actions"]:
                 mismatches.append(

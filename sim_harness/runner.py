@@ -7,6 +7,7 @@ agent's start distance and path; at budget end the agent closest to the goal is 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -193,11 +194,16 @@ def run_episode(
     opts: RunOptions,
     recorder: Recorder | None = None,
     perception=None,
+    observer=None,
 ) -> EpisodeLog:
+    """``observer`` (a ``decision_log.RunLog``) sees each subtask start and each step, with the
+    simulator's ground truth, to log for calibration and to feed the simulated VLM."""
     team = Team(cfg, opts.agents)
     sim = EpisodeSim(episode, backend, cfg, opts, perception)
     for subtask in episode.subtasks:
         goal = sim.begin(subtask)
+        if observer:
+            observer.begin_subtask(sim, subtask)
         team.start_goal(goal, sim.stamp, sim.max_steps)
         if recorder:
             recorder.goal(goal, sim.stamp, sim.max_steps)
@@ -205,10 +211,13 @@ def run_episode(
             obs = sim.observe()
             results = team.step(obs)
             if recorder:
-                recorder.step(obs, results)
+                recorder.step(obs, results, team.judged)
+            if observer:
+                observer.step(sim, team, obs, results)
             if sim.apply(results):
                 break
         sim.end()
+    team.close()
     return sim.log
 
 
@@ -238,9 +247,12 @@ def run(
     out_dir: Path,
     record_first: bool = False,
     pictures: bool = True,
+    vlm=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
-    one top-down PNG per episode under ``episodes/``."""
+    one top-down PNG per episode under ``episodes/``; ``decisions.jsonl`` and ``detections.jsonl``
+    for calibration (``decision_log``). ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``)."""
+    from sim_harness.decision_log import RunLog
     from sim_harness.viz import episode_picture
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -255,13 +267,14 @@ def run(
         "outcome",
     ]
     fields = list(dict.fromkeys(fields))
-    with (out_dir / "subtasks.csv").open("w", newline="") as fcsv:
+    runlog = RunLog(out_dir, cfg, vlm)
+    with contextlib.closing(runlog), (out_dir / "subtasks.csv").open("w", newline="") as fcsv:
         writer = csv.DictWriter(fcsv, fieldnames=fields)
         writer.writeheader()
         for k, ep in enumerate(episodes):
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                log = run_episode(ep, backend, cfg, opts, recorder)
+                log = run_episode(ep, backend, cfg, opts, recorder, observer=runlog)
             finally:
                 if recorder:
                     recorder.close()
@@ -272,20 +285,22 @@ def run(
             if pictures:
                 name = f"{Path(ep.scene_id).name.split('.')[0]}_ep{ep.episode_id}.png"
                 episode_picture(backend, log, out_dir / "episodes" / name)
-            metrics = _metrics(outcomes, cfg, opts)
+            metrics = _metrics(outcomes, cfg, opts, vlm, runlog)
             (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
             progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
     return metrics
 
 
-def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions) -> dict:
+def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions, vlm=None, runlog=None) -> dict:
     m = aggregate(outcomes)
     m["run"] = {
         "perception": (
             f"ORACLE (instance masks; miss {opts.oracle.miss_rate:.2f}, "
             f"false positive {opts.oracle.false_positive_rate:.2f})"
         ),
-        "vlm": "none (UCB only)",
+        "vlm": "none (UCB only)" if vlm is None else vlm.describe()["summary"],
+        "vlm_params": None if vlm is None else vlm.describe()["params"],
+        "gate_threshold": cfg.scoring.gate_threshold,
         "policy": cfg.decision.policy,
         "agents": opts.agents,
         "success_rule": opts.rule,
@@ -293,4 +308,6 @@ def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions) -> dict:
         "seed": opts.seed,
         "memory": cfg.memory.enabled,
     }
+    if runlog is not None:
+        m["vlm_decisions"] = runlog.summary()
     return m

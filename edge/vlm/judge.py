@@ -136,7 +136,13 @@ class VLMJudge:
         topo = top_down(request, marked)
         ego_url = None if ego is None else image_url(ego, v.image_max_side, v.jpeg_quality)
         map_url = image_url(topo, v.image_max_side, v.jpeg_quality)
-        hdr = prompts.header(request.goal, request.goal_index, request.steps_left)
+        hdr = prompts.header(
+            request.goal,
+            request.goal_index,
+            request.steps_left,
+            request.pose,
+            [(c, request.frontier_xy[i]) for c, i in zip(letters, marked, strict=True)],
+        )
         goal_img = (
             []
             if request.goal.image is None

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
 from edge.decision.judge import JudgeRequest
-from edge.geometry.transforms import camera_world_pose
+from edge.geometry.transforms import Pose2D, camera_world_pose
 
 LETTERS = "ABCD"
 FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -19,6 +20,17 @@ def pick_marked(request: JudgeRequest, beta: float = 1.7, k: int = 4) -> list[in
     ucb = [f.mu + beta * math.sqrt(max(f.var, 0.0)) for f in request.frontiers]
     order = sorted(range(len(ucb)), key=lambda i: (-ucb[i], i))
     return sorted(order[:k])
+
+
+def facing(pose: Pose2D, points: Sequence[tuple[float, float]]) -> int | None:
+    """Index of the point whose bearing from the robot is nearest its heading: the frontier "in
+    this direction" that the is-worth gate judges from the egocentric view (ties: lower index)."""
+    best, best_off = None, math.inf
+    for i, (x, y) in enumerate(points):
+        off = abs(math.remainder(math.atan2(y - pose.y, x - pose.x) - pose.yaw, math.tau))
+        if off < best_off - 1e-12:
+            best, best_off = i, off
+    return best
 
 
 def project(request: JudgeRequest, x: float, y: float, z: float = 0.3) -> tuple[int, int] | None:

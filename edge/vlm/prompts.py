@@ -1,11 +1,23 @@
 """The four-stage prompt chain (paper Appendix "VLM Prompt Templates"), written from its descriptions.
 
-Every prompt starts with the GOAT context header (subtask index, goal, modality, remaining budget).
+Every prompt starts with the GOAT context header (subtask index, goal, modality, remaining budget),
+followed by the robot's pose and each marker's map-frame position in metres: a spatial VLM can
+ground the letters in metric space with them, and the simulated VLM reads them to know what each
+letter points at (``POSE_RE``, ``MARKER_RE`` parse exactly what ``header`` writes).
 """
 
 from __future__ import annotations
 
+import math
+import re
+from collections.abc import Sequence
+
 from edge.decision.goals import Goal
+from edge.geometry.transforms import Pose2D
+
+POSE_RE = re.compile(r"\[Robot\] x=(-?\d+\.\d+) m, y=(-?\d+\.\d+) m, heading (-?\d+\.\d+) deg")
+MARKER_RE = re.compile(r"\b([A-D]) at \((-?\d+\.\d+), (-?\d+\.\d+)\)")
+SUBTASK_RE = re.compile(r"\[Mission context\] Subtask (\d+)\.")
 
 PLACEMENT = {
     "bed": "in a bedroom",
@@ -57,11 +69,35 @@ def goal_text(goal: Goal) -> str:
     return goal.category
 
 
-def header(goal: Goal, goal_index: int, steps_left: int) -> str:
-    return (
+def as_written(pose: Pose2D, points: Sequence[tuple[float, float]]):
+    """The pose and marker positions exactly as ``header`` writes them (what a reader of the
+    prompt knows): metres to 2 decimals, heading to 0.1 degree."""
+    heading = round(math.degrees(math.atan2(math.sin(pose.yaw), math.cos(pose.yaw))), 1)
+    written = Pose2D(round(pose.x, 2), round(pose.y, 2), math.radians(heading))
+    return written, [(round(x, 2), round(y, 2)) for x, y in points]
+
+
+def header(
+    goal: Goal,
+    goal_index: int,
+    steps_left: int,
+    pose: Pose2D | None = None,
+    markers: Sequence[tuple[str, tuple[float, float]]] = (),
+) -> str:
+    text = (
         f"[Mission context] Subtask {goal_index + 1}. Current goal: {goal_text(goal)}. "
         f"Goal given as: {goal.modality}. Remaining budget: {steps_left} steps.\n"
     )
+    if pose is not None:
+        heading = math.degrees(math.atan2(math.sin(pose.yaw), math.cos(pose.yaw)))
+        text += (
+            f"[Robot] x={pose.x:.2f} m, y={pose.y:.2f} m, heading {heading:.1f} deg "
+            "(map frame: x forward at start, y left, heading counter-clockwise from +x).\n"
+        )
+    if markers:
+        where = "; ".join(f"{letter} at ({x:.2f}, {y:.2f})" for letter, (x, y) in markers)
+        text += f"[Markers] Map-frame positions in metres: {where}.\n"
+    return text
 
 
 CAPTION_SYSTEM = (

@@ -1,0 +1,239 @@
+"""What a run logs for calibration, with the simulator's ground truth beside it (never fed back).
+
+Per run directory:
+- ``decisions.jsonl``: one line per frontier decision of every agent: pose, frontiers (map-frame
+  position, the judge's probability, UCB, score), the gate score and threshold, the marked
+  frontiers and the one the gate judged (the marked frontier nearest the heading), the choice,
+  the answer status; and ``truth``: the geodesic distance to the goal from each frontier and
+  from the robot.
+- ``detections.jsonl``: one line per goal detection on detector steps: confidence, label, the
+  projector's verdict, where its projection landed (projected even below the confidence
+  threshold, so a threshold can be tuned from the log), and ``truth``: its distance to the
+  nearest goal instance.
+
+The same object tells the simulated VLM the current subtask's ground truth (``begin_subtask``),
+and sums up how many decisions got an answer (``summary``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from edge.config.schema import EdgeConfig
+from edge.mapping.goal_projector import check_detection
+from edge.vlm.markers import facing
+from edge.vlm.prompts import as_written
+from sim_harness.sim_vlm import SubtaskTruth
+
+ANSWERED = ("vlm", "vlm_gate_closed")
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def geodesic_near(backend, field, x: float, y: float, reach_m: float = 0.3) -> float:
+    """Geodesic distance to the goal from (x, y), or from the nearest navigable point within
+    ``reach_m`` plus the way there: a frontier anchor on the runtime's map can sit closer to a wall
+    than the simulator's robot-radius clearance allows."""
+    d = backend.geodesic(field, x, y)
+    if math.isfinite(d):
+        return d
+    for r in np.arange(0.05, reach_m + 1e-9, 0.05):
+        angles = np.arange(16) * math.pi / 8
+        ring = [backend.geodesic(field, x + r * math.cos(a), y + r * math.sin(a)) for a in angles]
+        if any(math.isfinite(v) for v in ring):
+            return min(ring) + float(r)
+    return math.inf
+
+
+def room_lookup(scene):
+    """(x, y) -> the name of the scene room containing the point, or None."""
+    if scene is None or not getattr(scene, "rooms", None):
+        return None
+    polys = [(r.name, r.polygon.astype(np.float32)) for r in scene.rooms]
+
+    def room(x: float, y: float) -> str | None:
+        for name, poly in polys:
+            if cv2.pointPolygonTest(poly, (float(x), float(y)), False) >= 0:
+                return name
+        return None
+
+    return room
+
+
+class RunLog:
+    def __init__(self, out_dir: Path, cfg: EdgeConfig, vlm=None):
+        self.cfg, self.vlm = cfg, vlm
+        self._decisions = (out_dir / "decisions.jsonl").open("w", encoding="utf-8")
+        self._detections = (out_dir / "detections.jsonl").open("w", encoding="utf-8")
+        self._projector = dataclasses.replace(cfg.projector, confidence_threshold=0.0)
+        self.counts: Counter[str] = Counter()
+        self._sim = None
+        self._position = -1
+        self._truth: SubtaskTruth | None = None
+        self._subtask = None
+
+    # --- runner hooks --------------------------------------------------------------------------
+
+    def begin_subtask(self, sim, subtask) -> None:
+        if sim is not self._sim:
+            self._sim, self._position = sim, -1
+        self._position += 1
+        b = sim.backend
+        field = b.goal_region_field(subtask.instances, "paper", sim.cfg.nav.success_distance_m)
+        self._subtask = subtask
+        self._truth = SubtaskTruth(
+            self._position,
+            subtask.category,
+            lambda x, y: geodesic_near(b, field, x, y),
+            room_lookup(getattr(b, "scene", None)),
+        )
+        if self.vlm is not None:
+            self.vlm.begin_subtask(self._truth)
+
+    def step(self, sim, team, observations, results) -> None:
+        base = {
+            "episode": sim.episode.episode_id,
+            "scene": sim.episode.scene_id,
+            "subtask": self._position,
+        }
+        for i, (agent, obs, res) in enumerate(zip(team.agents, observations, results, strict=True)):
+            trace = res.trace or {}
+            ev = trace.get("eval")
+            if ev and ev.get("frontiers"):
+                judged = team.judged[i][-1] if team.judged[i] else None
+                self._write(self._decisions, self._decision(base, i, agent, obs, trace, ev, judged))
+            if obs.goal_detections:
+                for rec in self._detections_of(base, i, agent, obs, trace):
+                    self._write(self._detections, rec)
+
+    def close(self) -> None:
+        self._decisions.close()
+        self._detections.close()
+
+    # --- records -------------------------------------------------------------------------------
+
+    def _decision(self, base, i, agent, obs, trace, ev, judged) -> dict[str, Any]:
+        fr = ev["frontiers"]
+        xs, ys = agent.grid.cell_to_world([f["anchor"][0] for f in fr], [f["anchor"][1] for f in fr])
+        xy = [(float(x), float(y)) for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)]
+        vlm = ev.get("vlm") or {}
+        marked = list(vlm.get("marked") or [])
+        pose = obs.pose
+        judged_idx = None
+        if marked:
+            w_pose, w_xy = as_written(pose, [xy[m] for m in marked])
+            judged_idx = marked[facing(w_pose, w_xy)]
+        answer = (judged or {}).get("answer")
+        p_raw = answer["p_vlm"] if answer else None
+        scoring = ev.get("scoring", ev.get("policy"))
+        status = (judged or {}).get("status") if judged else None
+        self.counts["decisions"] += 1
+        if judged is not None:
+            self.counts["asked"] += 1
+            self.counts[f"status:{status}"] += 1
+            if scoring in ANSWERED:
+                self.counts["answered"] += 1
+        t = self._truth
+        return {
+            **base,
+            "goal": trace.get("goal"),
+            "category": None if t is None else t.category,
+            "agent": i,
+            "step": trace.get("step"),
+            "pose": [pose.x, pose.y, pose.yaw],
+            "kind": ev.get("kind"),
+            "due": ev.get("due"),
+            "policy": ev.get("policy"),
+            "scoring": scoring,
+            "status": status,
+            "gate": ev.get("gate"),
+            "gate_open": ev.get("gate_open"),
+            "gate_threshold": self.cfg.scoring.gate_threshold,
+            "marked": marked,
+            "judged": judged_idx,
+            "choice": ev.get("choice"),
+            "frontiers": [
+                {
+                    "xy": list(xy[k]),
+                    "p_vlm": None if p_raw is None else p_raw[k],
+                    "ucb_norm": f.get("ucb_norm"),
+                    "s": f.get("s"),
+                }
+                for k, f in enumerate(fr)
+            ],
+            "truth": None
+            if t is None
+            else {
+                "d_goal": [_finite(t.distance(x, y)) for x, y in xy],
+                "d_goal_robot": _finite(t.distance(pose.x, pose.y)),
+            },
+        }
+
+    def _detections_of(self, base, i, agent, obs, trace):
+        mapper, frame = agent.mapper, agent.mapper.last_frame
+        if frame is None:
+            return
+        threshold = self.cfg.projector.confidence_threshold
+        instances = () if self._subtask is None else self._subtask.instances
+        backend = self._sim.backend
+        for det in obs.goal_detections:
+            proj = check_detection(
+                self._projector,
+                frame,
+                mapper.projector.strided(np.asarray(det.mask, dtype=bool)),
+                det.confidence,
+                mapper.occupancy.explored,
+                agent.grid,
+            )
+            xy = d_goal = None
+            if proj.accepted:
+                wx, wy = agent.grid.cell_to_world(proj.rows, proj.cols)
+                xy = [float(np.median(wx)), float(np.median(wy))]
+                d_goal = min((backend.distance_to_instance(*xy, g) for g in instances), default=math.inf)
+            self.counts["detections"] += 1
+            yield {
+                **base,
+                "goal": trace.get("goal"),
+                "agent": i,
+                "step": trace.get("step"),
+                "confidence": det.confidence,
+                "label": det.label,
+                "match_score": det.match_score,
+                "reason": "low_confidence" if det.confidence < threshold else proj.reason,
+                "projection": proj.reason,
+                "xy": xy,
+                "truth": {"d_goal_m": None if d_goal is None else _finite(d_goal)},
+            }
+
+    @staticmethod
+    def _write(f, rec: dict) -> None:
+        f.write(json.dumps(rec) + "\n")
+        f.flush()
+
+    # --- summary -------------------------------------------------------------------------------
+
+    def summary(self) -> dict[str, Any]:
+        c = self.counts
+        asked = c["asked"]
+        out: dict[str, Any] = {
+            "decisions": c["decisions"],
+            "asked_judge": asked,
+            "answered": c["answered"],
+            "answered_share": c["answered"] / asked if asked else None,
+            "status": {k[7:]: v for k, v in sorted(c.items()) if k.startswith("status:")},
+            "detections_logged": c["detections"],
+        }
+        stats = getattr(self.vlm, "stats", None)
+        if stats is not None and stats() is not None:
+            out["sim_vlm"] = stats()
+        return out
