@@ -116,10 +116,11 @@ def test_general_path_equals_level_path():
     r = Renderer(scene_from_dict(box_room([obj])))
     intr = Intrinsics.from_hfov(64, 96, 42.0)
     pose = Pose2D(0.3, -0.2, 0.4)
-    a = r.render(intr, CameraMount(1.31), pose)
-    b = r._render_general(intr, CameraMount(1.31), pose)
-    np.testing.assert_allclose(a.depth, b.depth, atol=1e-9)
-    assert np.array_equal(a.instance, b.instance)
+    a_depth, a_code, _ = r._render_level(intr, CameraMount(1.31), pose, 1)
+    b_depth, b_code, _ = r._render_general(intr, CameraMount(1.31), pose, 1)
+    np.testing.assert_allclose(a_depth, b_depth, atol=1e-9)
+    ids = r._luts()[1]
+    assert np.array_equal(ids[a_code], ids[b_code])
 
 
 def test_no_floor_outside_the_rooms():

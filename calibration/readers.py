@@ -1,0 +1,253 @@
+"""Readers of logged runs: each turns one run into the same plain records.
+
+A reader yields *decision* records (the ``decisions.jsonl`` schema the harness writes: pose,
+frontiers with map-frame positions, gate score and threshold, the marked frontiers, the one the
+gate judged, optional ``truth`` distances) and *detection* records (confidence, where the
+projection landed, optional ``truth``), plus the goal positions the run itself confirmed and the
+run's outcome when it has one. Every record carries ``where`` (file:line) and ``goal_key`` (one
+goal pursuit), so a problem can be named precisely.
+
+Readers: ``HarnessRun`` (a ``sim_harness run`` output directory) and ``Recording`` (a parity
+recording, or any directory with ``meta.json`` + ``events.jsonl``). A robot MCAP reader is one
+more class with the same four methods and an ``accepts`` test, added to ``READERS``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from edge.config.loader import apply_overrides
+from edge.config.schema import EdgeConfig
+from edge.decision.goals import Goal
+from edge.geometry.grid import GridSpec
+from edge.geometry.transforms import Pose2D
+from edge.vlm.markers import facing
+from edge.vlm.prompts import as_written
+
+
+class CalibrationError(Exception):
+    """One line for the user: what is missing, in which file."""
+
+
+class RunReader(Protocol):
+    path: Path
+    log_file: Path  # the file problems are reported against
+
+    @classmethod
+    def accepts(cls, path: Path) -> bool: ...
+    def decisions(self) -> Iterator[dict[str, Any]]: ...
+    def detections(self) -> Iterator[dict[str, Any]]: ...
+    def confirmed_goals(self) -> dict[str, tuple[float, float]]: ...
+    def outcome(self) -> dict[str, Any] | None: ...
+
+
+def _jsonl(path: Path) -> Iterator[tuple[str, dict]]:
+    with path.open(encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                yield f"{path}:{n}", json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise CalibrationError(f"{path}:{n}: not JSON ({exc.msg})") from None
+
+
+class HarnessRun:
+    """``sim_harness run --out DIR``: decisions.jsonl, detections.jsonl, metrics.json, subtasks.csv."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.log_file = path / "decisions.jsonl"
+
+    @classmethod
+    def accepts(cls, path: Path) -> bool:
+        return (path / "decisions.jsonl").is_file()
+
+    def decisions(self) -> Iterator[dict[str, Any]]:
+        for where, rec in _jsonl(self.path / "decisions.jsonl"):
+            yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+
+    def detections(self) -> Iterator[dict[str, Any]]:
+        path = self.path / "detections.jsonl"
+        if path.is_file():
+            for where, rec in _jsonl(path):
+                yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+
+    def confirmed_goals(self) -> dict[str, tuple[float, float]]:
+        return {}  # simulation logs carry the truth itself
+
+    def outcome(self) -> dict[str, Any] | None:
+        path = self.path / "metrics.json"
+        if not path.is_file():
+            return None
+        m = json.loads(path.read_text())
+        run = m.get("run", {})
+        keys = set()
+        csv_path = self.path / "subtasks.csv"
+        if csv_path.is_file():
+            with csv_path.open(newline="") as f:
+                keys = {(r["scene_id"], r["episode_id"], r["index"]) for r in csv.DictReader(f)}
+        sr = m.get("subtask_sr", math.nan)
+        fail = 1.0 - sr
+        return {
+            "where": str(path),
+            "gate_threshold": run.get("gate_threshold"),
+            "vlm": run.get("vlm"),
+            "subtask_sr": sr,
+            "spl": m.get("spl"),
+            "false_stop_share": m.get("false_stop_share"),
+            "budget_exhausted_share": m.get("budget_exhausted_share"),
+            "false_stop_rate": fail * m.get("false_stop_share", math.nan),
+            "budget_exhausted_rate": fail * m.get("budget_exhausted_share", math.nan),
+            "n_subtasks": m.get("n_subtasks"),
+            "subtasks": sorted(keys),
+        }
+
+
+class Recording:
+    """A parity recording (``meta.json`` + ``events.jsonl`` + ``obs/``): decisions from the traces,
+    poses from the recorded observations, detections projected again through a fresh mapper (the
+    recording holds the very arrays the runtime was given), goals confirmed by accepted STOPs."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.log_file = path / "events.jsonl"
+        meta = json.loads((path / "meta.json").read_text())
+        self.cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(path / "meta.json"))
+        self.n = int(meta["agents"])
+        self.grid = GridSpec.from_config(self.cfg.map)
+
+    @classmethod
+    def accepts(cls, path: Path) -> bool:
+        return (path / "meta.json").is_file() and (path / "events.jsonl").is_file()
+
+    def _steps(self) -> Iterator[tuple[str, int, dict]]:
+        goal = -1
+        for where, rec in _jsonl(self.path / "events.jsonl"):
+            if rec.get("type") == "goal":
+                goal += 1
+            yield where, goal, rec
+
+    def _goal_text(self, rec: dict) -> str:
+        return Goal(rec["modality"], rec["category"], rec.get("text")).describe()
+
+    def _obs(self, index: int):
+        return np.load(self.path / "obs" / f"{index:06d}.npz", allow_pickle=False)
+
+    def decisions(self) -> Iterator[dict[str, Any]]:
+        threshold = self.cfg.scoring.gate_threshold
+        for where, g, rec in self._steps():
+            if rec.get("type") != "step":
+                continue
+            evals = [(i, t["eval"]) for i, t in enumerate(rec["traces"]) if t and (t.get("eval") or {})]
+            evals = [(i, ev) for i, ev in evals if ev.get("frontiers")]
+            if not evals:
+                continue
+            with self._obs(rec["index"]) as z:
+                poses = [tuple(float(v) for v in z[f"a{i}_pose"]) for i in range(self.n)]
+            for i, ev in evals:
+                pose = Pose2D(*poses[i])
+                cells = [f["anchor"] for f in ev["frontiers"]]
+                xs, ys = self.grid.cell_to_world([c[0] for c in cells], [c[1] for c in cells])
+                xy = [(float(x), float(y)) for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)]
+                marked = list((ev.get("vlm") or {}).get("marked") or [])
+                judged = None
+                if marked:
+                    w_pose, w_xy = as_written(pose, [xy[m] for m in marked])
+                    judged = marked[facing(w_pose, w_xy)]
+                yield {
+                    "where": where,
+                    "goal_key": f"goal{g}",
+                    "goal": rec["traces"][i].get("goal"),
+                    "agent": i,
+                    "pose": list(poses[i]),
+                    "scoring": ev.get("scoring", ev.get("policy")),
+                    "gate": ev.get("gate"),
+                    "gate_open": ev.get("gate_open"),
+                    "gate_threshold": threshold,
+                    "marked": marked,
+                    "judged": judged,
+                    "frontiers": [{"xy": list(p)} for p in xy],
+                    "truth": None,
+                }
+
+    def confirmed_goals(self) -> dict[str, tuple[float, float]]:
+        """Per goal pursuit: where its first accepted STOP said the goal was (the candidate it drove to)."""
+        out: dict[str, tuple[float, float]] = {}
+        for _, g, rec in self._steps():
+            if rec.get("type") != "step" or f"goal{g}" in out:
+                continue
+            for action, trace in zip(rec["actions"], rec["traces"], strict=True):
+                if action == "STOP" and trace and trace.get("mode") == "goal" and trace.get("target"):
+                    x, y = self.grid.cell_to_world(*trace["target"])
+                    out[f"goal{g}"] = (float(x), float(y))
+                    break
+        return out
+
+    def detections(self) -> Iterator[dict[str, Any]]:
+        from edge.mapping.mapper import Mapper
+        from sim_harness.recording import load_observations
+
+        cfg = dataclasses.replace(
+            self.cfg, projector=dataclasses.replace(self.cfg.projector, confidence_threshold=0.0)
+        )
+        mappers = [Mapper(cfg) for _ in range(self.n)]
+        threshold = self.cfg.projector.confidence_threshold
+        goal_text = ""
+        for where, g, rec in self._steps():
+            if rec.get("type") == "goal":
+                goal_text = self._goal_text(rec)
+                for m in mappers:
+                    m.start_goal()
+                continue
+            with self._obs(rec["index"]) as z:
+                obs = load_observations(z, self.n)
+            for i, (m, o) in enumerate(zip(mappers, obs, strict=True)):
+                dets = None if o.goal_detections is None else list(o.goal_detections)
+                report = m.update(o.depth, o.pose, o.relevance, dets)
+                for det, proj in zip(dets or (), report.projections, strict=True):
+                    xy = None
+                    if proj.accepted:
+                        wx, wy = self.grid.cell_to_world(proj.rows, proj.cols)
+                        xy = [float(np.median(wx)), float(np.median(wy))]
+                    yield {
+                        "where": where,
+                        "goal_key": f"goal{g}",
+                        "goal": goal_text,
+                        "agent": i,
+                        "confidence": det.confidence,
+                        "label": det.label,
+                        "reason": "low_confidence" if det.confidence < threshold else proj.reason,
+                        "projection": proj.reason,
+                        "xy": xy,
+                        "truth": None,
+                    }
+
+    def outcome(self) -> dict[str, Any] | None:
+        return None  # a recording does not know whether its STOPs succeeded
+
+
+READERS: list[type] = [HarnessRun, Recording]
+
+
+def open_run(path: str | Path) -> RunReader:
+    p = Path(path)
+    if not p.exists():
+        raise CalibrationError(f"{p}: no such directory")
+    for reader in READERS:
+        if reader.accepts(p):
+            return reader(p)
+    if (p / "recording").is_dir() and Recording.accepts(p / "recording"):
+        return Recording(p / "recording")
+    raise CalibrationError(
+        f"{p}: neither a harness output (decisions.jsonl: rerun with this version of sim_harness) "
+        "nor a recording (meta.json + events.jsonl)"
+    )
