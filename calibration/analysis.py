@@ -30,7 +30,7 @@ def goal_position(rec: dict, confirmed: Mapping[str, tuple[float, float]], opera
     """Where the goal of this record's pursuit is, when the log has no simulator truth: the
     operator's YAML first (by the goal text, or by its category), else what the run confirmed."""
     goal = rec.get("goal") or ""
-    for key in (goal, goal.split(": ", 1)[-1]):
+    for key in (goal, rec.get("category"), goal.split(": ", 1)[-1]):
         if key in operator:
             return operator[key]
     return confirmed.get(rec["goal_key"])

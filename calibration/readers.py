@@ -26,7 +26,6 @@ import numpy as np
 
 from edge.config.loader import apply_overrides
 from edge.config.schema import EdgeConfig
-from edge.decision.goals import Goal
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 from edge.vlm.markers import facing
@@ -130,14 +129,15 @@ class Recording:
         return (path / "meta.json").is_file() and (path / "events.jsonl").is_file()
 
     def _steps(self) -> Iterator[tuple[str, int, dict]]:
+        """(where, goal pursuit index, event); ``self.goals[g]`` is (goal text, category)."""
         goal = -1
+        self.goals: list[tuple[str, str]] = []
         for where, rec in _jsonl(self.path / "events.jsonl"):
             if rec.get("type") == "goal":
                 goal += 1
+                text = rec.get("text") if rec["modality"] == "description" else rec["category"]
+                self.goals.append((f"{rec['modality']}: {text}", rec["category"]))  # as Goal.describe()
             yield where, goal, rec
-
-    def _goal_text(self, rec: dict) -> str:
-        return Goal(rec["modality"], rec["category"], rec.get("text")).describe()
 
     def _obs(self, index: int):
         return np.load(self.path / "obs" / f"{index:06d}.npz", allow_pickle=False)
@@ -166,7 +166,8 @@ class Recording:
                 yield {
                     "where": where,
                     "goal_key": f"goal{g}",
-                    "goal": rec["traces"][i].get("goal"),
+                    "goal": self.goals[g][0],
+                    "category": self.goals[g][1],
                     "agent": i,
                     "pose": list(poses[i]),
                     "scoring": ev.get("scoring", ev.get("policy")),
@@ -201,10 +202,8 @@ class Recording:
         )
         mappers = [Mapper(cfg) for _ in range(self.n)]
         threshold = self.cfg.projector.confidence_threshold
-        goal_text = ""
         for where, g, rec in self._steps():
             if rec.get("type") == "goal":
-                goal_text = self._goal_text(rec)
                 for m in mappers:
                     m.start_goal()
                 continue
@@ -221,7 +220,8 @@ class Recording:
                     yield {
                         "where": where,
                         "goal_key": f"goal{g}",
-                        "goal": goal_text,
+                        "goal": self.goals[g][0],
+                        "category": self.goals[g][1],
                         "agent": i,
                         "confidence": det.confidence,
                         "label": det.label,

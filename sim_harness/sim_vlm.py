@@ -254,12 +254,19 @@ def fit_temperature(u: np.ndarray, best: int, target: float) -> float:
     """T with softmax(u / T)[best] = target (it falls from 1 towards 1/k as T grows)."""
     if u.size < 2 or target <= 1.0 / u.size + 1e-9:
         return math.inf
+    us = [float(v) for v in u]
+    ub = us[best]
+
+    def share(log_t: float) -> float:
+        t = math.exp(log_t)
+        return 1.0 / sum(math.exp((v - ub) / t) for v in us)
+
     lo, hi = math.log(1e-3), math.log(1e3)
-    if _softmax(u / math.exp(lo))[best] <= target:
+    if share(lo) <= target:
         return math.exp(lo)
-    for _ in range(60):
+    for _ in range(40):
         mid = 0.5 * (lo + hi)
-        if _softmax(u / math.exp(mid))[best] > target:
+        if share(mid) > target:
             lo = mid
         else:
             hi = mid

@@ -1,0 +1,110 @@
+"""`sim_harness run --vlm sim` end to end: the report names the SIMULATED VLM, the logs carry what
+calibration needs, the recording carries the judge's answers and replays identically with them,
+and the calibration tool reads both the run and its recording."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from calibration.gate import main as calibrate
+from edge.cli import main as edge_main
+from sim_harness.cli import BUNDLED_EPISODES, main
+from sim_harness.episodes import load_episodes
+from sim_harness.frames import hab_to_map_xy
+from sim_harness.recording import replay
+
+
+@pytest.fixture(scope="module")
+def vlm_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("vlm_run")
+    args = ["run", "--limit", "1", "--max-steps", "30", "--vlm", "sim:seed=2", "--out", str(out)]
+    args.append("--record")
+    assert main(args) == 0
+    return out
+
+
+def _lines(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_the_report_names_the_simulated_vlm_and_every_decision_got_an_answer(vlm_run, capsys):
+    m = json.loads((vlm_run / "metrics.json").read_text())
+    assert m["run"]["vlm"].startswith("SIMULATED VLM (gate accuracy 0.70")
+    assert m["run"]["vlm_params"]["seed"] == 2 and m["run"]["gate_threshold"] == 0.5
+    d = m["vlm_decisions"]
+    assert d["asked_judge"] == d["decisions"] > 0 and d["answered_share"] == 1.0
+    assert d["status"] == {"ok": d["decisions"]}
+    assert d["sim_vlm"]["counts"]["select:grounded"] == d["decisions"]
+
+
+def test_decision_and_detection_logs_carry_gate_judged_frontier_and_truth(vlm_run):
+    decisions = _lines(vlm_run / "decisions.jsonl")
+    assert decisions
+    for rec in decisions:
+        assert 0.0 <= rec["gate"] <= 1.0 and rec["gate_threshold"] == 0.5
+        assert rec["judged"] in rec["marked"] and len(rec["truth"]["d_goal"]) == len(rec["frontiers"])
+        assert rec["gate_open"] == (rec["gate"] >= 0.5)
+        assert rec["scoring"] == ("vlm" if rec["gate_open"] else "vlm_gate_closed")
+        assert sum(f["p_vlm"] for f in rec["frontiers"]) == pytest.approx(1.0)
+    dets = _lines(vlm_run / "detections.jsonl")
+    assert dets and all(d["confidence"] == 0.9 for d in dets)
+    assert any(d["xy"] is not None and d["truth"]["d_goal_m"] == 0.0 for d in dets)
+
+
+def test_replay_with_the_recorded_answers_is_identical(vlm_run):
+    events = _lines(vlm_run / "recording" / "events.jsonl")
+    assert sum("judge" in e for e in events) == len(_lines(vlm_run / "decisions.jsonl"))
+    report = replay(vlm_run / "recording")
+    assert report.identical, report.mismatches
+
+
+def test_replay_catches_a_changed_or_missing_judge_answer(vlm_run, tmp_path):
+    for how in ("changed", "missing"):
+        rec = tmp_path / how
+        shutil.copytree(vlm_run / "recording", rec)
+        lines = (rec / "events.jsonl").read_text().splitlines()
+        k = next(i for i, line in enumerate(lines) if '"judge"' in line)
+        ev = json.loads(lines[k])
+        if how == "changed":
+            ans = ev["judge"][0][0]["answer"]
+            ans["p_vlm"] = list(reversed(ans["p_vlm"]))
+            ans["gate"] = 1.0 - ans["gate"]
+        else:
+            del ev["judge"]
+        lines[k] = json.dumps(ev)
+        (rec / "events.jsonl").write_text("\n".join(lines) + "\n")
+        report = replay(rec, max_report=1)
+        assert not report.identical
+        if how == "missing":
+            assert f"events.jsonl:{k + 1}: agent 0 decision 1 asked the judge" in report.mismatches[0]
+        else:
+            assert any(f"events.jsonl:{k + 1}" in m for m in report.mismatches)
+
+
+def test_bad_vlm_flag_is_one_line(tmp_path, capsys):
+    assert main(["run", "--limit", "1", "--vlm", "sim:gate_accuracy=2", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["sim_harness: --vlm sim: gate_accuracy must be in [0.5, 0.999], got 2.0"]
+
+
+def test_calibration_reads_the_run_and_its_recording(vlm_run, tmp_path, capsys):
+    assert calibrate(["--runs", str(vlm_run), "--out", str(tmp_path / "cal")]) == 0
+    out = capsys.readouterr().out
+    assert "recommended gate threshold" in out and "nothing to tune" in out
+    assert edge_main(["config", "check", str(tmp_path / "cal" / "gate.yaml")]) == 0
+    # The recording has no simulator truth: unconfirmed goals need the operator's positions.
+    assert calibrate(["--runs", str(vlm_run / "recording"), "--out", str(tmp_path / "rec")]) == 2
+    assert "missing ground truth for goal" in capsys.readouterr().err
+    ep = load_episodes(BUNDLED_EPISODES)[0]
+    goals = {s.category: list(hab_to_map_xy(*s.instances[0].position[::2])) for s in ep.subtasks}
+    (tmp_path / "goals.yaml").write_text(json.dumps({"goals": goals}))
+    rec = vlm_run / "recording"
+    args = ["--runs", str(rec), "--out", str(tmp_path / "rec"), "--goals", str(tmp_path / "goals.yaml")]
+    assert calibrate(args) == 0
+    report = json.loads((tmp_path / "rec" / "gate_report.json").read_text())
+    n_logged = len(_lines(vlm_run / "decisions.jsonl"))
+    assert report["gate"]["n"] == n_logged and report["runs"][0]["reader"] == "Recording"
+    assert report["runs"][0]["detections"] == len(_lines(vlm_run / "detections.jsonl"))
