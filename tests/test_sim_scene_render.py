@@ -223,3 +223,85 @@ def test_motion_is_blocked_without_sliding_and_objects_above_do_not_block():
     for _ in range(4):
         be.act(0, Action.FORWARD)
     assert be.pose(0).x == pytest.approx(-1.0)
+
+
+def _cluttered_room():
+    """A partition wall with objects on both sides, one hanging above the camera, one taller than
+    the walls (the occlusion shortcut must leave it alone) and a box standing on a table."""
+    doc = box_room(
+        [
+            {"id": 11, "category": "table", "center": [0.0, 0.4, -2.5], "size": [1.0, 0.8, 0.6]},
+            {"id": 12, "category": "vase", "center": [0.1, 0.95, -2.5], "size": [0.2, 0.3, 0.2]},
+            {"id": 13, "category": "lamp", "center": [-1.5, 2.2, 2.5], "size": [0.4, 0.2, 0.4]},
+            {"id": 14, "category": "pillar", "center": [1.5, 1.6, 2.8], "size": [0.3, 3.2, 0.3], "yaw": 0.4},
+            {"id": 15, "category": "chair", "center": [-1.0, 0.45, 1.0], "size": [0.5, 0.9, 0.5]},
+        ]
+    )
+    doc["walls"].append({"a": [-3, 2], "b": [1.0, 2], "thickness": 0.1, "height": 2.6})
+    return scene_from_dict(doc)
+
+
+def test_occlusion_shortcut_and_row_windows_change_no_pixel(monkeypatch):
+    from sim_harness import renderer as rmod
+
+    r = Renderer(_cluttered_room())
+    intr = Intrinsics.from_hfov(90, 160, 42.0)
+    rng = np.random.default_rng(0)
+    poses = [
+        Pose2D(rng.uniform(-3.5, 3.5), rng.uniform(-2.5, 2.5), rng.uniform(-math.pi, math.pi))
+        for _ in range(40)
+    ]
+    fast = [r._render_level(intr, CameraMount(1.31), p, 1) for p in poses]
+    assert sum(r._arrays.occluded(*_slabs(r, intr, p)).sum() for p in poses) > 0  # it does cull
+    monkeypatch.setattr(rmod._Prisms, "occluded", lambda self, t, c, h: np.zeros(t.shape, dtype=bool))
+    monkeypatch.setattr(rmod, "_row_window", lambda yo, *a: (0, yo.size))
+    for p, (d, c, far) in zip(poses, fast, strict=True):
+        d0, c0, far0 = r._render_level(intr, CameraMount(1.31), p, 1)
+        assert np.array_equal(d, d0) and np.array_equal(c, c0) and np.array_equal(far, far0)
+
+
+def _slabs(r, intr, pose):
+    from edge.geometry.transforms import camera_world_pose
+
+    cam_x, cam_y, yaw = camera_world_pose(pose, CameraMount(1.31))
+    xo = (np.arange(intr.width) - intr.cx) / intr.fx
+    dx, dy = math.cos(yaw) + math.sin(yaw) * xo, math.sin(yaw) - math.cos(yaw) * xo
+    t_in, t_out, _ = r._arrays.slabs(cam_x, cam_y, dx, dy)
+    return t_in, (t_out >= np.maximum(t_in, 0.0)) & (t_in < 10.0), 1.31
+
+
+@pytest.mark.parametrize("pitch", [0.0, -15.0])
+def test_strided_frames_are_the_full_render_sampled(pitch):
+    r = Renderer(_cluttered_room())
+    mount = CameraMount(1.31, pitch_deg=pitch)
+    pose = Pose2D(-0.5, -1.0, 1.2)
+    full = r.render(GOAT, mount, pose)
+    assert full.stride == 1 and full.rgb.shape == (640, 360, 3)
+    for s in (2, 4):
+        f = r.render(GOAT, mount, pose, stride=s, rgb=False)
+        assert (
+            f.rgb is None and f.stride == s and f.depth.shape == (640, 360) and f.instance.shape == (640, 360)
+        )
+        assert np.array_equal(f.depth[::s, ::s], full.depth[::s, ::s])
+        assert np.array_equal(f.instance[::s, ::s], full.instance[::s, ::s])
+        # Held: every pixel of a block repeats its top-left ray.
+        assert np.array_equal(f.depth[1::s, 1::s], f.depth[::s, ::s][: f.depth[1::s].shape[0]])
+        with_rgb = r.render(GOAT, mount, pose, stride=s, rgb=True)
+        assert np.array_equal(with_rgb.rgb, full.rgb) and np.array_equal(with_rgb.depth, f.depth)
+    with pytest.raises(ValueError, match="stride must be >= 1"):
+        r.render(GOAT, mount, pose, stride=0)
+
+
+def test_backend_renders_at_the_depth_stride_and_colour_only_for_the_judge():
+    from edge.config.loader import load_profile
+    from sim_harness.backend import BuiltinBackend
+
+    cfg = load_profile("sim_goat")
+    be = BuiltinBackend(cfg, ".")
+    assert (be.stride, be.rgb) == (cfg.camera.depth_downsample, False)
+    import dataclasses
+
+    on = dataclasses.replace(cfg, vlm=dataclasses.replace(cfg.vlm, enabled=True))
+    assert BuiltinBackend(on, ".").rgb is True
+    with pytest.raises(ValueError, match=r"render stride 3 must divide camera.depth_downsample \(4\)"):
+        BuiltinBackend(cfg, ".", stride=3)
