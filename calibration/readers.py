@@ -28,8 +28,7 @@ from edge.config.loader import apply_overrides
 from edge.config.schema import EdgeConfig
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
-from edge.vlm.markers import facing
-from edge.vlm.prompts import as_written
+from edge.vlm.markers import judged_frontier
 
 
 class CalibrationError(Exception):
@@ -139,6 +138,14 @@ class Recording:
                 self.goals.append((f"{rec['modality']}: {text}", rec["category"]))  # as Goal.describe()
             yield where, goal, rec
 
+    def _goal_fields(self, where: str, g: int) -> dict[str, Any]:
+        return {
+            "where": where,
+            "goal_key": f"goal{g}",
+            "goal": self.goals[g][0],
+            "category": self.goals[g][1],
+        }
+
     def _obs(self, index: int):
         return np.load(self.path / "obs" / f"{index:06d}.npz", allow_pickle=False)
 
@@ -159,15 +166,8 @@ class Recording:
                 xs, ys = self.grid.cell_to_world([c[0] for c in cells], [c[1] for c in cells])
                 xy = [(float(x), float(y)) for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)]
                 marked = list((ev.get("vlm") or {}).get("marked") or [])
-                judged = None
-                if marked:
-                    w_pose, w_xy = as_written(pose, [xy[m] for m in marked])
-                    judged = marked[facing(w_pose, w_xy)]
                 yield {
-                    "where": where,
-                    "goal_key": f"goal{g}",
-                    "goal": self.goals[g][0],
-                    "category": self.goals[g][1],
+                    **self._goal_fields(where, g),
                     "agent": i,
                     "pose": list(poses[i]),
                     "scoring": ev.get("scoring", ev.get("policy")),
@@ -175,7 +175,7 @@ class Recording:
                     "gate_open": ev.get("gate_open"),
                     "gate_threshold": threshold,
                     "marked": marked,
-                    "judged": judged,
+                    "judged": judged_frontier(pose, xy, marked),
                     "frontiers": [{"xy": list(p)} for p in xy],
                     "truth": None,
                 }
@@ -218,10 +218,7 @@ class Recording:
                         wx, wy = self.grid.cell_to_world(proj.rows, proj.cols)
                         xy = [float(np.median(wx)), float(np.median(wy))]
                     yield {
-                        "where": where,
-                        "goal_key": f"goal{g}",
-                        "goal": self.goals[g][0],
-                        "category": self.goals[g][1],
+                        **self._goal_fields(where, g),
                         "agent": i,
                         "confidence": det.confidence,
                         "label": det.label,

@@ -29,8 +29,7 @@ import numpy as np
 
 from edge.config.schema import EdgeConfig
 from edge.mapping.goal_projector import check_detection
-from edge.vlm.markers import facing
-from edge.vlm.prompts import as_written
+from edge.vlm.markers import judged_frontier
 from sim_harness.sim_vlm import SubtaskTruth
 
 ANSWERED = ("vlm", "vlm_gate_closed")
@@ -126,13 +125,8 @@ class RunLog:
         fr = ev["frontiers"]
         xs, ys = agent.grid.cell_to_world([f["anchor"][0] for f in fr], [f["anchor"][1] for f in fr])
         xy = [(float(x), float(y)) for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)]
-        vlm = ev.get("vlm") or {}
-        marked = list(vlm.get("marked") or [])
+        marked = list((ev.get("vlm") or {}).get("marked") or [])
         pose = obs.pose
-        judged_idx = None
-        if marked:
-            w_pose, w_xy = as_written(pose, [xy[m] for m in marked])
-            judged_idx = marked[facing(w_pose, w_xy)]
         answer = (judged or {}).get("answer")
         p_raw = answer["p_vlm"] if answer else None
         scoring = ev.get("scoring", ev.get("policy"))
@@ -160,7 +154,7 @@ class RunLog:
             "gate_open": ev.get("gate_open"),
             "gate_threshold": self.cfg.scoring.gate_threshold,
             "marked": marked,
-            "judged": judged_idx,
+            "judged": judged_frontier(pose, xy, marked),
             "choice": ev.get("choice"),
             "frontiers": [
                 {

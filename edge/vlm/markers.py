@@ -10,6 +10,7 @@ import numpy as np
 
 from edge.decision.judge import JudgeRequest
 from edge.geometry.transforms import Pose2D, camera_world_pose
+from edge.vlm.prompts import as_written
 
 LETTERS = "ABCD"
 FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -31,6 +32,15 @@ def facing(pose: Pose2D, points: Sequence[tuple[float, float]]) -> int | None:
         if off < best_off - 1e-12:
             best, best_off = i, off
     return best
+
+
+def judged_frontier(pose: Pose2D, points: Sequence[tuple[float, float]], marked: Sequence[int]) -> int | None:
+    """The frontier (index into ``points``) the is-worth gate judged: among the marked ones, the one
+    nearest the heading, computed from the pose and positions as the prompt states them."""
+    if not marked:
+        return None
+    w_pose, w_xy = as_written(pose, [points[m] for m in marked])
+    return marked[facing(w_pose, w_xy)]
 
 
 def project(request: JudgeRequest, x: float, y: float, z: float = 0.3) -> tuple[int, int] | None:
