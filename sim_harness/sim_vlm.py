@@ -34,7 +34,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import math
+import sys
 import threading
 from collections import Counter
 from dataclasses import dataclass, fields
@@ -49,6 +51,7 @@ from edge.geometry.transforms import Pose2D
 from edge.vlm import prompts
 from edge.vlm.markers import facing
 
+log = logging.getLogger("sim_harness.sim_vlm")
 STAGE_OF_SYSTEM = {
     prompts.CAPTION_SYSTEM: "caption",
     prompts.GATE_SYSTEM: "gate",
@@ -384,6 +387,17 @@ class SimModel:
 # --- the server --------------------------------------------------------------------------------
 
 
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def handle_error(self, request, client_address) -> None:
+        """A client that gave up at its deadline resets the connection: that is the protocol, not
+        an error worth a traceback. Anything else is logged."""
+        exc = sys.exc_info()[1]
+        if not isinstance(exc, (ConnectionError, TimeoutError)):
+            log.exception("simulated VLM: request from %s failed", client_address)
+
+
 class SimVLM:
     """The simulated VLM as an endpoint the harness opens, feeds and closes."""
 
@@ -421,8 +435,7 @@ class SimVLM:
             def do_POST(self):
                 owner._handle(self)
 
-        self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self._server.daemon_threads = True
+        self._server = _Server(("127.0.0.1", 0), Handler)
         self.url = f"http://127.0.0.1:{self._server.server_address[1]}"
         self._thread = threading.Thread(target=self._server.serve_forever, name="sim-vlm", daemon=True)
         self._thread.start()

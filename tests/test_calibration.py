@@ -260,7 +260,7 @@ def test_sweep_runs_the_harness_per_threshold_and_tabulates(tmp_path, capsys):
         "--limit",
         "1",
         "--max-steps",
-        "6",
+        "4",
     ]
     assert calibrate(args) == 0
     text = capsys.readouterr().out

@@ -236,3 +236,21 @@ def test_header_carries_pose_and_markers_the_server_reads():
         -159.5,
         [(1.0, 2.0)],
     )
+
+
+def test_a_stage_cut_by_the_deadline_is_late_and_never_opens_the_breaker():
+    # Half the paper's latencies: the caption (~0.47 s) always outlives a 0.3 s budget, the
+    # selection (~0.12 s) never does. Late captions must not count as server failures.
+    with SimVLM(SimVLMParams(latency="paper", latency_scale=0.5)) as vlm:
+        vlm.begin_subtask(_truth())
+        cfg = vlm.configure(_cfg("unused", **{"vlm.decision_budget_s": 0.3, "vlm.breaker_failures": 2}))
+        judge = VLMJudge(cfg)
+        statuses = []
+        for k in range(4):
+            judge.judge(_request(cfg, XY, decision_id=k + 1))
+            statuses.append(judge.last_status)
+            assert "caption" in judge.last_detail["late"]
+        # Before the fix two late captions opened the breaker and the last decisions were skipped.
+        assert judge.breaker.state == "closed" and "breaker_open" not in statuses
+        assert statuses.count("ok") >= 2  # the selection fits the budget (a busy machine may delay one)
+        judge.close()

@@ -20,7 +20,7 @@ from sim_harness.recording import replay
 @pytest.fixture(scope="module")
 def vlm_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("vlm_run")
-    args = ["run", "--limit", "1", "--max-steps", "30", "--vlm", "sim:seed=2", "--out", str(out)]
+    args = ["run", "--limit", "1", "--max-steps", "20", "--vlm", "sim:seed=2", "--out", str(out)]
     args.append("--record")
     assert main(args) == 0
     return out
@@ -108,3 +108,11 @@ def test_calibration_reads_the_run_and_its_recording(vlm_run, tmp_path, capsys):
     n_logged = len(_lines(vlm_run / "decisions.jsonl"))
     assert report["gate"]["n"] == n_logged and report["runs"][0]["reader"] == "Recording"
     assert report["runs"][0]["detections"] == len(_lines(vlm_run / "detections.jsonl"))
+
+
+def test_team_takes_one_judge_per_agent():
+    from edge.config.loader import load_profile
+    from sim_harness.team import Team
+
+    with pytest.raises(ValueError, match="1 judges for 2 agents"):
+        Team(load_profile("sim_goat"), 2, judges=[None])

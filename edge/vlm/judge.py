@@ -4,7 +4,9 @@ A decision runs the chain's stages concurrently in worker threads and waits at m
 ``vlm.decision_budget_s``; whatever has not answered by then is abandoned (its result, when it
 comes, belongs to a finished decision and is dropped). Failed calls are retried with jitter only
 while the budget lasts; K consecutive transport failures open a circuit breaker that skips the
-VLM for a back-off period, then lets one probe through. The caller never sees an exception: no
+VLM for a back-off period, then lets one probe through. A call cut by the decision deadline
+(rather than by the HTTP timeout) is late, not a failure: a budget shorter than the model's
+latency says nothing about the server's health. The caller never sees an exception: no
 answer means the decision is scored on UCB alone, and ``last_status`` says why.
 """
 
@@ -213,6 +215,8 @@ class VLMJudge:
                 result.answers[st] = value
                 if source:
                     result.sources[st] = source
+            elif kind == "late":  # gave up at the deadline just before the wait did
+                result.late.append(st)
             else:
                 result.failures[st] = kind
         return result
@@ -244,7 +248,12 @@ class VLMJudge:
                 raise BadAnswer("breaker_open")
             try:
                 resp = self.transport.post(body, read_timeout=remaining)
-            except BadAnswer:
+            except BadAnswer as exc:
+                if exc.kind == "timeout" and exc.detail != "connect" and remaining < self.v.timeout_s:
+                    # Cut by our own deadline, not by the HTTP timeout: the budget is shorter than the
+                    # model's latency, which says nothing about the server's health (a late stage
+                    # must not open the breaker and silence the judge for every decision after it).
+                    raise BadAnswer("late", "read cut at the decision deadline") from None
                 self.breaker.record(False)
                 attempt += 1
                 pause = self.rng.uniform(0.0, self.v.retry_jitter_s)

@@ -18,6 +18,7 @@ class BadAnswer(Exception):
     def __init__(self, kind: str, detail: str = ""):
         super().__init__(f"{kind}: {detail}" if detail else kind)
         self.kind = kind
+        self.detail = detail
 
 
 def image_url(rgb: np.ndarray, max_side: int, quality: int) -> str:
