@@ -28,7 +28,8 @@ class Panel:
             cv2.line(self.img, (gx, y0), (gx, y1), (225, 225, 225), 1)
             cv2.line(self.img, (x0, gy), (x1, gy), (225, 225, 225), 1)
             cv2.putText(self.img, f"{f * xmax:.1f}", (gx - 12, y1 + 18), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-            cv2.putText(self.img, f"{f * ymax:.1f}", (x0 - 32, gy + 4), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+            ytick = f"{f * ymax:.1f}" if ymax == 1.0 else f"{f * ymax:.2f}"
+            cv2.putText(self.img, ytick, (x0 - 36, gy + 4), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.putText(self.img, title, (x0, 22), FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.putText(self.img, xlabel, ((x0 + x1) // 2 - 40, H - 18), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.putText(self.img, ylabel, (4, y0 - 6), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
