@@ -192,15 +192,78 @@ class MemoryConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    backend: str = param("yolo_world", "goal detector", choices=("yolo_world", "oracle", "none"))
+    backend: str = param(
+        "onnx",
+        "goal perception: the onboard ONNX models (YOLO-World + MobileSAM + CLIP), the simulator's"
+        " oracle, or none",
+        choices=("onnx", "oracle", "none"),
+    )
+    manifest: str = param("models/manifest.yaml", "model manifest; model files are relative to it")
+    input_size: int = param(640, "YOLO-World letterbox side, px (a multiple of 32: 640, 320)", lo=32, hi=2048)
     yolo_confidence: float = param(0.4, "YOLO-World detection confidence threshold", lo=0, hi=1)
     yolo_iou: float = param(0.5, "YOLO-World NMS IoU threshold", lo=0, hi=1)
     yolo_coco_confidence: float = param(0.55, "YOLO-World COCO-class confidence (sim table)", lo=0, hi=1)
     yolo_text_confidence: float = param(0.55, "YOLO-World text-class confidence (sim table)", lo=0, hi=1)
+    max_detections: int = param(
+        8,
+        "boxes per frame (goal first, then the vocabulary) that get a SAM mask and a CLIP crop",
+        lo=1,
+        hi=300,
+    )
     min_mask_area_px: int = param(100, "masks smaller than this are dropped", lo=0, hi=10**7)
+    vocabulary: str = param(
+        "chair,couch,bed,toilet,tv,dining table,potted plant,sink,refrigerator,oven,microwave,"
+        "bathtub,cabinet,lamp,mirror,picture,book,clock,vase,towel,shelf,desk,washing machine,fireplace",
+        "standing vocabulary detected alongside the goal for the object memory (comma-separated;"
+        " empty: goal only)",
+    )
+    text_prompt: str = param(
+        "a photo of a {}", "CLIP prompt for object names ({} is the name): YOLO-World slots and relevance"
+    )
+    match_threshold: float = param(
+        0.5,
+        "image/description goals: a candidate whose match score is below this is not the goal"
+        " instance (dropped by perception, and a STOP on it is rejected)",
+        lo=0,
+        hi=1,
+    )
+    match_image_cos: tuple[float, float] = param(
+        (0.60, 0.90), "image goals: CLIP image-image cosine mapped linearly to match 0 and 1", length=2
+    )
+    match_text_cos: tuple[float, float] = param(
+        (0.15, 0.32), "description goals: CLIP text-image cosine mapped linearly to match 0 and 1", length=2
+    )
+    relevance: bool = param(True, "per-frame CLIP relevance of the view feeds the value map's mu_obs")
+    relevance_text_cos: tuple[float, float] = param(
+        (0.15, 0.30),
+        "object/description goals: view-text cosine mapped linearly to relevance 0 and 1",
+        length=2,
+    )
+    relevance_image_cos: tuple[float, float] = param(
+        (0.40, 0.85), "image goals: view-goal-photo cosine mapped linearly to relevance 0 and 1", length=2
+    )
+    crop_padding: float = param(0.1, "CLIP crops grow each box by this fraction per side", lo=0, hi=1)
     sam3_min_confidence: float = param(0.30, "SAM3 minimum goal-detection confidence", lo=0, hi=1)
     gdino_box_threshold: float = param(0.35, "GroundingDINO box threshold (tuned: 0.55)", lo=0, hi=1)
     gdino_text_threshold: float = param(0.25, "GroundingDINO text threshold (tuned: 0.40)", lo=0, hi=1)
+
+
+@dataclass(frozen=True)
+class OnnxConfig:
+    """How onnxruntime sessions are built (one place: edge/perception/session.py)."""
+
+    providers: str = param(
+        "tensorrt,cuda,cpu",
+        "execution providers in order of preference (tensorrt, cuda, cpu); unavailable ones fall back",
+    )
+    trt_cache_dir: str = param("~/.cache/anygoal/trt", "TensorRT engine and timing cache directory")
+    trt_fp16: bool = param(True, "TensorRT FP16 kernels")
+    cuda_device: int = param(0, "GPU index for the CUDA and TensorRT providers", lo=0, hi=64)
+    intra_op_threads: int = param(0, "threads inside one operator (0: onnxruntime's default)", lo=0, hi=256)
+    inter_op_threads: int = param(1, "threads across operators", lo=0, hi=256)
+    warmup_runs: int = param(
+        1, "dummy runs per session at start (TensorRT builds its engine here)", lo=0, hi=100
+    )
 
 
 @dataclass(frozen=True)
@@ -266,5 +329,6 @@ class EdgeConfig:
     decision: DecisionConfig = field(default_factory=DecisionConfig)
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    onnx: OnnxConfig = field(default_factory=OnnxConfig)
     projector: ProjectorConfig = field(default_factory=ProjectorConfig)
     vlm: VLMConfig = field(default_factory=VLMConfig)

@@ -1,5 +1,21 @@
-"""Perception: (RGB, depth, goal) -> what the mapping layer consumes. See ``interface.py``."""
+"""Perception: (RGB, depth, goal) -> what the mapping layer consumes. See ``interface.py``.
 
+``build_perception(cfg)`` gives the configured backend (``onnx``: YOLO-World + MobileSAM + CLIP on
+onnxruntime; ``none``); the simulator's oracle implements the same interface in ``sim_harness``.
+"""
+
+from edge.perception.errors import InputError, ModelError, PerceptionError
+from edge.perception.factory import NoPerception, build_perception, check_models
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
 
-__all__ = ["Perception", "PerceptionInput", "PerceptionOutput"]
+__all__ = [
+    "InputError",
+    "ModelError",
+    "NoPerception",
+    "Perception",
+    "PerceptionError",
+    "PerceptionInput",
+    "PerceptionOutput",
+    "build_perception",
+    "check_models",
+]

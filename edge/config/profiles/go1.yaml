@@ -31,7 +31,7 @@ nav:
   success_distance_m: 1.0
   robot_radius_m: 0.32     # 290 mm half-width + 30 mm margin
 perception:
-  backend: yolo_world
+  backend: onnx
   yolo_confidence: 0.4
   yolo_iou: 0.5
   min_mask_area_px: 100

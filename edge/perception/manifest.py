@@ -1,0 +1,235 @@
+"""The model manifest: which ONNX files the robot runs, their hashes, signatures and preprocessing.
+
+``models/manifest.yaml`` names five roles (``ROLES``). Each entry gives the file (relative to the
+manifest), its sha256, every input and output with shape and dtype, and the preprocessing
+constants the runtime must apply. ``check_manifest`` validates the files on disk and returns one
+line per problem; ``check_signature`` compares a loaded session with its entry. The runtime runs
+both at start (``build_perception``), ``edge models check`` runs them for a person.
+
+A shape dimension is an integer (must match exactly) or a name (any size; the graph may be
+dynamic there or fixed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from edge.perception.errors import ModelError
+
+ROLES = ("yolo_world", "sam_encoder", "sam_decoder", "clip_image", "clip_text")
+DTYPES = ("float32", "float16", "int64", "int32", "uint8", "bool")
+# onnxruntime's type strings for the dtypes above.
+ORT_DTYPES = {
+    "tensor(float)": "float32",
+    "tensor(float16)": "float16",
+    "tensor(int64)": "int64",
+    "tensor(int32)": "int32",
+    "tensor(uint8)": "uint8",
+    "tensor(bool)": "bool",
+}
+YOLO_KINDS = ("open_vocab", "fixed_vocab")
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    name: str
+    shape: tuple[int | str, ...]
+    dtype: str
+
+    def describe(self) -> str:
+        return f"{self.name} [{', '.join(str(d) for d in self.shape)}] {self.dtype}"
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    role: str
+    path: Path
+    sha256: str | None
+    inputs: tuple[TensorSpec, ...]
+    outputs: tuple[TensorSpec, ...]
+    preprocess: dict[str, Any] = field(default_factory=dict)
+    kind: str | None = None  # yolo_world only: open_vocab (txt_feats input) or fixed_vocab
+
+    def input(self, name: str) -> TensorSpec:
+        return next(t for t in self.inputs if t.name == name)
+
+
+@dataclass(frozen=True)
+class Manifest:
+    path: Path
+    models: dict[str, ModelSpec]
+
+    def __getitem__(self, role: str) -> ModelSpec:
+        return self.models[role]
+
+
+def _tensor(where: str, doc: Any) -> TensorSpec:
+    if not isinstance(doc, dict) or not {"name", "shape", "dtype"} <= set(doc):
+        raise ModelError(f"{where}: expected a mapping with name, shape and dtype, got {doc!r}")
+    shape = doc["shape"]
+    if not isinstance(shape, list) or not all(
+        (isinstance(d, int) and not isinstance(d, bool) and d > 0) or (isinstance(d, str) and d)
+        for d in shape
+    ):
+        raise ModelError(f"{where}.shape: expected a list of positive integers or names, got {shape!r}")
+    if doc["dtype"] not in DTYPES:
+        raise ModelError(f"{where}.dtype: expected one of {', '.join(DTYPES)}, got {doc['dtype']!r}")
+    return TensorSpec(str(doc["name"]), tuple(shape), doc["dtype"])
+
+
+def load_manifest(path: str | Path) -> Manifest:
+    """Parse and validate the manifest's structure (not the files); raises ModelError."""
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise ModelError(f"{path}: manifest not found (set perception.manifest, or run models/export.py)")
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ModelError(f"{path}: not a readable YAML manifest ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("models"), dict):
+        raise ModelError(f"{path}: expected a top-level 'models' mapping")
+    models = {}
+    for role in ROLES:
+        entry = doc["models"].get(role)
+        where = f"{path}: models.{role}"
+        if not isinstance(entry, dict):
+            raise ModelError(f"{where}: missing (the manifest needs {', '.join(ROLES)})")
+        for key in ("file", "inputs", "outputs"):
+            if key not in entry:
+                raise ModelError(f"{where}.{key}: missing")
+        sha = entry.get("sha256")
+        if sha is not None and (not isinstance(sha, str) or len(sha) != 64):
+            raise ModelError(f"{where}.sha256: expected 64 hex digits or null, got {sha!r}")
+        kind = entry.get("kind")
+        if role == "yolo_world" and kind not in YOLO_KINDS:
+            raise ModelError(f"{where}.kind: expected one of {', '.join(YOLO_KINDS)}, got {kind!r}")
+        for key in ("inputs", "outputs"):
+            if not isinstance(entry[key], list) or not entry[key]:
+                raise ModelError(f"{where}.{key}: expected a non-empty list")
+        pre = entry.get("preprocess") or {}
+        if not isinstance(pre, dict):
+            raise ModelError(f"{where}.preprocess: expected a mapping, got {pre!r}")
+        models[role] = ModelSpec(
+            role=role,
+            path=(path.parent / str(entry["file"])).resolve(),
+            sha256=sha.lower() if sha else None,
+            inputs=tuple(_tensor(f"{where}.inputs[{i}]", t) for i, t in enumerate(entry["inputs"])),
+            outputs=tuple(_tensor(f"{where}.outputs[{i}]", t) for i, t in enumerate(entry["outputs"])),
+            preprocess=dict(pre),
+            kind=kind,
+        )
+    return Manifest(path, models)
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_files(manifest: Manifest) -> list[str]:
+    """Missing files and hash mismatches, one line each (signatures need a session: ``check_signature``)."""
+    problems = []
+    for role, spec in manifest.models.items():
+        if not spec.path.is_file():
+            problems.append(f"{spec.path}: missing (manifest models.{role}.file)")
+        elif spec.sha256 is None:
+            problems.append(f"{spec.path}: no sha256 in the manifest (models.{role}.sha256)")
+        else:
+            actual = sha256_file(spec.path)
+            if actual != spec.sha256:
+                problems.append(
+                    f"{spec.path}: sha256 {actual[:12]}... does not match the manifest's "
+                    f"{spec.sha256[:12]}... (models.{role}.sha256)"
+                )
+    return problems
+
+
+def _dims_match(want: tuple[int | str, ...], got: list[Any]) -> bool:
+    if len(want) != len(got):
+        return False
+    return all(isinstance(w, str) or not isinstance(g, int) or w == g for w, g in zip(want, got, strict=True))
+
+
+def check_signature(spec: ModelSpec, session: Any) -> list[str]:
+    """Compare a session's inputs and outputs (by name) with the manifest entry, one line per problem."""
+    problems = []
+    for side, wanted, actual in (
+        ("inputs", spec.inputs, session.get_inputs()),
+        ("outputs", spec.outputs, session.get_outputs()),
+    ):
+        by_name = {a.name: a for a in actual}
+        for i, t in enumerate(wanted):
+            a = by_name.get(t.name)
+            where = f"{spec.path}: {side[:-1]} '{t.name}' (models.{spec.role}.{side}[{i}])"
+            if a is None:
+                have = ", ".join(sorted(by_name)) or "none"
+                problems.append(f"{where}: not in the graph (it has {have})")
+                continue
+            dtype = ORT_DTYPES.get(a.type, a.type)
+            if dtype != t.dtype:
+                problems.append(f"{where}: dtype {dtype} in the graph, manifest says {t.dtype}")
+            if not _dims_match(t.shape, list(a.shape)):
+                problems.append(f"{where}: shape {list(a.shape)} in the graph, manifest says {list(t.shape)}")
+        if side == "inputs":
+            extra = sorted(set(by_name) - {t.name for t in wanted})
+            if extra:
+                problems.append(
+                    f"{spec.path}: graph inputs {', '.join(extra)} are not in the manifest "
+                    f"(models.{spec.role}.inputs)"
+                )
+    return problems
+
+
+def _dim(d: Any, role: str, k: int) -> int | str:
+    if isinstance(d, int) and d > 0:
+        return d
+    return d if isinstance(d, str) and d else f"{role}_dim{k}"
+
+
+def describe_file(
+    role: str,
+    path: Path,
+    manifest_dir: Path,
+    preprocess: dict[str, Any] | None = None,
+    kind: str | None = None,
+) -> dict[str, Any]:
+    """A manifest entry read off a real file: its sha256 and the signature onnxruntime sees."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+    def tensors(items):
+        return [
+            {
+                "name": t.name,
+                "shape": [_dim(d, t.name, k) for k, d in enumerate(t.shape)],
+                "dtype": ORT_DTYPES.get(t.type, t.type),
+            }
+            for t in items
+        ]
+
+    entry: dict[str, Any] = {
+        "file": str(Path(path).resolve().relative_to(Path(manifest_dir).resolve())),
+        "sha256": sha256_file(Path(path)),
+    }
+    if kind is not None:
+        entry["kind"] = kind
+    entry["inputs"] = tensors(sess.get_inputs())
+    entry["outputs"] = tensors(sess.get_outputs())
+    entry["preprocess"] = dict(preprocess or {})
+    return entry
+
+
+def write_manifest(path: Path, entries: dict[str, dict[str, Any]], header: str = "") -> None:
+    """Write ``entries`` (role -> entry) as the manifest YAML, roles in canonical order."""
+    doc = {"version": 1, "models": {r: entries[r] for r in ROLES if r in entries}}
+    text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=110)
+    Path(path).write_text((header.rstrip() + "\n" if header else "") + text, encoding="utf-8")

@@ -1,0 +1,120 @@
+"""The one place onnxruntime sessions are built: providers, threads, signature check, warm-up.
+
+Providers come from ``onnx.providers`` in order of preference. One this onnxruntime build does
+not have is skipped, and the log says why; one that is present but fails to initialise (no GPU,
+missing CUDA libraries) is caught the same way by comparing what the session actually got.
+TensorRT gets an engine cache directory (the first start on a robot builds the engines, later
+starts load them) and FP16.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from edge.config.schema import OnnxConfig
+from edge.perception.errors import ModelError
+from edge.perception.manifest import ModelSpec, check_signature
+
+log = logging.getLogger("edge.perception")
+
+PROVIDERS = {
+    "tensorrt": "TensorrtExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "cpu": "CPUExecutionProvider",
+}
+
+
+def parse_providers(text: str) -> list[str]:
+    names = [p.strip().lower() for p in text.split(",") if p.strip()]
+    bad = [p for p in names if p not in PROVIDERS]
+    if bad or not names:
+        raise ModelError(
+            f"config onnx.providers = {text!r}: expected a comma-separated list of {', '.join(PROVIDERS)}"
+        )
+    return names
+
+
+def provider_chain(cfg: OnnxConfig, available: list[str] | None = None) -> list[tuple[str, dict[str, Any]]]:
+    """The providers to ask for, with their options, after dropping the unavailable ones (logged).
+
+    CPU always closes the chain, so a GPU build on a machine without a GPU still runs.
+    """
+    available = ort.get_available_providers() if available is None else available
+    chain: list[tuple[str, dict[str, Any]]] = []
+    for short in parse_providers(cfg.providers):
+        name = PROVIDERS[short]
+        if name not in available:
+            log.warning(
+                "onnxruntime provider %s unavailable (this onnxruntime build has %s); falling back",
+                short,
+                ", ".join(available),
+            )
+            continue
+        opts: dict[str, Any] = {}
+        if short == "tensorrt":
+            cache = str(Path(cfg.trt_cache_dir).expanduser())
+            Path(cache).mkdir(parents=True, exist_ok=True)
+            opts = {
+                "device_id": cfg.cuda_device,
+                "trt_fp16_enable": cfg.trt_fp16,
+                "trt_engine_cache_enable": True,
+                "trt_engine_cache_path": cache,
+                "trt_timing_cache_enable": True,
+                "trt_timing_cache_path": cache,
+            }
+        elif short == "cuda":
+            opts = {"device_id": cfg.cuda_device}
+        chain.append((name, opts))
+    if not any(n == PROVIDERS["cpu"] for n, _ in chain):
+        chain.append((PROVIDERS["cpu"], {}))
+    return chain
+
+
+def session_options(cfg: OnnxConfig) -> ort.SessionOptions:
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = cfg.intra_op_threads
+    so.inter_op_num_threads = cfg.inter_op_threads
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.log_severity_level = 3  # onnxruntime's own warnings go to our log through the checks below
+    return so
+
+
+def load_session(spec: ModelSpec, cfg: OnnxConfig) -> ort.InferenceSession:
+    """Open ``spec.path`` with the configured providers and check its signature against the manifest."""
+    path = spec.path
+    if not path.is_file():
+        raise ModelError(f"{path}: missing (manifest models.{spec.role}.file)")
+    chain = provider_chain(cfg)
+    try:
+        sess = ort.InferenceSession(
+            str(path),
+            sess_options=session_options(cfg),
+            providers=[n for n, _ in chain],
+            provider_options=[o for _, o in chain],
+        )
+    except Exception as exc:  # onnxruntime raises its own exception types (InvalidProtobuf, Fail, ...)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(f"{path}: not a loadable ONNX model (models.{spec.role}): {first}") from None
+    got = sess.get_providers()
+    asked = [n for n, _ in chain]
+    if got and asked and got[0] != asked[0]:
+        log.warning("%s: provider %s did not initialise; running on %s", path.name, asked[0], ", ".join(got))
+    problems = check_signature(spec, sess)
+    if problems:
+        raise ModelError(problems)
+    log.info("%s: loaded on %s", path.name, got[0] if got else "?")
+    return sess
+
+
+def warm_up(
+    sess: ort.InferenceSession, feeds: dict[str, np.ndarray], runs: int, run: Callable | None = None
+) -> None:
+    """``runs`` dummy inferences (TensorRT builds or loads its engine on the first)."""
+    for _ in range(runs):
+        (run or sess.run)(None, feeds)
