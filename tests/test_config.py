@@ -159,8 +159,7 @@ def test_every_field_documents_itself():
         ),
         (
             "perception:\n  backend: sam9\n",
-            "config error: perception.backend = 'sam9' (in {p}): "
-            "expected one of 'yolo_world', 'oracle', 'none'",
+            "config error: perception.backend = 'sam9' (in {p}): expected one of 'onnx', 'oracle', 'none'",
         ),
         (
             "map:\n  origin_xy: [1.0]\n",

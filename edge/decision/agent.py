@@ -86,6 +86,7 @@ class _State:
     memory_target: MemoryEntry | None = None
     goal_index: int = 0
     seen: np.ndarray | None = None  # cells in view since this goal started (for re-visiting)
+    matches: list[tuple[float, float, float]] = field(default_factory=list)  # x, y, match score
 
 
 class Agent:
@@ -177,6 +178,11 @@ class Agent:
                     self.memory.remember(
                         det.label, float(x.mean()), float(y.mean()), det.confidence, step, det.embedding
                     )
+        if detections and self.state is not None:
+            for det, proj in zip(detections, report.projections, strict=True):
+                if proj.accepted and det.match_score is not None:
+                    x, y = self.grid.cell_to_world(proj.rows, proj.cols)
+                    self.state.matches.append((float(x.mean()), float(y.mean()), float(det.match_score)))
         self._last_pose = obs.pose
         self._last_report = report
         self._mark_seen()
@@ -454,8 +460,16 @@ class Agent:
         x, y = self.grid.cell_to_world(*plan.stg)
         return action_towards(pose.yaw, math.atan2(float(y) - pose.y, float(x) - pose.x), self._turn)
 
+    def _match_near(self) -> float | None:
+        """Best match score of this goal's accepted detections within the stop-gate distance."""
+        p, limit = self._last_pose, self.cfg.stop_gate.max_stop_distance_m
+        near = [m for x, y, m in self.state.matches if p and math.hypot(x - p.x, y - p.y) <= limit]
+        return max(near) if near else None
+
     def _propose_stop(self, trace, proj_dist: float | None) -> Action:
-        gate = check_stop(proj_dist, self.cfg.stop_gate)
+        gate = check_stop(
+            proj_dist, self.cfg.stop_gate, self._match_near(), self.cfg.perception.match_threshold
+        )
         trace["stop_gate"] = {"allowed": gate.allowed, "reason": gate.reason}
         if gate.allowed:
             return Action.STOP

@@ -56,8 +56,11 @@ class ObjectMemory:
         self.entries.append(MemoryEntry(label, x, y, confidence, step, embedding))
 
     def match(self, goal: Goal) -> MemoryEntry | None:
-        """Object goals match by name (any instance will do); image and description goals need
-        one exact instance, so only an embedding similarity above the threshold matches them."""
+        """Object goals match by name (any instance will do). Image and description goals need one
+        exact instance of their category: an image goal matches an entry whose (CLIP image)
+        embedding is within the threshold of the photo's; a description goal (a text embedding,
+        whose cosines with image embeddings live on another scale) takes the entry of its category
+        that its text ranks highest."""
         best, best_key = None, None
         for e in self.entries:
             if goal.modality == "object":
@@ -65,11 +68,11 @@ class ObjectMemory:
                     continue
                 key = e.confidence
             else:
-                if goal.embedding is None or e.embedding is None:
+                if goal.embedding is None or e.embedding is None or (e.label and e.label != goal.label):
                     continue
                 g = np.asarray(goal.embedding, dtype=np.float64)
                 sim = float(g @ e.embedding / (np.linalg.norm(g) * np.linalg.norm(e.embedding) + 1e-12))
-                if sim < self.cfg.match_threshold:
+                if goal.modality == "image" and sim < self.cfg.match_threshold:
                     continue
                 key = sim
             if best_key is None or key > best_key:

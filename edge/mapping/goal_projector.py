@@ -44,6 +44,14 @@ class GoalDetection:
             raise ValueError(f"GoalDetection.mask must be a 2-D array, got shape {np.shape(self.mask)}")
 
 
+def evidence_confidence(det: GoalDetection) -> float:
+    """What one detection adds to the goal evidence: its confidence, times its match score where it
+    has one, so a doubtful instance of the right category builds evidence slowly (or not at all)."""
+    return (
+        float(det.confidence) if det.match_score is None else float(det.confidence) * float(det.match_score)
+    )
+
+
 @dataclass(frozen=True)
 class Projection:
     """The verdict on one detection; ``rows``/``cols`` are the evidence cells when accepted."""

@@ -12,7 +12,13 @@ from edge.geometry.grid import GridSpec
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import FrameProjector, ProjectedFrame
-from edge.mapping.goal_projector import GoalDetection, GoalProjector, Projection, check_detection
+from edge.mapping.goal_projector import (
+    GoalDetection,
+    GoalProjector,
+    Projection,
+    check_detection,
+    evidence_confidence,
+)
 from edge.mapping.occupancy import OccupancyGrid
 from edge.mapping.value_map import ValueMap, observation_variance
 
@@ -66,7 +72,8 @@ class Mapper:
         strided = None
         if detections is not None:
             strided = [
-                (self.projector.strided(np.asarray(d.mask, dtype=bool)), d.confidence) for d in detections
+                (self.projector.strided(np.asarray(d.mask, dtype=bool)), evidence_confidence(d))
+                for d in detections
             ]
         projections = self.goals.update(frame, strided, self.occupancy.explored)
         for p in projections:
