@@ -1,4 +1,5 @@
-"""The ``edge`` command: ``edge config show|check``, ``edge vlm check``, ``edge demo``."""
+"""The ``edge`` command: ``edge config show|check``, ``edge models check``, ``edge vlm check``,
+``edge demo``."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 from edge.config.loader import ConfigError, load, load_file, profile_names, to_yaml
 
 EXIT_CONFIG = 2
+EXIT_MODELS = 3
 
 
 def _cmd_config_show(args: argparse.Namespace) -> int:
@@ -33,6 +35,19 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_models_check(args: argparse.Namespace) -> int:
+    from edge.perception import check_models
+
+    manifest = args.manifest or load(args.profile).perception.manifest
+    problems = check_models(manifest)
+    for line in problems:
+        print(line, file=sys.stderr)
+    if problems:
+        return EXIT_MODELS
+    print(f"{manifest}: ok (5 models: files, sha256, signatures)")
+    return 0
+
+
 def _cmd_vlm_check(args: argparse.Namespace) -> int:
     from edge.vlm.check import main_check
 
@@ -52,6 +67,18 @@ def build_parser() -> argparse.ArgumentParser:
     check = cfg.add_parser("check", help="validate a YAML config file")
     check.add_argument("file")
     check.set_defaults(func=_cmd_config_check)
+
+    models = sub.add_parser("models", help="the onboard ONNX models").add_subparsers(
+        dest="models_command", required=True
+    )
+    mcheck = models.add_parser(
+        "check", help="validate the model files against the manifest; one line per problem, non-zero exit"
+    )
+    mcheck.add_argument(
+        "--manifest", default=None, help="manifest file (default: the profile's perception.manifest)"
+    )
+    mcheck.add_argument("--profile", default="go1")
+    mcheck.set_defaults(func=_cmd_models_check)
 
     vlm = sub.add_parser("vlm", help="the remote VLM judge").add_subparsers(dest="vlm_command", required=True)
     vcheck = vlm.add_parser(

@@ -33,6 +33,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"sim_harness: no episodes in {args.episodes}", file=sys.stderr)
         return 2
     backend = _backend(args, cfg)
+    perception = None
+    if args.perception == "onnx":  # the real models on rendered RGB (random weights: plumbing + latency)
+        from edge.perception import build_perception
+
+        cfg = dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, backend="onnx"))
+        perception = build_perception(cfg)
     opts = RunOptions(
         agents=args.agents,
         rule=args.rule,
@@ -41,7 +47,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         oracle=OracleConfig(miss_rate=args.miss_rate, false_positive_rate=args.false_positive_rate),
     )
     out = Path(args.out)
-    metrics = run(episodes, backend, cfg, opts, out, record_first=args.record)
+    metrics = run(episodes, backend, cfg, opts, out, record_first=args.record, perception=perception)
     keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
     print(json.dumps({k: metrics[k] for k in keys}))
     print(f"results: {out / 'metrics.json'}, {out / 'subtasks.csv'}, pictures in {out / 'episodes'}")
@@ -109,6 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-memory", action="store_true", help="object memory off (the paper's behaviour)")
     r.add_argument("--record", action="store_true", help="record the first episode for parity replay")
     r.add_argument("--backend", default="builtin", choices=("builtin", "habitat"))
+    r.add_argument(
+        "--perception",
+        default="oracle",
+        choices=("oracle", "onnx"),
+        help="oracle (instance masks) or onnx (the robot's models on rendered RGB; the profile's manifest)",
+    )
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="replay a recording through the runtime; exit 1 on any difference")
     rp.add_argument("recording")

@@ -238,6 +238,7 @@ def run(
     out_dir: Path,
     record_first: bool = False,
     pictures: bool = True,
+    perception=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
     one top-down PNG per episode under ``episodes/``."""
@@ -261,7 +262,7 @@ def run(
         for k, ep in enumerate(episodes):
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                log = run_episode(ep, backend, cfg, opts, recorder)
+                log = run_episode(ep, backend, cfg, opts, recorder, perception)
             finally:
                 if recorder:
                     recorder.close()
@@ -272,18 +273,20 @@ def run(
             if pictures:
                 name = f"{Path(ep.scene_id).name.split('.')[0]}_ep{ep.episode_id}.png"
                 episode_picture(backend, log, out_dir / "episodes" / name)
-            metrics = _metrics(outcomes, cfg, opts)
+            metrics = _metrics(outcomes, cfg, opts, perception)
             (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
             progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
     return metrics
 
 
-def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions) -> dict:
+def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions, perception=None) -> dict:
     m = aggregate(outcomes)
     m["run"] = {
         "perception": (
             f"ORACLE (instance masks; miss {opts.oracle.miss_rate:.2f}, "
             f"false positive {opts.oracle.false_positive_rate:.2f})"
+            if perception is None
+            else perception.describe()["summary"]
         ),
         "vlm": "none (UCB only)",
         "policy": cfg.decision.policy,
