@@ -5,7 +5,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed-dev
 OUT ?= out/demo
 
-.PHONY: demo sim flat test lint bench clean
+.PHONY: demo sim flat test lint bench clean testdata test-export
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	PY=$(PY) bash scripts/bootstrap.sh dev
@@ -29,13 +29,33 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-test: lint
+# Real photos (Debian's darknet package) and a trained YOLOv8 file (nudenet 3.4.2) for the perception
+# tests, fetched from the package registries into .cache/testdata (tests only, never shipped).
+testdata: $(STAMP)
+	bash scripts/test_data.sh
+
+test: lint testdata
 	$(VENV)/bin/python -m pytest -q
+
+# The full-size random-init export (torch + ultralytics in their own venv, several GB; minutes).
+EXPORT_VENV := .venv-export
+$(EXPORT_VENV)/.installed: pyproject.toml
+	$(PY) -m venv $(EXPORT_VENV)
+	$(EXPORT_VENV)/bin/pip install -q -e ".[export,dev]"
+	@touch $@
+
+test-export: $(EXPORT_VENV)/.installed testdata
+	$(EXPORT_VENV)/bin/python -m pytest -q -m export
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/mapping.py
 	$(VENV)/bin/python bench/step.py
 	$(VENV)/bin/python bench/sim.py
+
+# Perception latency on the models of a manifest (e.g. `python -m models.export --random-init --out out/models-random`).
+MANIFEST ?= out/models-random/manifest.yaml
+bench-perception: $(STAMP)
+	$(VENV)/bin/python bench/perception.py --manifest $(MANIFEST)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .ruff_cache

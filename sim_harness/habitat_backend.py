@@ -64,6 +64,20 @@ def stretch_spec(cfg: EdgeConfig, agent_height_m: float = 1.41) -> AgentSpec:
     return AgentSpec(agent_height_m, cfg.nav.robot_radius_m, cfg.nav.forward_m, cfg.nav.turn_deg, sensors)
 
 
+IMAGE_GOAL_UUID = "image_goal_rgb"
+
+
+def image_goal_view(
+    params: ImageGoalParams,
+) -> tuple[SensorSpec, tuple[float, float, float], tuple[float, ...]]:
+    """The goal camera of an image subtask: a colour sensor at the episode's HFOV and size, and the
+    world pose (position, quaternion w, x, y, z) it is rendered from. GOAT-Bench's and habitat-lab's
+    image-goal sensors render the goal the same way: a temporary sensor placed at that pose."""
+    spec = SensorSpec(IMAGE_GOAL_UUID, "color", tuple(params.dimensions), params.hfov, (0.0, 0.0, 0.0))
+    x, y, z, w = params.rotation
+    return spec, tuple(params.position), (w, x, y, z)
+
+
 class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
     def __init__(self, cfg: EdgeConfig, scenes_dir: str):
         if habitat_sim is None:
@@ -145,7 +159,32 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
         return self.pose(agent)
 
     def image_goal(self, params: ImageGoalParams) -> np.ndarray:
-        raise NotImplementedError("image goals under Habitat need a dedicated camera agent; not wired yet")
+        """Render the goal photo: add a sensor to agent 0, pose it (not the agent) at the goal
+        camera, draw, then remove it; the agent's own state is untouched."""
+        hs = habitat_sim
+        spec, position, wxyz = image_goal_view(params)
+        cs = hs.CameraSensorSpec()
+        cs.uuid, cs.sensor_type = spec.uuid, hs.SensorType.COLOR
+        cs.resolution, cs.hfov, cs.position = list(spec.resolution_hw), spec.hfov_deg, list(spec.position)
+        self.sim.add_sensor(cs, 0)
+        agent = self.sim.get_agent(0)
+        saved = agent.get_state()
+        try:
+            pose = hs.SixDOFPose(position=np.array(position), rotation=np.quaternion(*wxyz))
+            state = hs.AgentState(saved.position, saved.rotation, {**saved.sensor_states, spec.uuid: pose})
+            agent.set_state(state, infer_sensor_states=False)
+            sensor = self.sim._sensors[spec.uuid]
+            sensor.draw_observation()
+            rgb = np.asarray(sensor.get_observation())[..., :3].copy()
+        finally:
+            del self.sim._sensors[spec.uuid]
+            hs.SensorFactory.delete_subtree_sensor(agent.scene_node, spec.uuid)
+            del agent._sensors[spec.uuid]
+            agent.agent_config.sensor_specifications = [
+                s for s in agent.agent_config.sensor_specifications if s.uuid != spec.uuid
+            ]
+            agent.set_state(saved, infer_sensor_states=True)
+        return rgb.astype(np.uint8)
 
     def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float:
         gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])

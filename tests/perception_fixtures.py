@@ -62,6 +62,7 @@ def text_embeddings(names, workdir: Path) -> np.ndarray:
 
 def build_model_set(workdir: Path, slots: int = 8) -> Path:
     """The five test graphs (anchors as above, embeddings of their names) and their manifest."""
+    workdir.mkdir(parents=True, exist_ok=True)
     return graphs.model_set(workdir, ANCHOR_BOXES, text_embeddings(ANCHOR_NAMES, workdir), slots)
 
 

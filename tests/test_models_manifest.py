@@ -197,3 +197,17 @@ def test_cli_runs_without_a_traceback_as_a_process(tmp_path):
         res.stderr.strip()
         == f"{tmp_path / 'none.yaml'}: manifest not found (set perception.manifest, or run models/export.py)"
     )
+
+
+def test_the_runtime_never_imports_torch_ultralytics_or_nudenet():
+    import ast
+
+    for path in (ROOT / "edge").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            bad = {n.split(".")[0] for n in names} & {"torch", "ultralytics", "nudenet", "models"}
+            assert not bad, f"{path.relative_to(ROOT)} imports {bad}"

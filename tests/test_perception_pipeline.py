@@ -221,3 +221,53 @@ def test_goal_is_prepared_on_first_frame_when_the_caller_forgot(manifest):
     out = p.perceive(frame(), Goal("object", "sofa"), True)
     assert [d.label for d in out.goal_detections] == ["sofa"]
     assert dataclasses.is_dataclass(out)
+
+
+def test_fixed_vocabulary_export_on_a_real_detector(manifest, tmp_path):
+    """A plain Ultralytics export (images only, names in its metadata) through the whole pipeline:
+    nudenet's trained 320n.onnx finds the boots in darknet's person.jpg; its SAM mask (the test
+    decoder's box) lands on them."""
+    import shutil
+
+    import yaml
+    from perception_fixtures import NUDENET, photo, require
+
+    from edge.perception.manifest import describe_file
+
+    shutil.copytree(manifest.parent, tmp_path / "m")
+    shutil.copy(require(NUDENET, "nudenet 3.4.2 320n.onnx"), tmp_path / "m" / "yolo_world.onnx")
+    path = tmp_path / "m" / "manifest.yaml"
+    doc = yaml.safe_load(path.read_text())
+    doc["models"]["yolo_world"] = describe_file(
+        "yolo_world",
+        tmp_path / "m" / "yolo_world.onnx",
+        tmp_path / "m",
+        {"pad_value": 114},
+        kind="fixed_vocab",
+    )
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    rgb = photo("person.jpg")
+    cfg = make_cfg(
+        "go1",
+        **overrides(
+            **{
+                "camera.width": 640,
+                "camera.height": 424,
+                "perception.input_size": 640,
+                "perception.yolo_confidence": 0.25,
+                "perception.vocabulary": "face_female,chair",  # chair is not a class: dropped
+            }
+        ),
+    )
+    p = build_perception(cfg, path)
+    assert len(p.yolo.names) == 18 and p.yolo.names[9] == "feet_covered"
+    goal = p.prepare_goal(Goal("object", "FEET_COVERED"))
+    assert p.yolo._active_names == ("feet_covered", "face_female")
+    out = p.perceive(PerceptionInput(rgb, np.full(rgb.shape[:2], 3.0, np.float32), 0.0), goal, True)
+    (boots,) = out.goal_detections
+    x1, y1, x2, y2 = boots.box
+    assert 195 <= x1 < x2 <= 280 and 315 <= y1 < y2 <= 390
+    rows, cols = np.nonzero(boots.mask)
+    assert cols.min() >= 195 and cols.max() <= 280 and rows.min() >= 315 and rows.max() <= 390
+    with pytest.raises(InputError, match=r"^vocabulary: chair not among the 18 classes"):
+        p.prepare_goal(Goal("object", "chair"))
