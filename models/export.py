@@ -152,6 +152,7 @@ def export_mobile_sam(checkpoint: str | None, out: Path, keep: bool = False) -> 
     import torch
     from ultralytics.models.sam.build import build_mobile_sam
 
+    from edge.perception.models import SAM_DECODER_INPUTS, SAM_DECODER_OUTPUTS
     from models.sam_decoder import SamImageEncoder, SamPromptDecoder
 
     _progress(f"MobileSAM: building {'TinyViT (random init)' if checkpoint is None else checkpoint}")
@@ -178,20 +179,13 @@ def export_mobile_sam(checkpoint: str | None, out: Path, keep: bool = False) -> 
         expected = dec(*args)
     dec_path = out / "sam_decoder.onnx"
     _progress(f"MobileSAM: exporting {dec_path}")
-    names = [
-        "image_embeddings",
-        "point_coords",
-        "point_labels",
-        "mask_input",
-        "has_mask_input",
-        "orig_im_size",
-    ]
+    names = list(SAM_DECODER_INPUTS)
     _onnx_export(
         dec,
         args,
         dec_path,
         names,
-        ["masks", "iou_predictions", "low_res_masks"],
+        list(SAM_DECODER_OUTPUTS),
         {
             "point_coords": {1: "num_points"},
             "point_labels": {1: "num_points"},

@@ -157,6 +157,17 @@ class YoloWorld:
 
 # --- MobileSAM ---------------------------------------------------------------------------------
 
+# The official SAM / MobileSAM ONNX decoder signature (scripts/export_onnx_model.py).
+SAM_DECODER_INPUTS = (
+    "image_embeddings",
+    "point_coords",
+    "point_labels",
+    "mask_input",
+    "has_mask_input",
+    "orig_im_size",
+)
+SAM_DECODER_OUTPUTS = ("masks", "iou_predictions", "low_res_masks")
+
 
 class MobileSam:
     """Encoder once per frame; the prompt decoder (the official SamOnnxModel signature) per box."""
@@ -196,15 +207,16 @@ class MobileSam:
             raise RuntimeError("MobileSam.segment before set_image")
         h, w = self._frame_hw
         coords, labels = sam_box_prompt(box_xyxy, h, w, self.side)
-        feeds = {
-            "image_embeddings": self._embedding,
-            "point_coords": coords,
-            "point_labels": labels,
-            "mask_input": np.zeros(self.mask_input_shape, np.float32),
-            "has_mask_input": np.zeros(1, np.float32),
-            "orig_im_size": np.array([h, w], np.float32),
-        }
-        masks, iou = self.decoder.run(["masks", "iou_predictions"], feeds)[:2]
+        values = (
+            self._embedding,
+            coords,
+            labels,
+            np.zeros(self.mask_input_shape, np.float32),
+            np.zeros(1, np.float32),
+            np.array([h, w], np.float32),
+        )
+        feeds = dict(zip(SAM_DECODER_INPUTS, values, strict=True))
+        masks, iou = self.decoder.run(list(SAM_DECODER_OUTPUTS[:2]), feeds)
         k = int(np.argmax(iou[0])) if iou.size > 1 else 0
         mask = masks[0, k] > 0.0
         if mask.shape != (h, w):

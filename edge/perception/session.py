@@ -81,7 +81,7 @@ def session_options(cfg: OnnxConfig) -> ort.SessionOptions:
     so.intra_op_num_threads = cfg.intra_op_threads
     so.inter_op_num_threads = cfg.inter_op_threads
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    so.log_severity_level = 3  # onnxruntime's own warnings go to our log through the checks below
+    so.log_severity_level = 3  # errors only: provider fallbacks are logged by us, with the reason
     return so
 
 
