@@ -288,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         f"# Written by models/export.py ({source}); {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
         "# Checked at start by the runtime and by `edge models check --manifest THIS_FILE`."
     )
-    write_manifest(out / "manifest.yaml", entries, header)
+    weights = "RANDOM INIT" if args.random_init else ", ".join(Path(c).name for c in given)
+    write_manifest(out / "manifest.yaml", entries, header, weights)
     sizes = {r: round((out / e["file"]).stat().st_size / 2**20, 1) for r, e in entries.items()}
     _progress(f"wrote {out / 'manifest.yaml'} in {time.perf_counter() - t0:.0f} s")
     print(

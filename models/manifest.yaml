@@ -10,6 +10,7 @@
 #   clip_image   CLIP ViT-B/32 image tower, projected (224 px, bicubic, centre crop, CLIP mean/std).
 #   clip_text    CLIP ViT-B/32 text tower, projected (CLIP BPE, 77 tokens, end-of-text pooling).
 version: 1
+weights: null   # the export writes where the weights came from (checkpoint names, or RANDOM INIT)
 models:
   yolo_world:
     file: yolo_world.onnx

@@ -79,6 +79,7 @@ def overrides(**extra) -> dict:
         "perception.vocabulary": "sofa,lamp",
         "perception.input_size": INPUT_SIZE,
         "onnx.providers": "cpu",
+        "onnx.warmup_runs": 0,  # the tests' first call is the warm-up (one fixture keeps the real one)
     }
     base.update(extra)
     return base

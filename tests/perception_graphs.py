@@ -235,5 +235,7 @@ def model_set(
     entries = {
         role: describe_file(role, out / f"{role}.onnx", out, p, kind=k) for role, (p, k) in pre.items()
     }
-    write_manifest(out / "manifest.yaml", entries, "# test graphs (tests/perception_graphs.py)")
+    write_manifest(
+        out / "manifest.yaml", entries, "# test graphs (tests/perception_graphs.py)", "TEST GRAPHS"
+    )
     return out / "manifest.yaml"

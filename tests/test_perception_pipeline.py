@@ -24,7 +24,7 @@ def manifest(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def perception(manifest):
-    return build_perception(make_cfg("go1", **overrides()), manifest)
+    return build_perception(make_cfg("go1", **overrides(**{"onnx.warmup_runs": 1})), manifest)
 
 
 def frame(rgb=None, depth=None):
@@ -211,7 +211,7 @@ def test_goal_image_from_a_file(tmp_path, perception):
 
 def test_describe_names_the_models(perception):
     d = perception.describe()
-    assert d["name"] == "ONNX" and "YOLO-World@320" in d["summary"]
+    assert d["name"] == "ONNX" and "YOLO-World@320" in d["summary"] and "weights: TEST GRAPHS" in d["summary"]
     assert set(d["models"]) == {"yolo_world", "sam_encoder", "sam_decoder", "clip_image", "clip_text"}
     assert all(len(m["sha256"]) == 64 for m in d["models"].values())
 

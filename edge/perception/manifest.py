@@ -63,6 +63,7 @@ class ModelSpec:
 class Manifest:
     path: Path
     models: dict[str, ModelSpec]
+    weights: str = "unknown"  # where the weights came from (the export writes it: every report names it)
 
     def __getitem__(self, role: str) -> ModelSpec:
         return self.models[role]
@@ -123,7 +124,7 @@ def load_manifest(path: str | Path) -> Manifest:
             preprocess=dict(pre),
             kind=kind,
         )
-    return Manifest(path, models)
+    return Manifest(path, models, str(doc.get("weights") or "unknown"))
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -228,8 +229,10 @@ def describe_file(
     return entry
 
 
-def write_manifest(path: Path, entries: dict[str, dict[str, Any]], header: str = "") -> None:
+def write_manifest(
+    path: Path, entries: dict[str, dict[str, Any]], header: str = "", weights: str = "unknown"
+) -> None:
     """Write ``entries`` (role -> entry) as the manifest YAML, roles in canonical order."""
-    doc = {"version": 1, "models": {r: entries[r] for r in ROLES if r in entries}}
+    doc = {"version": 1, "weights": weights, "models": {r: entries[r] for r in ROLES if r in entries}}
     text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=110)
     Path(path).write_text((header.rstrip() + "\n" if header else "") + text, encoding="utf-8")

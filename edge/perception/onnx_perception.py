@@ -129,14 +129,15 @@ class OnnxPerception:
         return {
             "name": "ONNX",
             "summary": (
-                f"ONNX YOLO-World@{self.yolo.size} + MobileSAM + CLIP ({provider}; "
-                f"manifest {self.manifest.path})"
+                f"ONNX YOLO-World@{self.yolo.size} + MobileSAM + CLIP ({provider}; weights: "
+                f"{self.manifest.weights}; manifest {self.manifest.path})"
             ),
             "params": {
                 k: getattr(self.pcfg, k)
                 for k in ("input_size", "yolo_confidence", "yolo_iou", "min_mask_area_px", "match_threshold")
             },
             "models": models,
+            "weights": self.manifest.weights,
         }
 
     # --- goals -------------------------------------------------------------------------------
