@@ -5,7 +5,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed-dev
 OUT ?= out/demo
 
-.PHONY: demo sim flat test lint bench clean testdata test-export
+.PHONY: demo sim flat test lint bench bench-perception clean testdata test-export
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	PY=$(PY) bash scripts/bootstrap.sh dev

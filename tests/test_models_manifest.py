@@ -211,3 +211,17 @@ def test_the_runtime_never_imports_torch_ultralytics_or_nudenet():
                 names = [node.module]
             bad = {n.split(".")[0] for n in names} & {"torch", "ultralytics", "nudenet", "models"}
             assert not bad, f"{path.relative_to(ROOT)} imports {bad}"
+
+
+def test_threads_and_warm_up_come_from_config(pristine, monkeypatch):
+    from edge.perception import session as session_mod
+
+    so = session_mod.session_options(OnnxConfig(intra_op_threads=3, inter_op_threads=2))
+    assert (so.intra_op_num_threads, so.inter_op_num_threads) == (3, 2)
+    runs = []
+    real = session_mod.warm_up
+    monkeypatch.setattr(
+        "edge.perception.models.warm_up", lambda s, f, n, run=None: runs.append(n) or real(s, f, n, run)
+    )
+    build_perception(make_cfg("go1", **overrides(**{"onnx.warmup_runs": 2})), pristine)
+    assert runs and all(n == 2 for n in runs)  # the detector and the SAM encoder warm up twice

@@ -32,6 +32,8 @@ nav:
   robot_radius_m: 0.32     # 290 mm half-width + 30 mm margin
 perception:
   backend: onnx
+  manifest: models/manifest.yaml   # written by `python -m models.export` from your checkpoints
+  input_size: 640          # the Orin with TensorRT FP16 fits 640 in the 2 Hz tick; a CPU-only robot: 320
   yolo_confidence: 0.4
   yolo_iou: 0.5
   min_mask_area_px: 100
