@@ -52,7 +52,7 @@ class BuiltinBackend:
 
     Frames carry what the run consumes: one ray per ``stride`` x ``stride`` block (default the
     runtime's depth stride, ``camera.depth_downsample``) for depth and instance ids, and RGB only
-    when ``rgb`` (default: when the VLM judge is on, the one consumer of colour in simulation).
+    when ``rgb`` (default: when the VLM judge or the ONNX models are on, the consumers of colour).
     """
 
     def __init__(
@@ -71,7 +71,7 @@ class BuiltinBackend:
                 f"render stride {self.stride} must divide camera.depth_downsample ({ds}): the runtime "
                 "must read rendered rays, not held ones"
             )
-        self.rgb = cfg.vlm.enabled if rgb is None else rgb
+        self.rgb = (cfg.vlm.enabled or cfg.perception.backend == "onnx") if rgb is None else rgb
         self.scenes_dir = scenes_dir
         self.body = embodiment or Embodiment.from_config(cfg)
         self.intr: Intrinsics = intrinsics_from_config(cfg)

@@ -39,6 +39,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         vlm = open_vlm(args.vlm)
         cfg = vlm.configure(cfg)
         print(f"VLM: {vlm.describe()['summary']} at {vlm.url}", file=sys.stderr)
+    perception = None
+    if args.perception == "onnx":  # the real models on rendered RGB (random weights: plumbing + latency)
+        from edge.perception import build_perception
+
+        cfg = dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, backend="onnx"))
+        perception = build_perception(cfg)
     backend = _backend(args, cfg)
     opts = RunOptions(
         agents=args.agents,
@@ -49,7 +55,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     out = Path(args.out)
     try:
-        metrics = run(episodes, backend, cfg, opts, out, record_first=args.record, vlm=vlm)
+        metrics = run(
+            episodes, backend, cfg, opts, out, record_first=args.record, vlm=vlm, perception=perception
+        )
     finally:
         if vlm:
             vlm.close()
@@ -129,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the frontier judge: 'sim[:key=value,...]' starts the SIMULATED VLM (sim_harness/sim_vlm.py), "
         "an http(s):// URL uses a real OpenAI-compatible server; default none (UCB only)",
+    )
+    r.add_argument(
+        "--perception",
+        default="oracle",
+        choices=("oracle", "onnx"),
+        help="oracle (instance masks) or onnx (the robot's models on rendered RGB; the profile's manifest)",
     )
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser("replay", help="replay a recording through the runtime; exit 1 on any difference")

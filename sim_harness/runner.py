@@ -248,6 +248,7 @@ def run(
     record_first: bool = False,
     pictures: bool = True,
     vlm=None,
+    perception=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
     one top-down PNG per episode under ``episodes/``; ``decisions.jsonl`` and ``detections.jsonl``
@@ -274,7 +275,7 @@ def run(
         for k, ep in enumerate(episodes):
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                log = run_episode(ep, backend, cfg, opts, recorder, observer=runlog)
+                log = run_episode(ep, backend, cfg, opts, recorder, perception, observer=runlog)
             finally:
                 if recorder:
                     recorder.close()
@@ -285,18 +286,20 @@ def run(
             if pictures:
                 name = f"{Path(ep.scene_id).name.split('.')[0]}_ep{ep.episode_id}.png"
                 episode_picture(backend, log, out_dir / "episodes" / name)
-            metrics = _metrics(outcomes, cfg, opts, vlm, runlog)
+            metrics = _metrics(outcomes, cfg, opts, vlm, runlog, perception)
             (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
             progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
     return metrics
 
 
-def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions, vlm=None, runlog=None) -> dict:
+def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions, vlm=None, runlog=None, perception=None) -> dict:
     m = aggregate(outcomes)
     m["run"] = {
         "perception": (
             f"ORACLE (instance masks; miss {opts.oracle.miss_rate:.2f}, "
             f"false positive {opts.oracle.false_positive_rate:.2f})"
+            if perception is None
+            else perception.describe()["summary"]
         ),
         "vlm": "none (UCB only)" if vlm is None else vlm.describe()["summary"],
         "vlm_params": None if vlm is None else vlm.describe()["params"],
