@@ -253,6 +253,46 @@ class VLMConfig:
 
 
 @dataclass(frozen=True)
+class RuntimeConfig:
+    """The robot process (``edge run``): pipeline rates and queues, safety, checkpoints, watchdog."""
+
+    staleness_s: float = param(
+        0.5, "no fresh frame or pose for longer than this: zero velocity and hold", lo=0.01, hi=60
+    )
+    pose_tolerance_s: float = param(
+        0.1, "a frame is paired with the pose at its stamp, interpolated or nearest within this", lo=0, hi=10
+    )
+    pose_buffer_s: float = param(5.0, "pose history kept for time association", lo=0.1, hi=600)
+    perception_hz: float | None = param(
+        None, "perception's own rate (newest frame each tick); null: map.update_hz", lo=0.1, hi=120
+    )
+    frame_queue: int = param(2, "frames buffered before perception; the oldest is dropped", lo=1, hi=64)
+    perceived_queue: int = param(1, "perceived frames buffered before mapping (newest wins)", lo=1, hi=64)
+    goal_queue: int = param(32, "goals waiting behind the current one; more are rejected", lo=1, hi=10000)
+    checkpoint_interval_s: float = param(
+        30.0, "lifelong checkpoint (maps, object memory, goals) every this many seconds", lo=0.01, hi=86400
+    )
+    checkpoint_dir: str | None = param(
+        None, "checkpoint folder; null: $STATE_DIRECTORY (systemd) or ~/.local/state/anygoal-edge"
+    )
+    checkpoints: bool = param(True, "write and restore lifelong checkpoints")
+    startup_timeout_s: float = param(
+        10.0, "the first frame and the first pose must arrive within this after start", lo=0.1, hi=600
+    )
+    progress_timeout_s: float = param(
+        10.0, "the watchdog is fed only if a mapping step completed within this", lo=0.1, hi=3600
+    )
+    safety_hz: float = param(20.0, "how often freshness and the e-stop are checked", lo=1, hi=1000)
+    status_hz: float = param(1.0, "status (stage timings, drops, safety) export rate", lo=0.01, hi=100)
+    shutdown_timeout_s: float = param(
+        5.0,
+        "on SIGTERM: longest wait for the step in flight before STOP and the last checkpoint",
+        lo=0.1,
+        hi=120,
+    )
+
+
+@dataclass(frozen=True)
 class EdgeConfig:
     map: MapConfig = field(default_factory=MapConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -268,3 +308,4 @@ class EdgeConfig:
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     projector: ProjectorConfig = field(default_factory=ProjectorConfig)
     vlm: VLMConfig = field(default_factory=VLMConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)

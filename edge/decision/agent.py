@@ -149,6 +149,11 @@ class Agent:
         self.mapper.start_goal()
         self.planner.reset()
 
+    def interrupted(self) -> None:
+        """The last action may have been cut short (a safety hold): do not judge the next pose
+        against it (a FORWARD that was stopped would otherwise be marked as blocked)."""
+        self._last_action = None
+
     # --- the step --------------------------------------------------------------------------
 
     def step(self, obs: Observation, peer_targets: list[tuple[int, int]] = ()) -> StepResult:

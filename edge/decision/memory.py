@@ -78,3 +78,47 @@ class ObjectMemory:
 
     def forget(self, entry: MemoryEntry) -> None:
         self.entries = [e for e in self.entries if e is not entry]
+
+    # --- lifelong checkpoints -------------------------------------------------------------------
+
+    def export_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """(JSON-able meta, arrays): one meta record per entry, embeddings as arrays."""
+        entries, arrays = [], {}
+        for i, e in enumerate(self.entries):
+            entries.append(
+                {
+                    "label": e.label,
+                    "x": e.x,
+                    "y": e.y,
+                    "confidence": e.confidence,
+                    "step": e.step,
+                    "sightings": e.sightings,
+                    "embedding": e.embedding is not None,
+                }
+            )
+            if e.embedding is not None:
+                arrays[f"embedding_{i}"] = np.asarray(e.embedding, dtype=np.float64)
+        return {"kind": "object-memory/1", "entries": entries}, arrays
+
+    def import_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+        if meta.get("kind") != "object-memory/1":
+            raise ValueError(f"object memory state kind {meta.get('kind')!r}, expected 'object-memory/1'")
+        entries = []
+        for i, rec in enumerate(meta.get("entries", [])):
+            emb = None
+            if rec.get("embedding"):
+                if f"embedding_{i}" not in arrays:
+                    raise ValueError(f"object memory entry {i} ({rec.get('label')!r}) lacks its embedding")
+                emb = np.asarray(arrays[f"embedding_{i}"], dtype=np.float64)
+            entries.append(
+                MemoryEntry(
+                    str(rec["label"]),
+                    float(rec["x"]),
+                    float(rec["y"]),
+                    float(rec["confidence"]),
+                    int(rec["step"]),
+                    emb,
+                    int(rec["sightings"]),
+                )
+            )
+        self.entries = entries

@@ -112,3 +112,59 @@ class Mapper:
     def start_goal(self) -> None:
         """A new goal: goal evidence is per goal; occupancy and the value map persist."""
         self.goals.reset()
+
+    # --- lifelong checkpoints (fixed grid; the tiled map provides the same two methods) ---------
+
+    STATE_KIND = "fixed-grid/1"
+
+    def export_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """(JSON-able meta, arrays): occupancy, value map and goal evidence, copied."""
+        g = self.grid
+        meta = {
+            "kind": self.STATE_KIND,
+            "rows": g.rows,
+            "cols": g.cols,
+            "resolution": g.resolution,
+            "origin": [g.origin_x, g.origin_y],
+        }
+        occ, vm = self.occupancy, self.value_map
+        arrays = {
+            "logodds": occ.logodds.copy(),
+            "explored": occ.explored.copy(),
+            "visited": occ.visited.copy(),
+            "mu": vm.mu.copy(),
+            "var": vm.var.copy(),
+            "evidence": self.goals.evidence.copy(),
+        }
+        return meta, arrays
+
+    def import_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+        """Restore ``export_state``'s output; ValueError naming what does not fit this map."""
+        g = self.grid
+        if meta.get("kind") != self.STATE_KIND:
+            raise ValueError(f"map state kind {meta.get('kind')!r}, this mapper reads {self.STATE_KIND!r}")
+        want = {
+            "rows": g.rows,
+            "cols": g.cols,
+            "resolution": g.resolution,
+            "origin": [g.origin_x, g.origin_y],
+        }
+        for key, value in want.items():
+            if meta.get(key) != value:
+                raise ValueError(f"map state {key} is {meta.get(key)!r}, the configured map has {value!r}")
+        occ, vm = self.occupancy, self.value_map
+        targets = {
+            "logodds": occ.logodds,
+            "explored": occ.explored,
+            "visited": occ.visited,
+            "mu": vm.mu,
+            "var": vm.var,
+            "evidence": self.goals.evidence,
+        }
+        for name, dst in targets.items():
+            src = arrays.get(name)
+            if src is None or src.shape != dst.shape or src.dtype != dst.dtype:
+                got = None if src is None else f"{src.dtype} {src.shape}"
+                raise ValueError(f"map state array {name!r} is {got}, expected {dst.dtype} {dst.shape}")
+        for name, dst in targets.items():
+            dst[...] = arrays[name]

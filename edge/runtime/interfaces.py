@@ -519,3 +519,21 @@ class ThreadBridge:
                     raise StopAsyncIteration
                 self._event.clear()
             await self._event.wait()
+
+
+# --- what a robot adapter hands the runtime ---------------------------------------------------
+
+
+@dataclass
+class RobotIO:
+    """The robot side of ``edge run`` (the ROS 2 node): built by ``edge.runtime.ros.open_ros(cfg,
+    submitter, options)``, which raises ``edge.runtime.errors.MiddlewareError`` when rclpy is
+    missing or the node cannot start. Any field may be None/empty where the node does not
+    provide it; ``close`` is called once, after the sink's ``close``."""
+
+    sink: ActionSink | None = None
+    pose_source: PoseSource | None = None
+    goal_sources: tuple[GoalSource, ...] = ()
+    estop: EStop | None = None
+    events: tuple[RuntimeEvents, ...] = ()
+    close: Any = None  # Callable[[], None]
