@@ -1,4 +1,5 @@
-"""The ``edge`` command: ``edge config show|check``, ``edge vlm check``, ``edge demo``."""
+"""The ``edge`` command: ``edge config show|check``, ``edge vlm check``, ``edge demo``, ``edge run``,
+``edge service install``."""
 
 from __future__ import annotations
 
@@ -68,6 +69,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--profile", default="go1")
     demo.add_argument("--out", default="out/demo")
     demo.set_defaults(func=_cmd_demo)
+
+    from edge.runtime.app import add_run_arguments, main_run
+    from edge.service.cli import add_service_arguments
+
+    run = sub.add_parser(
+        "run", help="the robot process: camera (or simulator) -> perception -> map -> actions"
+    )
+    add_run_arguments(run)
+    run.set_defaults(func=main_run)
+    svc = sub.add_parser("service", help="run edge as a systemd service").add_subparsers(
+        dest="service_command", required=True
+    )
+    add_service_arguments(svc)
     return parser
 
 

@@ -238,9 +238,11 @@ def run(
     out_dir: Path,
     record_first: bool = False,
     pictures: bool = True,
+    episode_runner=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
-    one top-down PNG per episode under ``episodes/``."""
+    one top-down PNG per episode under ``episodes/``. ``episode_runner`` replaces ``run_episode``
+    (same signature): ``edge run --source sim`` passes the robot runtime's."""
     from sim_harness.viz import episode_picture
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -261,7 +263,7 @@ def run(
         for k, ep in enumerate(episodes):
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                log = run_episode(ep, backend, cfg, opts, recorder)
+                log = (episode_runner or run_episode)(ep, backend, cfg, opts, recorder)
             finally:
                 if recorder:
                     recorder.close()

@@ -1,0 +1,233 @@
+"""Lifelong checkpoints: occupancy, value map, object memory and the goal queue, so a restart never
+throws away the map.
+
+One file, ``lifelong.ckpt``: an uncompressed-zip ``.npz`` of plain arrays (loaded with
+``allow_pickle=False``) plus a JSON header stored as bytes. The header carries the format name,
+a version, a sequence number, when it was taken, each section's JSON meta and a SHA-256 over the
+header and every array (name, dtype, shape, bytes). No pickle, nothing that executes on load.
+
+Writes are atomic: temporary file in the same folder, fsync, the current file renamed to
+``lifelong.prev.ckpt``, the temporary renamed into place, fsync of the folder. A kill at any
+moment leaves the last complete checkpoint (as the current or the previous file) and perhaps a
+stray temporary, which is never read and is removed at the next start. A corrupt or incompatible
+file is moved aside (``*.corrupt-<time>``, ``*.incompatible-<time>``) with a one-line message
+naming why, and the run starts fresh.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import io
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from edge.runtime.errors import CheckpointStorageError
+
+FORMAT = "anygoal-edge/lifelong-checkpoint"
+VERSION = 1
+CURRENT = "lifelong.ckpt"
+PREVIOUS = "lifelong.prev.ckpt"
+HEADER_KEY = "__header__"
+
+Sections = dict[str, tuple[dict, dict[str, np.ndarray]]]
+
+log = logging.getLogger("edge.runtime.checkpoint")
+
+
+class CheckpointCorrupt(ValueError):
+    pass
+
+
+class CheckpointIncompatible(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    header: dict
+    sections: Sections
+    path: Path
+
+    @property
+    def seq(self) -> int:
+        return int(self.header["seq"])
+
+
+def _digest(header: dict, arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({k: v for k, v in header.items() if k != "sha256"}, sort_keys=True).encode())
+    for key in sorted(arrays):
+        a = np.ascontiguousarray(arrays[key])
+        h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def encode(sections: Sections, seq: int, extra: dict | None = None) -> bytes:
+    arrays: dict[str, np.ndarray] = {}
+    metas = {}
+    for name, (meta, arrs) in sections.items():
+        if "/" in name:
+            raise ValueError(f"checkpoint section name {name!r} must not contain '/'")
+        metas[name] = meta
+        for key, a in arrs.items():
+            a = np.asarray(a)
+            if a.dtype.hasobject:
+                raise ValueError(
+                    f"checkpoint array {name}/{key} has dtype object; only plain arrays are stored"
+                )
+            arrays[f"{name}/{key}"] = a
+    header = {
+        "format": FORMAT,
+        "version": VERSION,
+        "seq": int(seq),
+        "saved_at": time.time(),
+        "sections": metas,
+        **(extra or {}),
+    }
+    header["sha256"] = _digest(header, arrays)
+    buf = io.BytesIO()
+    head = np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8)
+    np.savez(buf, **{HEADER_KEY: head}, **arrays)
+    return buf.getvalue()
+
+
+def decode(data: bytes, path: Path) -> Checkpoint:
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # a truncated or damaged zip surfaces as several exception types
+        raise CheckpointCorrupt(f"unreadable ({type(exc).__name__}: {exc})") from None
+    head = arrays.pop(HEADER_KEY, None)
+    if head is None:
+        raise CheckpointCorrupt("no header")
+    try:
+        header = json.loads(head.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointCorrupt(f"header is not JSON ({exc})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise CheckpointIncompatible(f"not an AnyGoal Edge checkpoint (format {header.get('format')!r})")
+    if header.get("version") != VERSION:
+        raise CheckpointIncompatible(f"format version {header.get('version')!r}, this build reads {VERSION}")
+    if header.get("sha256") != _digest(header, arrays):
+        raise CheckpointCorrupt("checksum mismatch")
+    sections: Sections = {name: (meta, {}) for name, meta in header["sections"].items()}
+    for key, a in arrays.items():
+        name, _, sub = key.partition("/")
+        if name not in sections:
+            raise CheckpointCorrupt(f"array {key!r} belongs to no section")
+        sections[name][1][sub] = a
+    return Checkpoint(header, sections, path)
+
+
+class Checkpointer:
+    """Owns one checkpoint folder (an exclusive lock: two runtimes never share one)."""
+
+    def __init__(self, directory: str | Path):
+        self.dir = Path(directory).expanduser()
+        self.seq = 0
+        self.saves = 0
+        self.last_saved_at: float | None = None
+        self.last_duration_s: float | None = None
+        self._lock_fd: int | None = None
+
+    @property
+    def current(self) -> Path:
+        return self.dir / CURRENT
+
+    @property
+    def previous(self) -> Path:
+        return self.dir / PREVIOUS
+
+    def prepare(self) -> None:
+        """Create and lock the folder, remove stray temporaries; CheckpointStorageError if unusable."""
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.dir / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise CheckpointStorageError(
+                f"checkpoint dir {str(self.dir)!r} is not usable: {exc.strerror or exc}"
+            ) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise CheckpointStorageError(
+                f"checkpoint dir {str(self.dir)!r} is in use by another edge run (lock held)"
+            ) from None
+        self._lock_fd = fd
+        if not os.access(self.dir, os.W_OK):
+            raise CheckpointStorageError(f"checkpoint dir {str(self.dir)!r} is not writable")
+        for stray in self.dir.glob(f".{CURRENT}.*.tmp"):
+            with contextlib.suppress(OSError):
+                stray.unlink()
+
+    def release(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def save(self, sections: Sections, extra: dict | None = None) -> Path:
+        t0 = time.perf_counter()
+        self.seq += 1
+        data = encode(sections, self.seq, extra)
+        tmp = self.dir / f".{CURRENT}.{os.getpid()}.tmp"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if self.current.exists():
+            os.replace(self.current, self.previous)
+        os.replace(tmp, self.current)
+        dfd = os.open(self.dir, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+        self.saves += 1
+        self.last_saved_at = time.time()
+        self.last_duration_s = time.perf_counter() - t0
+        return self.current
+
+    def load(self) -> Checkpoint | None:
+        """The newest checkpoint that verifies, or None; damaged files are moved aside."""
+        moved = []
+        for path in (self.current, self.previous):
+            if not path.exists():
+                continue
+            try:
+                ck = decode(path.read_bytes(), path)
+            except CheckpointCorrupt as exc:
+                moved.append(self.quarantine(path, "corrupt", str(exc)))
+                continue
+            except CheckpointIncompatible as exc:
+                moved.append(self.quarantine(path, "incompatible", str(exc)))
+                continue
+            except OSError as exc:
+                moved.append(self.quarantine(path, "corrupt", exc.strerror or str(exc)))
+                continue
+            self.seq = max(self.seq, ck.seq)
+            if path == self.previous:
+                log.warning("restored the previous checkpoint %s (seq %d)", path, ck.seq)
+            return ck
+        if moved:
+            log.error("no usable checkpoint in %s: starting fresh", self.dir)
+        return None
+
+    def quarantine(self, path: Path, kind: str, reason: str) -> Path:
+        aside = path.with_name(f"{path.name}.{kind}-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}")
+        os.replace(path, aside)
+        log.error("checkpoint %s is %s (%s); moved aside to %s", path, kind, reason, aside.name)
+        return aside

@@ -1,0 +1,177 @@
+"""The built-in simulator as the runtime's frame source and action sink: ``edge run --source sim``
+closes the loop through the very pipeline the robot runs, on sim_harness's ``EpisodeSim`` (the
+harness's own bookkeeping of goals, success, steps and paths, and its perception).
+
+Lockstep (default): the simulator's clock is the runtime's clock; a frame is rendered, carried
+through perception, mapping, decision and the sink, and only then is the next one rendered. The
+actions are then exactly those of the harness's direct run (``tests/test_runtime_sim.py``).
+Real time (``--realtime``): frames at ``fps`` on the wall clock from a render thread, actions
+applied as they come; timing decides which frames are used, as on the robot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Callable, Sequence
+
+from edge.config.schema import EdgeConfig
+from edge.decision.agent import StepResult
+from edge.decision.goals import Goal
+from edge.mapping.frame import intrinsics_from_config
+from edge.runtime.clock import Clock, ManualClock, WallClock
+from edge.runtime.interfaces import ActionCommand, CameraFrame, GoalRequest, PoseSample, RuntimeEvents
+from edge.runtime.pipeline import Runtime
+from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions
+
+
+class SimEpisodeIO:
+    """One episode: frames (each carrying its pose), the episode's goals, and the action sink."""
+
+    name = "sim"
+
+    def __init__(self, sim: EpisodeSim, clock: Clock, lockstep: bool = True, fps: float = 15.0):
+        self.sim = sim
+        self.clock = clock
+        self.lockstep = lockstep
+        self.fps = fps
+        self.submit: Callable[[GoalRequest], object] | None = None  # the runtime's goal API
+        self.intrinsics = getattr(sim.backend, "intr", None) or intrinsics_from_config(sim.cfg)
+        self.holds = 0
+        self.render_cpu_s = 0.0  # CPU the render thread spent (the bench subtracts it)
+        self._ended = False
+        self._sent = False
+        self._commands: deque[ActionCommand] = deque()
+        self._cache: tuple | None = None
+
+    async def start(self) -> None:
+        if self.submit is None:
+            raise RuntimeError("SimEpisodeIO.submit must be bound to the runtime's goal API")
+
+    async def stop(self) -> None:
+        pass
+
+    async def frames(self) -> AsyncIterator[CameraFrame]:
+        sim = self.sim
+        seq = 0
+        for subtask in sim.episode.subtasks:
+            goal = sim.begin(subtask)
+            self.submit(self._request(goal, subtask.index))
+            self._ended = False
+            next_t = self.clock.now()
+            while not self._ended:
+                if self.lockstep:
+                    self.clock.set(sim.stamp)
+                    self._sent = False
+                    yield self._render(seq, sim.stamp)
+                    if not self._sent:
+                        raise RuntimeError(f"lockstep simulation: no decision for frame {seq}")
+                else:
+                    frame = await asyncio.to_thread(self._realtime_frame, seq)
+                    if frame is not None:
+                        yield frame
+                    next_t = max(next_t + 1.0 / self.fps, self.clock.now())
+                    await self.clock.sleep_until(next_t)
+                seq += 1
+            sim.end()
+
+    def _request(self, goal: Goal, index: int) -> GoalRequest:
+        ep = self.sim.episode
+        return GoalRequest(
+            kind=goal.modality,
+            name=goal.category,
+            text=goal.text,
+            image=goal.image,
+            goal_id=f"{ep.episode_id}/{index}",
+            max_steps=self.sim.max_steps,
+            preempt=True,  # the simulator decides when a subtask ends
+            source=f"sim:{ep.scene_id}:{ep.episode_id}:{index}",
+        )
+
+    def _render(self, seq: int, stamp: float) -> CameraFrame:
+        b = self.sim.backend
+        pose = b.pose(0)
+        if self._cache is None or self._cache[0] != pose:
+            self._cache = (pose, b.render(0))
+        fr = self._cache[1]
+        return CameraFrame(
+            rgb=fr.rgb,
+            depth=fr.depth,
+            stamp=stamp,
+            intrinsics=self.intrinsics,
+            seq=seq,
+            pose=PoseSample(pose, stamp),
+            instance=fr.instance,
+        )
+
+    def _realtime_frame(self, seq: int) -> CameraFrame | None:
+        t0 = time.thread_time()
+        try:
+            while self._commands and not self._ended:
+                self._apply(self._commands.popleft())
+            return None if self._ended else self._render(seq, self.clock.now())
+        finally:
+            self.render_cpu_s += time.thread_time() - t0
+
+    def _apply(self, cmd: ActionCommand) -> None:
+        self._ended = self.sim.apply([StepResult(cmd.action, cmd.status, None, cmd.trace)])
+
+    # --- ActionSink ----------------------------------------------------------------------------
+
+    def send(self, command: ActionCommand) -> None:
+        if self.lockstep:
+            self._sent = True
+            self._apply(command)
+        else:
+            self._commands.append(command)
+
+    def hold(self, reason: str) -> None:
+        self.holds += 1  # a simulated robot has no velocity to zero
+
+    def close(self) -> None:
+        pass
+
+
+def run_episode(
+    episode,
+    backend,
+    cfg: EdgeConfig,
+    opts: RunOptions,
+    recorder=None,
+    perception=None,
+    *,
+    events: Sequence[RuntimeEvents] = (),
+    realtime: bool = False,
+    fps: float = 15.0,
+    checkpointer=None,
+    signals: bool = False,
+    on_end: Callable[[str], object] | None = None,
+) -> EpisodeLog:
+    """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it).
+    ``on_end`` gets why the runtime stopped ("end of stream", "SIGTERM", ...)."""
+    if recorder is not None:
+        raise ValueError(
+            "the runtime records through its event hooks (edge run --record), not the harness recorder"
+        )
+    if opts.agents != 1:
+        raise ValueError(
+            f"edge run drives one robot, got agents={opts.agents}; a team is one process per robot "
+            "(the in-process team: python -m sim_harness run --agents N)"
+        )
+    sim = EpisodeSim(episode, backend, cfg, opts, perception)
+    clock = WallClock() if realtime else ManualClock(sim.stamp)
+    io = SimEpisodeIO(sim, clock, lockstep=not realtime, fps=fps)
+    rt = Runtime(
+        cfg,
+        io,
+        io,
+        sim.perception,
+        clock=clock,
+        lockstep=not realtime,
+        events=events,
+        checkpointer=checkpointer,
+    )
+    io.submit = rt.submit
+    asyncio.run(rt.run())
+    return sim.log
