@@ -71,12 +71,12 @@ class Pacer:
         self._next: float | None = None
 
     async def wait(self) -> None:
+        due = self.clock.now() if self._next is None else self._next
+        if self.clock.now() < due:
+            await self.clock.sleep_until(due)
         now = self.clock.now()
-        if self._next is None:
-            self._next = now
-        if now < self._next:
-            await self.clock.sleep_until(self._next)
-        self._next = max(self._next + self.period, self.clock.now())
+        # on time (or less than a period late): keep the grid; further behind: restart it from now
+        self._next = due + self.period if now - due < self.period else now + self.period
 
     def reset(self) -> None:
         self._next = None

@@ -158,6 +158,7 @@ class Runtime:
         self._decisions = 0
         self._holding = False
         self._hold_reason = ""
+        self._hold_causes: tuple[str, ...] = ()
         self._holds = 0
         self._interrupted = False
         self._stopping = False
@@ -605,9 +606,9 @@ class Runtime:
             if not self._holding:
                 self._holds += 1
                 log.warning("holding (zero velocity): %s", state.reason)
-            if not self._holding or state.reason != self._hold_reason:
+            if not self._holding or state.causes != self._hold_causes:
                 self.sink.hold(state.reason)
-            self._holding, self._hold_reason = True, state.reason
+            self._holding, self._hold_reason, self._hold_causes = True, state.reason, state.causes
             self._interrupted = True
         elif self._holding:
             log.info("resuming: fresh frames and poses again (was: %s)", self._hold_reason)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 class SafetyState:
     hold: bool
     reason: str = ""
+    causes: tuple[str, ...] = ()  # "estop", "frame", "pose": what the hold is for
 
 
 class SafetyMonitor:
@@ -47,12 +48,16 @@ class SafetyMonitor:
         return self._estop is not None
 
     def evaluate(self, now: float) -> SafetyState:
-        why = []
+        why, causes = [], []
         if self._estop is not None:
             why.append(f"e-stop ({self._estop})")
+            causes.append("estop")
         for what, at in (("frame", self._frame_at), ("pose", self._pose_at)):
             if at is None:
                 why.append(f"no {what} yet")
             elif now - at > self.staleness_s:
                 why.append(f"no fresh {what} for {now - at:.2f} s")
-        return SafetyState(bool(why), "; ".join(why))
+            else:
+                continue
+            causes.append(what)
+        return SafetyState(bool(why), "; ".join(why), tuple(causes))
