@@ -219,7 +219,16 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
     ck_root = (
         checkpoint_dir(cfg, args.checkpoint_dir) if args.checkpoint_dir and cfg.runtime.checkpoints else None
     )
-    runner = partial(_sim_episode, events=events, realtime=args.realtime, fps=args.fps, ck_root=ck_root)
+    from edge.service.sdnotify import SdNotifier
+
+    runner = partial(
+        _sim_episode,
+        events=events,
+        realtime=args.realtime,
+        fps=args.fps,
+        ck_root=ck_root,
+        notifier=SdNotifier.from_env(),
+    )
     out = Path(args.out)
     try:
         metrics = run(episodes, backend, cfg, opts, out, episode_runner=runner)
@@ -238,7 +247,7 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
 
 
 def _sim_episode(
-    episode, backend, cfg, opts, recorder=None, perception=None, *, events, realtime, fps, ck_root
+    episode, backend, cfg, opts, recorder=None, perception=None, *, events, realtime, fps, ck_root, notifier
 ):
     from edge.runtime.sim import run_episode
 
@@ -259,6 +268,7 @@ def _sim_episode(
         realtime=realtime,
         fps=fps,
         checkpointer=checkpointer,
+        notifier=notifier,
         signals=True,
         on_end=stopped.append,
     )

@@ -201,14 +201,26 @@ class Checkpointer:
         self.last_duration_s = time.perf_counter() - t0
         return self.current
 
+    def peek(self) -> Checkpoint | None:
+        """Read-only: the newest checkpoint that verifies (for tools watching a running runtime)."""
+        for path in (self.current, self.previous):
+            try:
+                return decode(path.read_bytes(), path)
+            except (OSError, ValueError):
+                continue
+        return None
+
     def load(self) -> Checkpoint | None:
-        """The newest checkpoint that verifies, or None; damaged files are moved aside."""
+        """The newest checkpoint that verifies, or None; damaged files are moved aside. Only the
+        owner of the folder (after ``prepare``) should call this."""
         moved = []
         for path in (self.current, self.previous):
-            if not path.exists():
+            try:
+                data = path.read_bytes()
+            except FileNotFoundError:
                 continue
             try:
-                ck = decode(path.read_bytes(), path)
+                ck = decode(data, path)
             except CheckpointCorrupt as exc:
                 moved.append(self.quarantine(path, "corrupt", str(exc)))
                 continue

@@ -629,6 +629,8 @@ class Runtime:
         pacer = Pacer(self.clock, 1.0 / self.notifier.watchdog_interval_s)
         while True:
             await pacer.wait()
+            if not self._ready:  # until READY=1, systemd's start timeout applies, not the watchdog
+                continue
             why = self.healthy()
             if why:
                 if why != self._watchdog_unhealthy:

@@ -145,6 +145,7 @@ def run_episode(
     realtime: bool = False,
     fps: float = 15.0,
     checkpointer=None,
+    notifier=None,
     signals: bool = False,
     on_end: Callable[[str], object] | None = None,
 ) -> EpisodeLog:
@@ -171,7 +172,11 @@ def run_episode(
         lockstep=not realtime,
         events=events,
         checkpointer=checkpointer,
+        notifier=notifier,
+        signals=signals,
     )
     io.submit = rt.submit
-    asyncio.run(rt.run())
+    summary = asyncio.run(rt.run())
+    if on_end is not None:
+        on_end(summary.reason)
     return sim.log
