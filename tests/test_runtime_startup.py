@@ -1,0 +1,138 @@
+"""Bad start-up conditions end ``edge run`` with one line and a distinct exit code each
+(``edge/runtime/errors.py``), through the real command line."""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import numpy as np
+import pytest
+
+import edge.perception
+from edge.cli import main
+from edge.geometry.intrinsics import Intrinsics
+from edge.geometry.transforms import Pose2D
+from edge.runtime import errors
+from edge.runtime.interfaces import CameraFrame, PoseSample
+
+
+class FakeCamera:
+    """Stands in for the RealSense source: ``mode`` decides how it fails."""
+
+    mode = "ok"
+    name = "fake-realsense"
+
+    def __init__(self, cfg, recording=None):
+        self.cfg = cfg
+
+    async def start(self):
+        if self.mode == "absent":
+            raise errors.SourceError("no camera: no RealSense device connected")
+
+    async def frames(self):
+        import asyncio
+
+        intr = Intrinsics.from_hfov(self.cfg.camera.width, self.cfg.camera.height, 87.0)
+        depth = np.full((intr.height, intr.width), 2.0, np.float32)
+        for seq in range(10_000):
+            await asyncio.sleep(0.02)
+            if self.mode == "silent":
+                continue
+            pose = PoseSample(Pose2D(0, 0, 0), seq * 0.02) if self.mode == "with_pose" else None
+            yield CameraFrame(None, depth, seq * 0.02, intr, seq, pose=pose)
+
+    async def stop(self):
+        pass
+
+
+@pytest.fixture
+def robot(monkeypatch, tmp_path):
+    mod = types.ModuleType("edge.runtime.sources.realsense")
+    mod.RealSenseSource = FakeCamera
+    monkeypatch.setitem(sys.modules, "edge.runtime.sources.realsense", mod)
+    monkeypatch.setitem(sys.modules, "edge.runtime.ros", None)  # no ROS node in these runs
+    cfg = tmp_path / "field.yaml"
+    cfg.write_text("extends: go1\nperception:\n  backend: none\nruntime:\n  startup_timeout_s: 0.5\n")
+
+    def run(*extra, mode="ok", profile=str(cfg)):
+        FakeCamera.mode = mode
+        return main(["run", "--profile", profile, "--checkpoint-dir", str(tmp_path / "ck"), *extra])
+
+    return run
+
+
+def one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    last = err[-1]
+    assert last.startswith("edge run: ") or last.startswith("config error")
+    return last
+
+
+def test_bad_config_is_2(robot, tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("runtime:\n  staleness_s: -1\n")
+    assert robot("--no-ros", profile=str(bad)) == errors.EXIT_CONFIG == 2
+    assert "runtime.staleness_s = -1" in one_line(capsys)
+
+
+def test_no_camera_is_3(robot, capsys):
+    assert robot("--no-ros", mode="absent") == errors.EXIT_NO_CAMERA == 3
+    assert one_line(capsys) == "edge run: no camera: no RealSense device connected"
+    assert robot("--no-ros", mode="silent") == 3
+    assert one_line(capsys) == "edge run: no camera: no frame from fake-realsense within 0.5 s"
+
+
+def test_failing_models_are_4(robot, tmp_path, monkeypatch, capsys):
+    cfg = tmp_path / "models.yaml"
+    cfg.write_text("extends: go1\nperception:\n  backend: yolo_world\n")
+    monkeypatch.delattr(edge.perception, "build_perception", raising=False)
+    assert robot("--no-ros", profile=str(cfg)) == errors.EXIT_MODELS == 4
+    assert "needs edge.perception.build_perception" in one_line(capsys)
+
+    class ModelError(Exception):
+        pass
+
+    def broken(cfg):
+        raise ModelError("models/yolo_world.onnx: expected input images [1,3,640,640], got [1,3,320,320]")
+
+    monkeypatch.setattr(edge.perception, "build_perception", broken, raising=False)
+    assert robot("--no-ros", profile=str(cfg)) == 4
+    assert one_line(capsys) == (
+        "edge run: perception (yolo_world) failed to load: models/yolo_world.onnx: expected input images "
+        "[1,3,640,640], got [1,3,320,320]"
+    )
+
+
+def test_no_pose_is_5(robot, capsys):
+    assert robot("--no-ros") == errors.EXIT_NO_POSE == 5
+    assert one_line(capsys) == "edge run: no pose from the frames (none attached) within 0.5 s"
+
+
+def test_unusable_checkpoint_dir_is_6(robot, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert robot("--no-ros", "--checkpoint-dir", str(tmp_path / "file" / "ck"), mode="with_pose") == 6
+    assert "is not usable" in one_line(capsys)
+
+
+def test_bad_goals_file_is_7(robot, tmp_path, capsys):
+    g = tmp_path / "goals.yaml"
+    g.write_text("{chair: 1}\n")
+    assert robot("--no-ros", "--goals", str(g)) == errors.EXIT_GOALS == 7
+    assert "expected a list of goals" in one_line(capsys)
+
+
+def test_missing_ros_is_8(robot, capsys):
+    assert robot() == errors.EXIT_MIDDLEWARE == 8
+    line = one_line(capsys)
+    assert line.startswith("edge run: ROS 2 is unavailable") and line.endswith("or use --no-ros")
+
+
+def test_codes_are_distinct_and_the_unit_does_not_restart_the_hopeless_ones():
+    codes = [errors.EXIT_OK, errors.EXIT_INTERNAL, errors.EXIT_CONFIG]
+    codes += [c.exit_code for c in errors.StartupError.__subclasses__()]
+    assert sorted(codes) == list(range(9))  # 0 .. 8, each meaning one thing
+    from edge.service.unit import template
+
+    line = next(x for x in template().splitlines() if x.startswith("RestartPreventExitStatus="))
+    assert line.split("=")[1].split() == [str(c) for c in errors.NO_RESTART]
