@@ -151,7 +151,7 @@ def test_damage_is_detected_with_a_reason(tmp_path):
             "not an AnyGoal Edge checkpoint",
         ),
     }
-    for name, (blob, exc, reason) in cases.items():
+    for blob, exc, reason in cases.values():
         with pytest.raises(exc, match=reason):
             decode(blob, p)
 

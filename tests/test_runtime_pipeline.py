@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import statistics
 import threading
 
 import pytest
@@ -65,16 +66,20 @@ async def test_decisions_at_the_mapping_rate_on_the_newest_frame_with_stage_stat
     # 2 Hz for 5 s (the first decision at the first frame)
     assert 9 <= len(cmds) <= 11, [c.stamp for c in cmds]
     sent = robot.sent_at
-    gaps = [b - a for a, b in itertools.pairwise(sent[1:])]  # after the first tick's phase
-    assert all(abs(g - 0.5) < 1 / 30 for g in gaps), gaps
-    # each decision used the newest frame: taken at most one camera period before it was sent
-    assert all(0 <= t - c.stamp <= 1 / 15 + 1 / 60 + 1e-9 for t, c in zip(sent, cmds, strict=True))
+    gaps = [b - a for a, b in itertools.pairwise(sent)]
+    # 2 Hz from a 15 fps camera: every 7th or 8th frame, the one nearest each tick
+    assert all(abs(g - 0.5) <= 1 / 30 + 1e-6 for g in gaps), gaps
+    assert abs(statistics.mean(gaps) - 0.5) < 0.02
+    # each decision acted on a frame the moment it arrived (no frame waits for a timer)
+    assert all(t - c.stamp <= 1 / 60 + 1e-9 for t, c in zip(sent, cmds, strict=True))
+    assert all(c.latency_s <= 1 / 60 + 1e-9 for c in cmds)
     assert [c.seq for c in cmds] == list(range(1, len(cmds) + 1))
     st = summary.status
     assert st["stages"]["mapping"]["count"] == st["stages"]["decision"]["count"] == len(cmds)
     assert "ms_p50" in st["stages"]["mapping"] and "ms_p99" in st["stages"]["perception"]
-    # 15 fps camera, 2 Hz perception: most frames are superseded, never queued
-    assert st["frames"] >= 70 and st["superseded"]["frames"] >= st["frames"] - 2 * len(cmds) - 2
+    # 15 fps camera, 2 Hz perception: most frames are skipped by the rate gate, none is queued
+    skipped = st["stages"]["perception"]["drops"]["rate"] + st["superseded"]["frames"]
+    assert st["frames"] >= 70 and skipped >= st["frames"] - 2 * len(cmds) - 2
     assert rec.statuses and rec.statuses[-1]["decisions"] <= len(cmds)
     assert all(c.period_s == 0.5 and c.trace is not None for c in cmds)
     assert robot.closed == 1

@@ -80,3 +80,27 @@ class Pacer:
 
     def reset(self) -> None:
         self._next = None
+
+
+class RateGate:
+    """Input-driven rate limiting: an item is taken the moment it arrives, provided it arrives no
+    earlier than half an input interval before the next due time; the due times keep a ``hz``
+    grid. So a 15 fps stream is sampled at 2 Hz by the frame nearest each tick, and processing
+    starts on arrival (no frame waits for a timer), with at most one input interval of jitter."""
+
+    def __init__(self, hz: float):
+        self.period = 1.0 / hz
+        self._due: float | None = None
+        self._last: float | None = None
+        self._dt = 0.0  # mean input interval (exponential average)
+
+    def admit(self, t: float) -> bool:
+        if self._last is not None and t > self._last:
+            d = t - self._last
+            self._dt = d if self._dt == 0.0 else 0.8 * self._dt + 0.2 * d
+        self._last = t
+        if self._due is not None and t < self._due - 0.5 * self._dt:
+            return False
+        on_grid = self._due is not None and t - self._due < self.period
+        self._due = self._due + self.period if on_grid else t + self.period
+        return True

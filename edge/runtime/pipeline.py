@@ -4,13 +4,16 @@ Stages, each working on the newest input (a one-slot Mailbox) so that none waits
 
 - intake: frames from the source, poses, goals and the e-stop as they arrive. Every arrival
   updates freshness (safety) and the recorder hooks.
-- perception: in its own thread, at ``runtime.perception_hz`` (default ``map.update_hz``) on the
-  newest frame; the detector runs on every ``nav.detector_interval_steps``-th perceived frame of a
-  goal (the first one included), as in the simulator harness.
-- step: mapping, then the decision, for the newest perceived frame, in the core thread, at most
-  ``map.update_hz``. The frame is paired with the pose at its stamp. Mapping and decision are
-  timed separately but always run as a pair: the agent judges each motion by the next frame, so
-  a frame mapped without a decision after a moving action would mark a phantom obstacle.
+- perception: in its own thread, at ``runtime.perception_hz`` (default ``map.update_hz``): the
+  frame nearest each tick is taken the moment it arrives (``RateGate``), so no frame waits for a
+  timer and a 15 fps camera is sampled every 7th or 8th frame at 2 Hz. The detector runs on
+  every ``nav.detector_interval_steps``-th perceived frame of a goal (the first one included),
+  as in the simulator harness.
+- step: mapping, then the decision, for the newest perceived frame, in the core thread, at
+  ``map.update_hz`` at most. The frame is paired with the pose at its stamp. Mapping and
+  decision are timed separately but always run as a pair: the agent judges each motion by the
+  next frame, so a frame mapped without a decision after a moving action would mark a phantom
+  obstacle.
 - act: the decision goes to the sink, unless safety holds the robot.
 
 Supervisors on the loop: safety (hold on stale data or e-stop, resume when data returns), status
@@ -47,7 +50,7 @@ from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.mapper import Mapper
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
 from edge.runtime.checkpoint import Checkpoint, Checkpointer
-from edge.runtime.clock import Clock, Pacer, WallClock
+from edge.runtime.clock import Clock, Pacer, RateGate, WallClock
 from edge.runtime.errors import PoseError, SourceError, StartupError
 from edge.runtime.goals import GoalManager
 from edge.runtime.interfaces import (
@@ -404,19 +407,24 @@ class Runtime:
     # --- stages ----------------------------------------------------------------------------
 
     async def _perception_stage(self) -> None:
-        pacer = Pacer(self.clock, self.rcfg.perception_hz or self.cfg.map.update_hz)
+        gate = RateGate(self.rcfg.perception_hz or self.cfg.map.update_hz)
         while True:
-            await pacer.wait()
             frame, arrived = await self._frame_box.get()
+            if not gate.admit(arrived):
+                self.stats["perception"].drop("rate")  # between ticks: a later frame is nearer
+                continue
             p = await self._perceive(frame, arrived)
             if p is not None:
-                self._perceived_box.put(p)
+                self._perceived_box.put((p, self.clock.now()))
 
     async def _step_stage(self) -> None:
-        pacer = Pacer(self.clock, self.cfg.map.update_hz)
+        gate = RateGate(self.cfg.map.update_hz)
         while True:
-            await pacer.wait()
-            await self._step(await self._perceived_box.get())
+            p, ready = await self._perceived_box.get()
+            if not gate.admit(ready):
+                self.stats["mapping"].drop("rate")
+                continue
+            await self._step(p)
 
     async def _in(self, executor, stats: StageStats | None, fn: Callable, *args):
         if stats is not None:
