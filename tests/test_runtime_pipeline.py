@@ -102,7 +102,7 @@ async def test_frames_are_paired_with_the_pose_at_their_stamp():
 
 @async_test
 async def test_stale_frames_hold_with_zero_velocity_and_resume():
-    rt, robot, clock, _rec = make()
+    rt, robot, clock, rec = make()
     task = await start(rt)
     rt.submit("chair")
     await advance(clock, rt, 3.0)
@@ -123,6 +123,10 @@ async def test_stale_frames_hold_with_zero_velocity_and_resume():
     await advance(clock, rt, 2.0)
     await finish(rt, task)
     assert len(robot.commands) >= stopped_at + 3 and stopped_at >= n
+    # the first step after the hold told the agent its last motion may have been cut short
+    after = [m for m in rec.maps if m.stamp > t_hold]
+    assert after[0].interrupted and after[0].decided and not any(m.interrupted for m in after[1:])
+    assert [m.frame_seq for m in rec.maps if m.decided] == [c.frame_seq for c in robot.commands]
     assert rt.status()["holds"] == 2  # waiting for the first frame and pose, then the dropout
 
 

@@ -23,7 +23,7 @@ class FakeCamera:
     mode = "ok"
     name = "fake-realsense"
 
-    def __init__(self, cfg, recording=None):
+    def __init__(self, cfg, recording=None, real_time=False):
         self.cfg = cfg
 
     async def start(self):

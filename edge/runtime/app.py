@@ -24,7 +24,7 @@ from edge.runtime.pipeline import Runtime
 
 log = logging.getLogger("edge.runtime")
 
-SOURCES = ("realsense", "playback", "sim")
+SOURCES = ("realsense", "playback", "ros", "sim")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -147,11 +147,18 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
     perception = build_robot_perception(cfg)
     if args.source == "playback" and not args.recording:
         raise SourceError("--source playback needs --recording FILE.db3")
-    try:
-        from edge.runtime.sources.realsense import RealSenseSource
-    except ImportError as exc:
-        raise SourceError(f"no camera: the RealSense source is unavailable ({exc})") from None
-    source = RealSenseSource(cfg, recording=args.recording if args.source == "playback" else None)
+    if args.source == "ros" and args.no_ros:
+        raise SourceError("--source ros reads the camera from ROS topics: it cannot run with --no-ros")
+    source = None
+    if args.source != "ros":
+        try:
+            from edge.runtime.sources.realsense import RealSenseSource
+        except ImportError as exc:
+            raise SourceError(f"no camera: the RealSense source is unavailable ({exc})") from None
+        if args.source == "playback":  # at the recorded rate, as the camera delivered it
+            source = RealSenseSource(cfg, recording=args.recording, real_time=True)
+        else:
+            source = RealSenseSource(cfg)
     submitter = _Submitter()
     io = RobotIO(sink=LogSink())
     if not args.no_ros:
@@ -161,7 +168,14 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
             raise MiddlewareError(
                 f"ROS 2 is unavailable ({exc}); install the 'ros' extra or use --no-ros"
             ) from None
-        io = open_ros(cfg, submitter, {"pose_topic": args.pose_topic, "pose_type": None, "robot": args.robot})
+        options = {"pose_topic": args.pose_topic, "pose_type": None, "robot": args.robot}
+        if args.source == "ros":
+            options["camera"] = "ros"
+        io = open_ros(cfg, submitter, options)
+    if source is None:
+        source = io.frame_source
+        if source is None:
+            raise SourceError("no camera: the ROS node provides no camera topics")
     events = [*io.events, *_events(cfg, args)]
     checkpointer = Checkpointer(checkpoint_dir(cfg, args.checkpoint_dir)) if cfg.runtime.checkpoints else None
     runtime = Runtime(

@@ -362,6 +362,11 @@ class MapSnapshot:
     target_kind: str | None = None  # "frontier", "goal", "memory", "revisit"
     goal_candidates: tuple[tuple[float, float], ...] = ()  # world x, y of goal-candidate cells
     pose: Pose2D | None = None
+    frame_seq: int = -1
+    # a safety hold (or a dropped action) came before this step: the agent was told its last
+    # action may have been cut short (``Agent.interrupted``), which a replay must repeat
+    interrupted: bool = False
+    decided: bool = False  # a decision followed this mapping step
 
 
 # --- protocols -------------------------------------------------------------------------------
@@ -533,6 +538,7 @@ class RobotIO:
 
     sink: ActionSink | None = None
     pose_source: PoseSource | None = None
+    frame_source: FrameSource | None = None  # camera frames from ROS topics (``edge run --source ros``)
     goal_sources: tuple[GoalSource, ...] = ()
     estop: EStop | None = None
     events: tuple[RuntimeEvents, ...] = ()

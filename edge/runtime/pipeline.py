@@ -201,7 +201,7 @@ class Runtime:
     def request_stop(self, reason: str = "stop requested") -> None:
         """Thread-safe; SIGTERM's handler. The run ends cleanly: STOP, zero twist, checkpoint."""
         loop = self._loop
-        if loop is None:
+        if loop is None or loop.is_closed():
             return
         if threading.get_ident() == self._loop_thread:
             self._set_stop(reason)
@@ -559,7 +559,7 @@ class Runtime:
         if agent.state is not None and gen == self._agent_gen:
             s = agent.state.session
             self._progress = (gen, s.steps, frame.stamp - s.start_stamp)
-        snap = self._snapshot(agent, frame.stamp, pose, result) if self._want_maps else None
+        snap = self._snapshot(agent, frame, pose, result, interrupted) if self._want_maps else None
         return _StepOut(result, (t1 - t0) * 1e3, (t2 - t1) * 1e3 if decide else None, snap)
 
     def _ensure_agent(self, intrinsics: Intrinsics) -> Agent:
@@ -574,7 +574,9 @@ class Runtime:
             )
         return self.agent
 
-    def _snapshot(self, agent: Agent, stamp: float, pose: Pose2D, result: StepResult | None) -> MapSnapshot:
+    def _snapshot(
+        self, agent: Agent, frame: CameraFrame, pose: Pose2D, result: StepResult | None, interrupted: bool
+    ) -> MapSnapshot:
         grid = agent.grid
         target = kind = None
         if agent.state is not None and agent.state.target is not None:
@@ -590,7 +592,7 @@ class Runtime:
         rows, cols = cand.nonzero()
         xs, ys = grid.cell_to_world(rows[:500], cols[:500])
         return MapSnapshot(
-            stamp=stamp,
+            stamp=frame.stamp,
             occupancy=agent.mapper.occupancy.to_ros_occupancy(),
             resolution_m=grid.resolution,
             origin_xy=(grid.origin_x, grid.origin_y),
@@ -599,6 +601,9 @@ class Runtime:
             target_kind=kind,
             goal_candidates=tuple(zip(map(float, xs), map(float, ys), strict=True)),
             pose=pose,
+            frame_seq=frame.seq,
+            interrupted=interrupted,
+            decided=result is not None,
         )
 
     # --- safety ------------------------------------------------------------------------------
