@@ -15,6 +15,8 @@ fi
 apt_pkgs=()
 case ",$extras," in *,realsense,*) apt_pkgs+=(libusb-1.0-0) ;; esac
 case ",$extras," in *,sim,*) apt_pkgs+=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2) ;; esac
+# The tests verify the shipped systemd unit with systemd-analyze (the package, not a running systemd).
+case ",$extras," in *,dev,*) command -v systemd-analyze >/dev/null || apt_pkgs+=(systemd) ;; esac
 if [ ${#apt_pkgs[@]} -gt 0 ]; then
   missing=()
   for p in "${apt_pkgs[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
