@@ -113,11 +113,27 @@ def _child(directory: Path, interval: float, shm: Shared) -> None:
             next_save = snap + interval
 
 
+def _check_folder(folder: Path, problems: list[str]):
+    """Every checkpoint file left in ``folder`` must load (current and previous); nothing may
+    have been moved aside. Returns what the runtime would restore."""
+    from edge.runtime.checkpoint import Checkpointer, decode
+
+    problems += [f"moved aside: {p}" for p in folder.glob("*.corrupt-*")]
+    problems += [f"moved aside: {p}" for p in folder.glob("*.incompatible-*")]
+    ck = Checkpointer(folder)
+    for path in (ck.current, ck.previous):
+        if path.exists():
+            try:
+                decode(path.read_bytes(), path)
+            except ValueError as exc:
+                problems.append(f"{path} does not load: {exc}")
+    return ck.load()
+
+
 def run_writer(directory: Path, kills: int, interval: float, seed: int) -> dict:
     from edge.config.loader import load_profile
     from edge.decision.memory import ObjectMemory
     from edge.mapping.mapper import Mapper
-    from edge.runtime.checkpoint import Checkpointer
 
     rng = random.Random(seed)
     shm = Shared()
@@ -151,18 +167,7 @@ def run_writer(directory: Path, kills: int, interval: float, seed: int) -> dict:
         mid_write += inflight != 0.0
         # every checkpoint left behind must load: the current one, and the previous one if present
         problems = [] if killed else [f"child exited with status {status} instead of dying"]
-        problems += [f"moved aside: {p.name}" for p in directory.glob("*.corrupt-*")]
-        problems += [f"moved aside: {p.name}" for p in directory.glob("*.incompatible-*")]
-        ck = Checkpointer(directory)
-        loaded = ck.load()
-        for path in (ck.current, ck.previous):
-            if path.exists():
-                from edge.runtime.checkpoint import decode
-
-                try:
-                    decode(path.read_bytes(), path)
-                except ValueError as exc:
-                    problems.append(f"{path.name} does not load: {exc}")
+        loaded = _check_folder(directory, problems)
         lost = None
         if loaded is None:
             if done_seq or shm[RESTORED]:
@@ -202,8 +207,6 @@ def run_writer(directory: Path, kills: int, interval: float, seed: int) -> dict:
 
 
 def run_runtime(directory: Path, kills: int, interval: float, seed: int) -> dict:
-    from edge.runtime.checkpoint import Checkpointer, decode
-
     rng = random.Random(seed)
     cmd = [
         sys.executable,
@@ -232,18 +235,9 @@ def run_runtime(directory: Path, kills: int, interval: float, seed: int) -> dict
         err = proc.communicate()[1].decode(errors="replace")
         t_kill = time.time()
         problems = [] if proc.returncode == -signal.SIGKILL else [f"exit {proc.returncode}: {err[-300:]}"]
-        problems += [f"moved aside: {p}" for p in directory.rglob("*.corrupt-*")]
-        problems += [f"moved aside: {p}" for p in directory.rglob("*.incompatible-*")]
         lost = None
         for sub in sorted(p for p in directory.iterdir() if p.is_dir() and p.name != "out"):
-            ck = Checkpointer(sub)
-            for path in (ck.current, ck.previous):
-                if path.exists():
-                    try:
-                        decode(path.read_bytes(), path)
-                    except ValueError as exc:
-                        problems.append(f"{path} does not load: {exc}")
-            loaded = ck.load()
+            loaded = _check_folder(sub, problems)
             if loaded is not None:
                 lost = t_kill - loaded.header["saved_at"]
                 if lost > interval + 0.5:

@@ -223,7 +223,7 @@ def test_written_files_are_complete_zips_with_only_plain_arrays(tmp_path):
 # --- the runtime restores at start ------------------------------------------------------------
 
 
-def _runtime(cfg, tmp_path, clock):
+def _runtime(cfg, folder, clock, goal_sources=()):
     robot = BoxRobot(cfg, clock)
     rt = Runtime(
         cfg,
@@ -232,7 +232,8 @@ def _runtime(cfg, tmp_path, clock):
         NullPerception(),
         pose_source=robot,
         clock=clock,
-        checkpointer=Checkpointer(tmp_path),
+        checkpointer=Checkpointer(folder),
+        goal_sources=list(goal_sources),
     )
     return rt, robot
 
@@ -302,30 +303,10 @@ async def test_a_restarted_goals_file_does_not_rerun_delivered_goals(tmp_path):
     goals.write_text("- chair\n- {object: bed, at_s: 100}\n")
     cfg = make_cfg("go1")
     clock = ManualClock(0.0)
-    robot = BoxRobot(cfg, clock)
-    ck = Checkpointer(tmp_path / "ck")
-    rt = Runtime(
-        cfg,
-        robot,
-        robot,
-        NullPerception(),
-        pose_source=robot,
-        clock=clock,
-        checkpointer=ck,
-        goal_sources=[ScriptedGoalSource(goals, clock)],
-    )
+    rt, _ = _runtime(cfg, tmp_path / "ck", clock, [ScriptedGoalSource(goals, clock)])
     await _run_for(rt, clock, 1.0)
     clock = ManualClock(0.0)
-    rt = Runtime(
-        cfg,
-        robot,
-        robot,
-        NullPerception(),
-        pose_source=robot,
-        clock=clock,
-        checkpointer=Checkpointer(tmp_path / "ck"),
-        goal_sources=[ScriptedGoalSource(goals, clock)],
-    )
+    rt, _ = _runtime(cfg, tmp_path / "ck", clock, [ScriptedGoalSource(goals, clock)])
     events = []
     rt.goals.emit = events.append
     await _run_for(rt, clock, 1.0)

@@ -46,6 +46,15 @@ async def start(rt):
     return task
 
 
+async def running(seconds: float, goal="chair", cfg=None, **kw):
+    """A runtime that has pursued ``goal`` for ``seconds`` of fake time."""
+    rt, robot, clock, rec = make(cfg, **kw)
+    task = await start(rt)
+    rt.submit(goal)
+    await advance(clock, rt, seconds)
+    return rt, robot, clock, rec, task
+
+
 async def finish(rt, task):
     rt.request_stop("test over")
     return await asyncio.wait_for(task, 30)
@@ -57,10 +66,7 @@ def moving(cmds):
 
 @async_test
 async def test_decisions_at_the_mapping_rate_on_the_newest_frame_with_stage_stats():
-    rt, robot, clock, rec = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 5.0)
+    rt, robot, _clock, rec, task = await running(5.0)
     summary = await finish(rt, task)
     cmds = robot.commands
     # 2 Hz for 5 s (the first decision at the first frame)
@@ -102,10 +108,7 @@ async def test_frames_are_paired_with_the_pose_at_their_stamp():
 
 @async_test
 async def test_stale_frames_hold_with_zero_velocity_and_resume():
-    rt, robot, clock, rec = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 3.0)
+    rt, robot, clock, rec, task = await running(3.0)
     n = len(robot.commands)
     holds = len(robot.holds)
     robot.camera_on = False
@@ -132,10 +135,7 @@ async def test_stale_frames_hold_with_zero_velocity_and_resume():
 
 @async_test
 async def test_stale_pose_holds_too():
-    rt, robot, clock, _ = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 2.0)
+    rt, robot, clock, _, task = await running(2.0)
     robot.mocap_on = False
     await advance(clock, rt, 1.0)
     assert "no fresh pose" in robot.holds[-1][1]
@@ -151,10 +151,7 @@ async def test_stale_pose_holds_too():
 @async_test
 async def test_estop_holds_at_once_and_releases():
     estop = ScriptedEStop()
-    rt, robot, clock, _ = make(estop=estop)
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 2.0)
+    rt, robot, clock, _, task = await running(2.0, estop=estop)
     estop.set(True, "operator button")
     await settle(rt)  # no clock tick needed: the e-stop acts on arrival
     assert "e-stop (operator button)" in robot.holds[-1][1]
@@ -188,10 +185,7 @@ async def test_per_goal_action_cap_ends_the_goal_and_the_next_starts():
 async def test_per_goal_time_cap_on_the_go1_profile_values():
     cfg = make_cfg("go1")
     assert (cfg.nav.max_steps, cfg.nav.max_wall_s) == (300, 600.0)  # the paper's Go1 caps
-    rt, robot, clock, _rec = make(make_cfg("go1", **{"nav.max_wall_s": 2.0}))
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 3.0)
+    rt, robot, _clock, _rec, task = await running(3.0, cfg=make_cfg("go1", **{"nav.max_wall_s": 2.0}))
     await finish(rt, task)
     last = [c for c in robot.commands if c.action is None]
     assert len(last) == 1 and last[0].status == "budget_exhausted:wall_clock"
@@ -254,10 +248,7 @@ async def test_preempting_goal_replaces_the_current_one():
 
 @async_test
 async def test_shutdown_sends_stop_once_and_nothing_after():
-    rt, robot, clock, _ = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 1.0)
+    rt, robot, _clock, _, task = await running(1.0)
     n = len(robot.commands)
     summary = await finish(rt, task)
     assert robot.closed == 1 and robot.stopped and summary.reason == "test over"
@@ -308,3 +299,57 @@ async def test_frames_may_carry_their_pose():
     await advance(clock, rt, 1.5)
     await finish(rt, task)
     assert len(robot.commands) >= 3
+
+
+class CountingJudge:
+    """Answers every other frontier decision (the rest: "late"), like a VLM that is sometimes slow."""
+
+    last_status = "idle"
+    last_detail = None
+
+    def __init__(self):
+        self.requests = []
+
+    def judge(self, request):
+        from edge.decision.judge import JudgeAnswer
+
+        self.requests.append(request.decision_id)
+        if request.decision_id % 2:
+            self.last_status, self.last_detail = "late", None
+            return None
+        self.last_status, self.last_detail = "ok", {"caption": f"view {request.decision_id}"}
+        n = len(request.frontiers)
+        return JudgeAnswer(request.decision_id, tuple([1.0 / n] * n), 0.9)
+
+
+@async_test
+async def test_vlm_answers_are_recorded_and_a_replay_judge_hands_them_back():
+    from edge.runtime.judges import ReplayJudge
+
+    class Answers(Recorder):
+        def __init__(self):
+            super().__init__()
+            self.vlm = []
+
+        def on_vlm_answer(self, record):
+            self.vlm.append(record)
+
+    judge = CountingJudge()
+    rt, robot, clock, _ = make(judge=judge)
+    answers = Answers()
+    rt.events.append(answers)
+    task = await start(rt)
+    rt.submit("chair")
+    await advance(clock, rt, 3.0)
+    await finish(rt, task)
+    assert judge.requests and [r.decision_id for r in answers.vlm] == judge.requests
+    frame_stamps = {c.stamp for c in robot.commands}
+    assert all(r.stamp in frame_stamps for r in answers.vlm)
+    assert [r.status for r in answers.vlm] == ["late" if d % 2 else "ok" for d in judge.requests]
+    replay = ReplayJudge(answers.vlm)
+    for rec in answers.vlm:
+        req = type("R", (), {"decision_id": rec.decision_id})()
+        assert replay.judge(req) == rec.answer and replay.last_status == rec.status
+    assert (
+        replay.judge(type("R", (), {"decision_id": 999})()) is None and replay.last_status == "replay_missing"
+    )
