@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import logging
 import os
 import sys
@@ -255,7 +256,7 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
             if close is not None:
                 close()
     keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
-    print({k: metrics[k] for k in keys})
+    print(json.dumps({k: metrics[k] for k in keys}))
     print(f"results: {out / 'metrics.json'}, {out / 'subtasks.csv'}, pictures in {out / 'episodes'}")
     return EXIT_OK
 

@@ -170,6 +170,11 @@ class Checkpointer:
             with contextlib.suppress(OSError):
                 stray.unlink()
 
+    @property
+    def locked(self) -> bool:
+        """This process owns the folder (``prepare`` succeeded and ``release`` was not called)."""
+        return self._lock_fd is not None
+
     def release(self) -> None:
         if self._lock_fd is not None:
             os.close(self._lock_fd)

@@ -146,6 +146,7 @@ class Runtime:
         self.poses = PoseBuffer(self.rcfg.pose_buffer_s, self.rcfg.pose_tolerance_s)
         self.period = 1.0 / cfg.map.update_hz
         self.agent: Agent | None = None
+        self._intrinsics: Intrinsics | None = None
         self._judge = self._make_judge(judge)
         self._disabled: set[tuple[int, str]] = set()
         self._want_maps = any(type(e).on_map is not RuntimeEvents.on_map for e in self.events)
@@ -565,12 +566,13 @@ class Runtime:
     def _ensure_agent(self, intrinsics: Intrinsics) -> Agent:
         if self.agent is None:
             self.agent = Agent(self.cfg, 0, judge=self._judge, intrinsics=intrinsics)
+            self._intrinsics = intrinsics
             if self._pending is not None:
                 self._import_into(self.agent.mapper, self.agent.memory, self._pending)
                 self._pending = None
-        elif intrinsics != self.agent._intrinsics:
+        elif intrinsics != self._intrinsics:
             raise SourceError(
-                f"camera intrinsics changed while running ({self.agent._intrinsics} -> {intrinsics}); restart"
+                f"camera intrinsics changed while running ({self._intrinsics} -> {intrinsics}); restart"
             )
         return self.agent
 
@@ -746,7 +748,7 @@ class Runtime:
                     await asyncio.wait_for(stop(), limit)
                 except Exception as exc:
                     log.warning("stopping a source failed: %s", exc)
-        if self.checkpointer is not None and self.checkpointer._lock_fd is not None:
+        if self.checkpointer is not None and self.checkpointer.locked:
             if core_free:
                 try:
                     await asyncio.wait_for(self._checkpoint(), limit)
