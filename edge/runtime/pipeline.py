@@ -68,6 +68,7 @@ from edge.runtime.interfaces import (
     PoseSource,
     RuntimeEvents,
     VLMAnswerRecord,
+    parse_goal,
 )
 from edge.runtime.judges import RecordingJudge
 from edge.runtime.mailbox import Mailbox
@@ -189,9 +190,14 @@ class Runtime:
         loop = self._loop
         if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
             return self.goals.submit(raw, source)
+        try:  # parse (and load an image goal) here, off the loop
+            req = parse_goal(raw, source)
+        except GoalError as exc:
+            loop.call_soon_threadsafe(self.goals.reject, exc, raw)
+            raise
 
         async def on_loop() -> GoalRequest:
-            return self.goals.submit(raw, source)
+            return self.goals.submit(req, source)
 
         fut = asyncio.run_coroutine_threadsafe(on_loop(), loop)
         try:
