@@ -10,8 +10,9 @@ Two modes:
   ``--interval`` seconds. Half of the kills are aimed at a write in progress. Shared memory
   tells the parent what the child had completed when it died, so the loss is measured exactly.
 - ``--mode runtime`` (the stress run: ``--kills 100``): the real ``edge run --source sim --realtime``
-  process, killed at a random moment after start; its checkpoint must load and be no older than
-  one interval (plus the write in flight) at the moment of the kill.
+  process, killed at a random moment after its READY=1 (sd_notify); its checkpoint must load, and
+  the work since the later of READY and the newest checkpoint may not exceed one interval (plus
+  0.5 s for the write in flight).
 
 Prints one JSON report; exit status 1 if any kill broke the rules.
 """
@@ -25,6 +26,7 @@ import mmap
 import os
 import random
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -229,19 +231,37 @@ def run_runtime(directory: Path, kills: int, interval: float, seed: int) -> dict
     ]
     rows, failures = [], []
     for n in range(kills):
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(rng.uniform(3.0, 8.0))
+        sock_path = directory / f".notify-{n}.sock"
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(str(sock_path))
+        sock.settimeout(180)
+        env = {**os.environ, "NOTIFY_SOCKET": str(sock_path)}
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+        problems = []
+        try:  # the pipeline runs from READY=1 on: kill at a random moment after it
+            while not sock.recv(4096).startswith(b"READY=1"):
+                pass
+            t_ready = time.time()
+        except TimeoutError:
+            problems.append("no READY=1 within 180 s")
+            t_ready = time.time()
+        finally:
+            sock.close()
+            sock_path.unlink()
+        time.sleep(rng.uniform(0.0, 4 * interval + 1.0))
         proc.kill()
         err = proc.communicate()[1].decode(errors="replace")
         t_kill = time.time()
-        problems = [] if proc.returncode == -signal.SIGKILL else [f"exit {proc.returncode}: {err[-300:]}"]
+        if proc.returncode != -signal.SIGKILL:
+            problems.append(f"exit {proc.returncode}: {err[-300:]}")
         lost = None
         for sub in sorted(p for p in directory.iterdir() if p.is_dir() and p.name != "out"):
             loaded = _check_folder(sub, problems)
             if loaded is not None:
-                lost = t_kill - loaded.header["saved_at"]
+                # work before this life's READY is in the checkpoint it restored
+                lost = t_kill - max(loaded.header["saved_at"], t_ready)
                 if lost > interval + 0.5:
-                    problems.append(f"newest checkpoint {lost:.2f} s old at the kill (interval {interval} s)")
+                    problems.append(f"lost {lost:.2f} s of work (interval {interval} s)")
         rows.append({"kill": n, "lost_s": lost})
         if problems:
             failures.append({"kill": n, "problems": problems})
