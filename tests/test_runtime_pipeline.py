@@ -353,3 +353,19 @@ async def test_vlm_answers_are_recorded_and_a_replay_judge_hands_them_back():
     assert (
         replay.judge(type("R", (), {"decision_id": 999})()) is None and replay.last_status == "replay_missing"
     )
+
+
+@async_test
+async def test_a_failing_step_holds_the_robot_and_the_runtime_goes_on():
+    rt, robot, clock, _, task = await running(1.0, cfg=make_cfg("go1", **{"runtime.progress_timeout_s": 1.0}))
+    real_decide = rt.agent.decide
+    rt.agent.decide = lambda *a: (_ for _ in ()).throw(ValueError("agent 0 is outside the map"))
+    n = len(robot.commands)
+    await advance(clock, rt, 1.5)
+    assert len(robot.commands) == n and robot.holds[-1][1] == "step failed: ValueError"
+    assert rt.stats["mapping"].drops["error"] >= 2 and rt.stats["mapping"].busy_since is None
+    assert rt.healthy().startswith("no mapping step completed")  # persistent: the watchdog stops
+    rt.agent.decide = real_decide
+    await advance(clock, rt, 1.0)
+    await finish(rt, task)
+    assert len(robot.commands) > n and rt.healthy() == ""

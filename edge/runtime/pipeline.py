@@ -493,9 +493,21 @@ class Runtime:
         interrupted, self._interrupted = self._interrupted, False
         self._stamp = p.frame.stamp
         st.begin(self.clock.now())
-        out = await asyncio.get_running_loop().run_in_executor(
-            self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted
-        )
+        try:
+            out = await asyncio.get_running_loop().run_in_executor(
+                self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted
+            )
+        except Exception as exc:
+            st.abort()
+            if self.lockstep or isinstance(exc, StartupError):
+                raise  # a simulation or replay must not go on past a failed step
+            # Hold and go on: a transient fault passes; a persistent one stops mapping progress,
+            # so the watchdog stops being fed and systemd restarts the service.
+            st.drop("error")
+            log.error("step on frame %d failed: %s: %s", p.frame.seq, type(exc).__name__, exc)
+            self.sink.hold(f"step failed: {type(exc).__name__}")
+            self._interrupted = True
+            return
         st.done(out.mapping_ms)
         if out.decision_ms is not None:
             self.stats["decision"].done(out.decision_ms)

@@ -26,6 +26,10 @@ class StageStats:
         self.count += 1
         self.ms.append(ms)
 
+    def abort(self) -> None:
+        """The item in hand failed: no longer busy, no duration recorded."""
+        self.busy_since = None
+
     def tick(self) -> None:
         """Count an item that has no duration of its own (an arrival)."""
         self.count += 1
