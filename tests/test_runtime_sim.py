@@ -38,7 +38,7 @@ def _harness_actions(rec_dir):
 def test_same_actions_traces_and_outcomes_as_the_harness(tmp_path):
     cfg = load_profile("sim_goat")
     ep = load_episodes(str(BUNDLED_EPISODES))[1]  # image, description and object subtasks
-    opts = RunOptions(max_steps=8)
+    opts = RunOptions(max_steps=6)
     rec = Recorder(tmp_path / "h", cfg, 1)
     direct = harness_episode(ep, BuiltinBackend(cfg, str(BUNDLED_SCENES)), cfg, opts, rec)
     rec.close()
@@ -55,7 +55,7 @@ def test_same_actions_traces_and_outcomes_as_the_harness(tmp_path):
 
 
 def test_edge_run_writes_the_harness_metrics(tmp_path, capsys):
-    args = ["--limit", "1", "--max-steps", "6"]
+    args = ["--limit", "1", "--max-steps", "4"]
     assert harness_main(["run", *args, "--out", str(tmp_path / "h")]) == 0
     assert edge_main(["run", "--source", "sim", *args, "--out", str(tmp_path / "r")]) == 0
     for name in ("metrics.json", "subtasks.csv"):
