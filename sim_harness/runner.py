@@ -249,10 +249,13 @@ def run(
     pictures: bool = True,
     vlm=None,
     perception=None,
+    episode_runner=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
     one top-down PNG per episode under ``episodes/``; ``decisions.jsonl`` and ``detections.jsonl``
-    for calibration (``decision_log``). ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``)."""
+    for calibration (``decision_log``). ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``).
+    ``episode_runner`` replaces ``run_episode`` (``edge run --source sim`` passes the robot
+    runtime's; it takes the same first six arguments and writes no decision log)."""
     from sim_harness.decision_log import RunLog
     from sim_harness.viz import episode_picture
 
@@ -275,7 +278,10 @@ def run(
         for k, ep in enumerate(episodes):
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                log = run_episode(ep, backend, cfg, opts, recorder, perception, observer=runlog)
+                if episode_runner is None:
+                    log = run_episode(ep, backend, cfg, opts, recorder, perception, observer=runlog)
+                else:
+                    log = episode_runner(ep, backend, cfg, opts, recorder, perception)
             finally:
                 if recorder:
                     recorder.close()
