@@ -255,7 +255,7 @@ def run(
     one top-down PNG per episode under ``episodes/``; ``decisions.jsonl`` and ``detections.jsonl``
     for calibration (``decision_log``). ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``).
     ``episode_runner`` replaces ``run_episode`` (``edge run --source sim`` passes the robot
-    runtime's; it takes the same first six arguments and writes no decision log)."""
+    runtime's, with the same arguments)."""
     from sim_harness.decision_log import RunLog
     from sim_harness.viz import episode_picture
 
@@ -278,10 +278,9 @@ def run(
         for k, ep in enumerate(episodes):
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                if episode_runner is None:
-                    log = run_episode(ep, backend, cfg, opts, recorder, perception, observer=runlog)
-                else:
-                    log = episode_runner(ep, backend, cfg, opts, recorder, perception)
+                log = (episode_runner or run_episode)(
+                    ep, backend, cfg, opts, recorder, perception, observer=runlog
+                )
             finally:
                 if recorder:
                     recorder.close()

@@ -262,7 +262,19 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
 
 
 def _sim_episode(
-    episode, backend, cfg, opts, recorder=None, perception=None, *, events, realtime, fps, ck_root, notifier
+    episode,
+    backend,
+    cfg,
+    opts,
+    recorder=None,
+    perception=None,
+    *,
+    observer=None,
+    events,
+    realtime,
+    fps,
+    ck_root,
+    notifier,
 ):
     from edge.runtime.sim import run_episode
 
@@ -279,6 +291,7 @@ def _sim_episode(
         opts,
         recorder,
         perception,
+        observer=observer,
         events=events,
         realtime=realtime,
         fps=fps,

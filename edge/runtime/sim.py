@@ -16,18 +16,41 @@ import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Sequence
 
+import numpy as np
+
 from edge.config.schema import EdgeConfig
-from edge.decision.agent import StepResult
+from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
 from edge.mapping.frame import intrinsics_from_config
 from edge.runtime.clock import Clock, ManualClock, WallClock
-from edge.runtime.interfaces import ActionCommand, CameraFrame, GoalRequest, PoseSample, RuntimeEvents
+from edge.runtime.interfaces import (
+    ActionCommand,
+    CameraFrame,
+    GoalRequest,
+    PerceptionRecord,
+    PoseSample,
+    RuntimeEvents,
+)
 from edge.runtime.pipeline import Runtime
 from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions
 
 
-class SimEpisodeIO:
-    """One episode: frames (each carrying its pose), the episode's goals, and the action sink."""
+class _TeamView:
+    """What the harness's run log reads of a team, for the runtime's one agent."""
+
+    def __init__(self, agent, judged: list[dict]):
+        self.agents = [agent]
+        self.judged = [judged]
+
+
+class SimEpisodeIO(RuntimeEvents):
+    """One episode: frames (each carrying its pose), the episode's goals, and the action sink.
+
+    With an ``observer`` (the harness's ``decision_log.RunLog``) it also hands the harness's run log
+    what the harness loop hands it (subtask starts, each decision with the observation it was made
+    on and the judge's answers), so ``edge run --source sim`` writes the same logs and feeds the
+    simulated VLM its ground truth; it must then be one of the runtime's event hooks.
+    """
 
     name = "sim"
 
@@ -44,6 +67,14 @@ class SimEpisodeIO:
         self._sent = False
         self._commands: deque[ActionCommand] = deque()
         self._cache: tuple | None = None
+        self.observer = None
+        self.agent_of = None  # () -> the runtime's Agent
+        self.judge = None  # a LoggedJudge, whose records go to the observer
+        self._perceived: dict[int, PerceptionRecord] = {}
+
+    def on_perception(self, record: PerceptionRecord) -> None:
+        if self.observer is not None:
+            self._perceived = {record.frame_seq: record}
 
     async def start(self) -> None:
         if self.submit is None:
@@ -57,6 +88,8 @@ class SimEpisodeIO:
         seq = 0
         for subtask in sim.episode.subtasks:
             goal = sim.begin(subtask)
+            if self.observer is not None:
+                self.observer.begin_subtask(sim, subtask)
             self.submit(self._request(goal, subtask.index))
             self._ended = False
             next_t = self.clock.now()
@@ -115,7 +148,22 @@ class SimEpisodeIO:
             self.render_cpu_s += time.thread_time() - t0
 
     def _apply(self, cmd: ActionCommand) -> None:
-        self._ended = self.sim.apply([StepResult(cmd.action, cmd.status, None, cmd.trace)])
+        result = StepResult(cmd.action, cmd.status, None, cmd.trace)
+        if self.observer is not None:
+            self._observe(cmd, result)
+        self._ended = self.sim.apply([result])
+
+    def _observe(self, cmd: ActionCommand, result: StepResult) -> None:
+        rec = self._perceived.get(cmd.frame_seq)
+        out = None if rec is None else rec.output
+        obs = Observation(
+            depth=np.zeros((1, 1), np.float32),  # the run log reads only the pose and the detections
+            pose=self.sim.backend.pose(0),
+            stamp=cmd.stamp,
+            goal_detections=None if out is None else out.goal_detections,
+        )
+        judged = self.judge.take() if self.judge is not None else []
+        self.observer.step(self.sim, _TeamView(self.agent_of(), judged), [obs], [result])
 
     # --- ActionSink ----------------------------------------------------------------------------
 
@@ -141,6 +189,7 @@ def run_episode(
     recorder=None,
     perception=None,
     *,
+    observer=None,
     events: Sequence[RuntimeEvents] = (),
     realtime: bool = False,
     fps: float = 15.0,
@@ -163,6 +212,15 @@ def run_episode(
     sim = EpisodeSim(episode, backend, cfg, opts, perception)
     clock = WallClock() if realtime else ManualClock(sim.stamp)
     io = SimEpisodeIO(sim, clock, lockstep=not realtime, fps=fps)
+    judge = None
+    if cfg.vlm.enabled:
+        from edge.vlm.judge import VLMJudge
+        from sim_harness.judge_record import LoggedJudge
+
+        judge = LoggedJudge(VLMJudge(cfg, seed=0))
+    if observer is not None:
+        io.observer, io.judge = observer, judge
+        events = (*events, io)
     rt = Runtime(
         cfg,
         io,
@@ -171,11 +229,13 @@ def run_episode(
         clock=clock,
         lockstep=not realtime,
         events=events,
+        judge=judge,
         checkpointer=checkpointer,
         notifier=notifier,
         signals=signals,
     )
     io.submit = rt.submit
+    io.agent_of = lambda: rt.agent
     summary = asyncio.run(rt.run())
     if on_end is not None:
         on_end(summary.reason)
