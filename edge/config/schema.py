@@ -137,6 +137,51 @@ class NavConfig:
 
 
 @dataclass(frozen=True)
+class ActuationConfig:
+    """A discrete action as the robot executes it: a constant-rate twist for distance / rate seconds."""
+
+    linear_speed_mps: float = param(0.25, "FORWARD speed on /cmd_vel", lo=0.0, lo_open=True, hi=3.0)
+    angular_speed_dps: float = param(
+        45.0, "TURN_LEFT / TURN_RIGHT yaw rate on /cmd_vel", lo=0.0, lo_open=True, hi=360
+    )
+    publish_hz: float = param(
+        20.0, "twist republish rate while an action runs (base controllers time out)", lo=1, hi=500
+    )
+    zero_repeats: int = param(3, "zero twists sent when an action ends or is halted", lo=1, hi=100)
+
+
+@dataclass(frozen=True)
+class RosConfig:
+    """The ROS 2 node: names, frames and topics (standard message types; README, "ROS 2")."""
+
+    node_name: str = param("anygoal_edge", "ROS 2 node name")
+    namespace: str = param("", "node namespace ('' = global topic names)")
+    map_frame: str = param("map", "frame of poses, the occupancy grid and markers")
+    base_frame: str = param("base_link", "the robot's body frame")
+    pose_topic: str = param("/vicon/unitree/unitree", "pose input (the paper's Vicon bridge)")
+    pose_type: str = param("pose_stamped", "pose message type", choices=("pose_stamped", "odometry"))
+    color_topic: str = param("/camera/camera/color/image_raw", "RGB input (realsense-ros names)")
+    depth_topic: str = param(
+        "/camera/camera/aligned_depth_to_color/image_raw", "depth aligned to colour (16UC1 mm or 32FC1 m)"
+    )
+    camera_info_topic: str = param("/camera/camera/color/camera_info", "intrinsics of the colour stream")
+    goal_topic: str = param("/anygoal/goal", "goals as std_msgs/String: an object name, or JSON/YAML")
+    goal_image_topic: str = param("/anygoal/goal_image", "image goals as sensor_msgs/Image")
+    estop_topic: str = param("/anygoal/estop", "std_msgs/Bool: true engages the emergency stop")
+    action_topic: str = param("/cmd/discrete_action", "std_msgs/UInt8 discrete action out")
+    cmd_vel_topic: str = param("/cmd_vel", "geometry_msgs/Twist out")
+    cmd_vel: bool = param(
+        True, "publish the twist profile (false: a controller consumes the discrete action)"
+    )
+    map_topic: str = param("/map/occupancy", "nav_msgs/OccupancyGrid out (transient local)")
+    targets_topic: str = param("/map/targets", "visualization_msgs/MarkerArray out")
+    status_topic: str = param("/diagnostics", "diagnostic_msgs/DiagnosticArray out")
+    trace_topic: str = param("/anygoal/decision_trace", "std_msgs/String JSON decision traces out")
+    map_publish_hz: float = param(1.0, "occupancy grid publish rate", lo=0.01, hi=60)
+    status_hz: float = param(1.0, "status publish rate", lo=0.01, hi=60)
+
+
+@dataclass(frozen=True)
 class StopGateConfig:
     max_stop_distance_m: float = param(3.0, "DistGate: reject STOP when projection is farther", lo=0, hi=100)
     require_projection: bool = param(
@@ -261,6 +306,8 @@ class EdgeConfig:
     scoring: ScoringConfig = field(default_factory=ScoringConfig)
     allocator: AllocatorConfig = field(default_factory=AllocatorConfig)
     nav: NavConfig = field(default_factory=NavConfig)
+    actuation: ActuationConfig = field(default_factory=ActuationConfig)
+    ros: RosConfig = field(default_factory=RosConfig)
     stop_gate: StopGateConfig = field(default_factory=StopGateConfig)
     fmm: FMMConfig = field(default_factory=FMMConfig)
     decision: DecisionConfig = field(default_factory=DecisionConfig)
