@@ -140,9 +140,15 @@ class NavConfig:
 class ActuationConfig:
     """A discrete action as the robot executes it: a constant-rate twist for distance / rate seconds."""
 
-    linear_speed_mps: float = param(0.25, "FORWARD speed on /cmd_vel", lo=0.0, lo_open=True, hi=3.0)
+    linear_speed_mps: float = param(
+        0.6,
+        "FORWARD speed on /cmd_vel (0.25 m in 0.42 s: inside the 2 Hz period)",
+        lo=0.0,
+        lo_open=True,
+        hi=3.0,
+    )
     angular_speed_dps: float = param(
-        45.0, "TURN_LEFT / TURN_RIGHT yaw rate on /cmd_vel", lo=0.0, lo_open=True, hi=360
+        72.0, "TURN_LEFT / TURN_RIGHT yaw rate on /cmd_vel (30 deg in 0.42 s)", lo=0.0, lo_open=True, hi=360
     )
     publish_hz: float = param(
         20.0, "twist republish rate while an action runs (base controllers time out)", lo=1, hi=500
@@ -177,8 +183,33 @@ class RosConfig:
     targets_topic: str = param("/map/targets", "visualization_msgs/MarkerArray out")
     status_topic: str = param("/diagnostics", "diagnostic_msgs/DiagnosticArray out")
     trace_topic: str = param("/anygoal/decision_trace", "std_msgs/String JSON decision traces out")
+    goal_events_topic: str = param(
+        "/anygoal/goal_events", "std_msgs/String JSON: accepted/rejected/started/finished"
+    )
+    vlm_topic: str = param("/anygoal/vlm", "std_msgs/String JSON VLM answers out (the paper's /vlm/query)")
     map_publish_hz: float = param(1.0, "occupancy grid publish rate", lo=0.01, hi=60)
     status_hz: float = param(1.0, "status publish rate", lo=0.01, hi=60)
+
+
+@dataclass(frozen=True)
+class RealSenseConfig:
+    """The live camera and .db3 playback (same SDK path); resolution comes from ``camera``."""
+
+    serial: str = param("", "device serial number ('' = the first RealSense found)")
+    fps: int = param(15, "stream rate (the paper: 424x240 @ 15 fps)", lo=1, hi=90)
+    filters: str = param(
+        "threshold,spatial,temporal",
+        "depth post-processing, in order, from: threshold, spatial, temporal, hole_filling ('' = none)",
+    )
+    max_range_m: float = param(
+        10.0, "threshold filter: depth beyond this is no return (min: camera.min_depth_m)", lo=0.2, hi=65
+    )
+    spatial_alpha: float = param(0.5, "spatial filter smooth alpha", lo=0.25, hi=1.0)
+    spatial_delta: int = param(20, "spatial filter smooth delta (depth step kept as an edge)", lo=1, hi=50)
+    temporal_alpha: float = param(0.4, "temporal filter smooth alpha", lo=0.0, hi=1.0)
+    temporal_delta: int = param(20, "temporal filter smooth delta", lo=1, hi=100)
+    hole_filling_mode: int = param(1, "0 fill from left, 1 farthest around, 2 nearest around", lo=0, hi=2)
+    frame_timeout_s: float = param(5.0, "no frameset for this long: the camera is gone", lo=0.1, hi=120)
 
 
 @dataclass(frozen=True)
@@ -308,6 +339,7 @@ class EdgeConfig:
     nav: NavConfig = field(default_factory=NavConfig)
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
     ros: RosConfig = field(default_factory=RosConfig)
+    realsense: RealSenseConfig = field(default_factory=RealSenseConfig)
     stop_gate: StopGateConfig = field(default_factory=StopGateConfig)
     fmm: FMMConfig = field(default_factory=FMMConfig)
     decision: DecisionConfig = field(default_factory=DecisionConfig)

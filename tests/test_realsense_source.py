@@ -1,0 +1,165 @@
+"""The RealSense source on recordings made through the real SDK (software device + recorder)."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+
+import numpy as np
+import pytest
+
+rs = pytest.importorskip("pyrealsense2", reason="the 'realsense' extra (pyrealsense2 + libusb-1.0-0)")
+
+from edge.config.loader import load  # noqa: E402
+from edge.runtime.errors import EXIT_NO_CAMERA, SourceError  # noqa: E402
+from edge.runtime.sources.realsense import RealSenseCamera, RealSenseSource, parse_filters  # noqa: E402
+from tests.realsense_recording import StreamSpec, record  # noqa: E402
+
+W, H = 64, 48
+SPEC = StreamSpec(W, H, fx=50.0, fy=51.0, ppx=31.5, ppy=23.25)
+
+
+def _cfg(filters: str = "", **rs_over):
+    cfg = load("go1")
+    return dataclasses.replace(
+        cfg, realsense=dataclasses.replace(cfg.realsense, filters=filters, frame_timeout_s=0.2, **rs_over)
+    )
+
+
+def _frames(n: int):
+    depth, rgb = [], []
+    for i in range(n):
+        d = np.full((H, W), 1500 + i, np.uint16)  # a plane 1.5 m away, 1 mm further each frame
+        d[0, 0] = 0  # no return
+        d[1, 1] = 200  # 0.2 m: inside go1's blind zone (camera.min_depth_m 0.3)
+        d[2, 2] = 12000  # 12 m: beyond realsense.max_range_m
+        c = np.zeros((H, W, 3), np.uint8)
+        c[..., 0] = i
+        c[..., 1] = np.arange(W, dtype=np.uint8)[None, :]
+        c[..., 2] = np.arange(H, dtype=np.uint8)[:, None]
+        depth.append(d)
+        rgb.append(c)
+    return depth, rgb
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rs") / "plane.db3"
+    depth, rgb = _frames(10)
+    stamps = record(path, depth, rgb, SPEC, SPEC)
+    return path, depth, rgb, stamps
+
+
+def _play(path, cfg):
+    cam = RealSenseCamera(cfg, playback=path)
+    cam.open()
+    out = []
+    while (f := cam.read()) is not None:
+        out.append(f)
+    cam.close()
+    return cam, out
+
+
+def test_playback_returns_the_recorded_frames_exactly(recording):
+    path, _, rgb, stamps = recording
+    cam, frames = _play(path, _cfg())
+    assert len(frames) >= 9  # librealsense playback drops the first frameset
+    assert [f.seq for f in frames] == list(range(len(frames)))
+    intr = cam.intrinsics
+    assert (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy) == (W, H, 50.0, 51.0, 31.5, 23.25)
+    for f in frames:
+        i = int(f.rgb[0, 0, 0])  # the frame index painted into the red channel
+        np.testing.assert_array_equal(f.rgb, rgb[i])  # colour is the reference grid: untouched
+        assert f.depth.dtype == np.float32 and f.depth.shape == (H, W)
+        # Alignment reprojects every depth pixel (the SDK leaves a few holes where rounding sends
+        # two pixels to one); every value it keeps is a recorded one, scaled by the depth units.
+        plane = np.float32(1500 + i) * np.float32(0.001)
+        inner = f.depth[4:, 4:]
+        assert np.count_nonzero(inner) >= 0.9 * inner.size
+        assert set(np.unique(inner[inner > 0]).tolist()) == {float(plane)}
+        assert f.stamp == pytest.approx(stamps[i] / 1000.0, abs=1e-6)
+        assert f.intrinsics == intr
+    assert np.all(np.diff([f.stamp for f in frames]) > 0)
+
+
+def test_threshold_filter_removes_blind_zone_and_out_of_range_depth(recording):
+    path, _, _, _ = recording
+    _, raw = _play(path, _cfg(""))
+    _, cut = _play(path, _cfg("threshold"))
+    assert max(float(f.depth.max()) for f in raw) == pytest.approx(12.0)  # recorded at 12 m
+    assert min(float(f.depth[f.depth > 0].min()) for f in raw) == pytest.approx(0.2)
+    for f in cut:  # 0.2 m < camera.min_depth_m (0.3) and 12 m > realsense.max_range_m (10): gone
+        d = f.depth
+        assert np.all((d == 0) | ((d >= 0.3) & (d <= 10.0)))
+        assert np.count_nonzero(d) >= 0.85 * d.size
+
+
+def test_spatial_temporal_and_hole_filling_run_in_the_sdk(recording):
+    path, _, _, _ = recording
+    _, plain = _play(path, _cfg("threshold"))
+    _, filled = _play(path, _cfg("threshold,spatial,temporal,hole_filling"))
+    holes = lambda frames: sum(int(np.count_nonzero(f.depth == 0)) for f in frames)  # noqa: E731
+    assert holes(filled) < holes(plain)
+    f = filled[-1]
+    i = int(f.rgb[0, 0, 0])
+    # The plane stays where it was: the disparity round trip costs at most millimetres at 1.5 m.
+    valid = f.depth[f.depth > 0]
+    assert np.median(valid) == pytest.approx((1500 + i) * 0.001, abs=0.005)
+
+
+def test_depth_is_aligned_to_the_colour_grid(tmp_path):
+    """Depth at 64x48, colour at 32x24 (half the focal length): frames come out on the colour grid
+    with the colour intrinsics, the plane's depth unchanged."""
+    color = StreamSpec(32, 24, fx=25.0, fy=25.5, ppx=15.75, ppy=11.625)
+    depth, rgb = _frames(6)
+    rgb = [c[::2, ::2].copy() for c in rgb]
+    path = tmp_path / "aligned.db3"
+    record(path, depth, rgb, SPEC, color)
+    cam, frames = _play(path, _cfg())
+    assert (cam.intrinsics.width, cam.intrinsics.height, cam.intrinsics.fx) == (32, 24, 25.0)
+    f = frames[0]
+    assert f.depth.shape == (24, 32) and f.rgb.shape == (24, 32, 3)
+    i = int(f.rgb[0, 0, 0])
+    centre = f.depth[4:-4, 4:-4]
+    assert np.median(centre) == pytest.approx((1500 + i) * 0.001, abs=1e-6)
+
+
+def test_async_source_plays_a_recording_without_drops(recording):
+    path, _, _, _ = recording
+
+    async def run():
+        src = RealSenseSource(_cfg(), playback=path)
+        await src.start()
+        seqs = [f.seq async for f in src.frames()]
+        await src.stop()
+        return src, seqs
+
+    src, seqs = asyncio.run(run())
+    assert src.name == "playback:plane.db3"
+    assert seqs == list(range(len(seqs))) and len(seqs) >= 9
+
+
+def test_missing_and_corrupt_recordings_are_source_errors(tmp_path):
+    with pytest.raises(SourceError, match=r"nothing\.db3 does not exist") as exc:
+        RealSenseCamera(_cfg(), playback=tmp_path / "nothing.db3").open()
+    assert exc.value.exit_code == EXIT_NO_CAMERA
+    bad = tmp_path / "bad.db3"
+    bad.write_bytes(b"not a recording")
+    with pytest.raises(SourceError, match="did not start"):
+        RealSenseCamera(_cfg(), playback=bad).open()
+
+
+def test_live_without_a_camera_is_a_source_error():
+    if len(rs.context().query_devices()):
+        pytest.skip("a RealSense camera is connected")
+    with pytest.raises(SourceError, match="no camera connected"):
+        RealSenseCamera(_cfg()).open()
+
+
+def test_filter_list_is_validated():
+    assert parse_filters(" spatial, threshold ") == ("spatial", "threshold")
+    assert parse_filters("") == ()
+    with pytest.raises(SourceError, match="unknown filter 'decimation'"):
+        parse_filters("threshold,decimation")
+    with pytest.raises(SourceError, match="listed twice"):
+        parse_filters("spatial,spatial")
