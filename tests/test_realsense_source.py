@@ -128,7 +128,7 @@ def test_async_source_plays_a_recording_without_drops(recording):
     path, _, _, _ = recording
 
     async def run():
-        src = RealSenseSource(_cfg(), playback=path)
+        src = RealSenseSource(_cfg(), recording=path)
         await src.start()
         seqs = [f.seq async for f in src.frames()]
         await src.stop()

@@ -165,7 +165,11 @@ class RosConfig:
     map_frame: str = param("map", "frame of poses, the occupancy grid and markers")
     base_frame: str = param("base_link", "the robot's body frame")
     pose_topic: str = param("/vicon/unitree/unitree", "pose input (the paper's Vicon bridge)")
-    pose_type: str = param("pose_stamped", "pose message type", choices=("pose_stamped", "odometry"))
+    pose_type: str = param(
+        "pose",
+        "pose message type: geometry_msgs/PoseStamped, nav_msgs/Odometry, or read from the graph",
+        choices=("pose", "odom", "auto"),
+    )
     color_topic: str = param("/camera/camera/color/image_raw", "RGB input (realsense-ros names)")
     depth_topic: str = param(
         "/camera/camera/aligned_depth_to_color/image_raw", "depth aligned to colour (16UC1 mm or 32FC1 m)"

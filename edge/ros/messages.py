@@ -366,21 +366,20 @@ def intrinsics_from_camera_info(msg: Any) -> Intrinsics:
 # --- goal-finding overlays -----------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class TargetsSnapshot:
-    """What ``/map/targets`` shows, in map-frame metres."""
-
-    frontiers: tuple[tuple[float, float, float], ...] = ()  # x, y, score s in [0, 1]
-    target: tuple[float, float, str] | None = None  # x, y, kind ("frontier", "goal", "memory", ...)
-    candidates: np.ndarray | None = None  # (N, 2) goal-candidate cell centres
-    resolution: float = 0.05
-
-
 def _color(kit: MessageKit, r: float, g: float, b: float, a: float = 1.0) -> Any:
     return kit.new("std_msgs/msg/ColorRGBA", r=float(r), g=float(g), b=float(b), a=float(a))
 
 
+def _vec(kit: MessageKit, x: float, y: float, z: float) -> Any:
+    return kit.new("geometry_msgs/msg/Vector3", x=float(x), y=float(y), z=float(z))
+
+
+def _point(kit: MessageKit, x: float, y: float, z: float) -> Any:
+    return kit.new("geometry_msgs/msg/Point", x=float(x), y=float(y), z=float(z))
+
+
 def _marker(kit: MessageKit, hdr: Any, ns: str, mid: int, mtype: int, action: int = 0, **kw: Any) -> Any:
+    empty = kit.seq(np.zeros(0, np.uint8))
     fields = {
         "header": hdr,
         "ns": ns,
@@ -388,16 +387,14 @@ def _marker(kit: MessageKit, hdr: Any, ns: str, mid: int, mtype: int, action: in
         "type": mtype,
         "action": action,
         "pose": pose_msg(kit, 0.0, 0.0),
-        "scale": kit.new("geometry_msgs/msg/Vector3", x=1.0, y=1.0, z=1.0),
+        "scale": _vec(kit, 1.0, 1.0, 1.0),
         "color": _color(kit, 1, 1, 1),
         "lifetime": kit.new("builtin_interfaces/msg/Duration", sec=0, nanosec=0),
         "frame_locked": False,
         "points": [],
         "colors": [],
         "texture_resource": "",
-        "texture": kit.new(
-            "sensor_msgs/msg/CompressedImage", header=hdr, format="", data=kit.seq(np.zeros(0, np.uint8))
-        ),
+        "texture": kit.new("sensor_msgs/msg/CompressedImage", header=hdr, format="", data=empty),
         "uv_coordinates": [],
         "text": "",
         "mesh_resource": "",
@@ -411,19 +408,16 @@ def _marker(kit: MessageKit, hdr: Any, ns: str, mid: int, mtype: int, action: in
 
 
 # visualization_msgs/Marker constants
-SPHERE, SPHERE_LIST, CUBE_LIST, TEXT_VIEW_FACING, DELETEALL = 2, 7, 6, 9, 3
+SPHERE, CUBE_LIST, SPHERE_LIST, TEXT_VIEW_FACING, DELETEALL = 2, 6, 7, 9, 3
 
 
-def targets_marker_array(kit: MessageKit, snap: TargetsSnapshot, ns: int, frame_id: str) -> Any:
-    """A DELETEALL, then: frontiers (spheres coloured blue -> red by score), the current target
-    (a large sphere, labelled with its kind) and goal candidates (cubes, one per cell)."""
+def targets_marker_array(kit: MessageKit, snap: Any, ns: int, frame_id: str) -> Any:
+    """``/map/targets`` from a ``MapSnapshot``: a DELETEALL, then the frontier anchors (ns
+    "frontiers", blue spheres), the current target (ns "target": a green sphere and its kind as
+    text) and the goal candidates (ns "goal_candidates", one yellow cube per cell)."""
     hdr = header(kit, ns, frame_id)
     markers = [_marker(kit, hdr, "", 0, SPHERE, action=DELETEALL)]
     if snap.frontiers:
-
-        def pt(x, y, z=0.1):
-            return kit.new("geometry_msgs/msg/Point", x=float(x), y=float(y), z=z)
-
         markers.append(
             _marker(
                 kit,
@@ -431,17 +425,13 @@ def targets_marker_array(kit: MessageKit, snap: TargetsSnapshot, ns: int, frame_
                 "frontiers",
                 0,
                 SPHERE_LIST,
-                scale=kit.new("geometry_msgs/msg/Vector3", x=0.25, y=0.25, z=0.25),
-                points=[pt(x, y) for x, y, _ in snap.frontiers],
-                colors=[
-                    _color(kit, min(max(s, 0.0), 1.0), 0.2, 1.0 - min(max(s, 0.0), 1.0))
-                    for _, _, s in snap.frontiers
-                ],
+                scale=_vec(kit, 0.25, 0.25, 0.25),
+                color=_color(kit, 0.2, 0.4, 1.0),
+                points=[_point(kit, x, y, 0.1) for x, y in snap.frontiers],
             )
         )
     if snap.target is not None:
-        x, y, kind = snap.target
-        big = kit.new("geometry_msgs/msg/Vector3", x=0.45, y=0.45, z=0.45)
+        x, y = snap.target
         markers.append(
             _marker(
                 kit,
@@ -450,7 +440,7 @@ def targets_marker_array(kit: MessageKit, snap: TargetsSnapshot, ns: int, frame_
                 0,
                 SPHERE,
                 pose=pose_msg(kit, x, y, z=0.2),
-                scale=big,
+                scale=_vec(kit, 0.45, 0.45, 0.45),
                 color=_color(kit, 0.1, 0.9, 0.1, 0.8),
             )
         )
@@ -462,13 +452,12 @@ def targets_marker_array(kit: MessageKit, snap: TargetsSnapshot, ns: int, frame_
                 1,
                 TEXT_VIEW_FACING,
                 pose=pose_msg(kit, x, y, z=0.6),
-                scale=kit.new("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=0.25),
-                text=kind,
+                scale=_vec(kit, 0.0, 0.0, 0.25),
+                text=snap.target_kind or "target",
             )
         )
-    cand = None if snap.candidates is None else np.asarray(snap.candidates, dtype=np.float64).reshape(-1, 2)
-    if cand is not None and len(cand):
-        r = snap.resolution
+    if snap.goal_candidates:
+        r = snap.resolution_m
         markers.append(
             _marker(
                 kit,
@@ -476,40 +465,12 @@ def targets_marker_array(kit: MessageKit, snap: TargetsSnapshot, ns: int, frame_
                 "goal_candidates",
                 0,
                 CUBE_LIST,
-                scale=kit.new("geometry_msgs/msg/Vector3", x=r, y=r, z=0.05),
+                scale=_vec(kit, r, r, 0.05),
                 color=_color(kit, 1.0, 0.85, 0.0, 0.9),
-                points=[kit.new("geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0) for x, y in cand],
+                points=[_point(kit, x, y, 0.0) for x, y in snap.goal_candidates],
             )
         )
     return kit.new("visualization_msgs/msg/MarkerArray", markers=markers)
-
-
-def targets_from_trace(
-    grid, trace: dict | None, candidates: np.ndarray | None, last: TargetsSnapshot | None = None
-) -> TargetsSnapshot:
-    """A snapshot from an agent's decision trace (cells -> metres through ``grid``).
-
-    Frontiers appear in the trace only on evaluation steps: between them the last ones are kept.
-    """
-    frontiers = () if last is None else last.frontiers
-    target = None
-    if trace:
-        ev = trace.get("eval")
-        if ev is not None:
-            fr = ev.get("frontiers") or []
-            xy = [grid.cell_to_world(*f["anchor"]) for f in fr]
-            frontiers = tuple(
-                (float(x), float(y), float(f.get("s", 0.0))) for (x, y), f in zip(xy, fr, strict=True)
-            )
-        if trace.get("target") is not None:
-            x, y = grid.cell_to_world(*trace["target"])
-            target = (float(x), float(y), str(trace.get("mode", "target")))
-    cand_xy = None
-    if candidates is not None and np.any(candidates):
-        rows, cols = np.nonzero(candidates)
-        xs, ys = grid.cell_to_world(rows, cols)
-        cand_xy = np.stack([xs, ys], axis=1)
-    return TargetsSnapshot(frontiers, target, cand_xy, grid.resolution)
 
 
 # --- status --------------------------------------------------------------------------------

@@ -202,15 +202,15 @@ class RealSenseCamera:
 
 
 class RealSenseSource:
-    """The FrameSource: a live camera (``playback=None``) or a ``.db3`` recording.
+    """The FrameSource: a live camera (``recording=None``) or a ``.db3`` recording.
 
     The SDK blocks, so reads run on a thread of the source's own; a recording is played without
     drops as fast as the pipeline takes frames (``real_time=False``) or at the recorded rate.
     """
 
-    def __init__(self, cfg: EdgeConfig, playback: str | Path | None = None, real_time: bool = False):
-        self.camera = RealSenseCamera(cfg, playback, real_time)
-        self.name = "realsense" if playback is None else f"playback:{Path(playback).name}"
+    def __init__(self, cfg: EdgeConfig, recording: str | Path | None = None, real_time: bool = False):
+        self.camera = RealSenseCamera(cfg, recording, real_time)
+        self.name = "realsense" if recording is None else f"playback:{Path(recording).name}"
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._first: CameraFrame | None = None
 
