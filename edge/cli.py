@@ -1,5 +1,5 @@
 """The ``edge`` command: ``edge config show|check``, ``edge vlm check``, ``edge demo``, ``edge run``,
-``edge service install``."""
+``edge service install``, ``edge replay``."""
 
 from __future__ import annotations
 
@@ -82,6 +82,12 @@ def build_parser() -> argparse.ArgumentParser:
         dest="service_command", required=True
     )
     add_service_arguments(svc)
+
+    from edge.runtime.replay import add_replay_arguments
+
+    add_replay_arguments(
+        sub.add_parser("replay", help="run the runtime on an MCAP recording; exit 0 only if the actions match")
+    )
     return parser
 
 

@@ -18,12 +18,12 @@ os.environ["ROS_LOCALHOST_ONLY"] = "1"
 os.environ.setdefault("ROS_DOMAIN_ID", str(20 + os.getpid() % 70))
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 
-from edge.config.schema import EdgeConfig  # noqa: E402
-from edge.ros.kit import RclpyKit  # noqa: E402
-from edge.ros.node import TOPIC_KEYS, qos  # noqa: E402
+from edge.config.schema import EdgeConfig
+from edge.ros.kit import RclpyKit
+from edge.ros.node import TOPIC_KEYS, qos
 
 PREFIX = f"/t{os.getpid()}"
 

@@ -124,7 +124,7 @@ def test_recording_reads_back_exactly(recorded):
     assert r.actions == actions
     reqs = r.goal_requests()
     assert [q.goal_id for _, q in reqs] == ["g1", "g2"]
-    assert reqs[0][1].max_steps == 40 and reqs[0][0] == T0
+    assert reqs[0][1].max_steps == 40 and reqs[0][0] is None  # accepted before any frame
     np.testing.assert_array_equal(reqs[1][1].image, image)
     assert [e["kind"] for e in r.goal_events] == ["accepted", "accepted", "rejected"]
     assert r.goal_events[2]["reason"] == "unknown goal key(s) colour"

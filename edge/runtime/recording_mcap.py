@@ -21,6 +21,8 @@ the mcap CLI open it. Topics (names from the ``ros`` config section):
 | ``ros.vlm_topic``             | std_msgs/String             | each frontier decision's VLM answer      |
 | ``ros.action_topic``          | std_msgs/UInt8              | the discrete action                      |
 | ``ros.trace_topic``           | std_msgs/String             | each decision with its trace (JSON)      |
+| ``/anygoal/mapped``           | std_msgs/String             | each mapping step: its frame's stamp and |
+|                               |                             | the pose it was mapped at (JSON, exact)  |
 | ``/anygoal/status``           | std_msgs/String             | status records (JSON)                    |
 
 Every message's log time is its stamp (ns, converted exactly). Hooks only queue messages: a
@@ -55,6 +57,7 @@ from edge.runtime.interfaces import (
     CameraFrame,
     GoalEvent,
     GoalRequest,
+    MapSnapshot,
     PerceptionRecord,
     PoseSample,
     RuntimeEvents,
@@ -69,6 +72,7 @@ POSE2D_TOPIC = "/anygoal/pose2d"
 FRAME_POSE_TOPIC = "/anygoal/frame_pose"
 PERCEPTION_TOPIC = "/anygoal/perception"
 STATUS_TOPIC = "/anygoal/status"
+MAPPED_TOPIC = "/anygoal/mapped"
 CAMERA_FRAME_ID = "camera_color_optical_frame"
 
 
@@ -262,6 +266,7 @@ class McapRecorder(RuntimeEvents):
         self.written = 0
         self.error: BaseException | None = None
         self._closed = False
+        self._last_frame_ns: int | None = None  # orders goal events among frames (clocks differ)
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
         self._put(
@@ -303,6 +308,7 @@ class McapRecorder(RuntimeEvents):
 
     def on_frame(self, frame: CameraFrame) -> None:
         ros, ns = self.cfg.ros, seconds_to_ns(frame.stamp)
+        self._last_frame_ns = ns
         if frame.rgb is not None:
             self._put(ros.color_topic, ns, lambda k: m.image_msg(k, frame.rgb, ns, CAMERA_FRAME_ID, "rgb8"))
         depth = np.asarray(frame.depth, dtype=np.float32)
@@ -324,6 +330,7 @@ class McapRecorder(RuntimeEvents):
     def on_goal(self, event: GoalEvent) -> None:
         ros, ns = self.cfg.ros, seconds_to_ns(event.stamp)
         rec = goal_event_to_json(event)
+        rec["after_frame_ns"] = self._last_frame_ns
         self._put(ros.goal_events_topic, ns, lambda k: m.string_msg(k, dumps(rec)))
         req = event.request
         if event.kind == "accepted" and req is not None and req.image is not None:
@@ -347,6 +354,12 @@ class McapRecorder(RuntimeEvents):
             action = command.action
             self._put(self.cfg.ros.action_topic, ns, lambda k: m.action_msg(k, action))
         self._put(self.cfg.ros.trace_topic, ns, lambda k: m.string_msg(k, dumps(rec)))
+
+    def on_map(self, snapshot: MapSnapshot) -> None:
+        ns = seconds_to_ns(snapshot.stamp)
+        p = snapshot.pose
+        rec = {"stamp_ns": ns, "pose": None if p is None else [p.x, p.y, p.yaw]}
+        self._put(MAPPED_TOPIC, ns, lambda k: m.string_msg(k, dumps(rec)))
 
     def on_status(self, status: dict[str, Any]) -> None:
         ns = seconds_to_ns(float(status.get("stamp", 0.0)))
@@ -381,9 +394,11 @@ class Recording:
     perception: list[PerceptionRecord] = field(default_factory=list)
     vlm: list[VLMAnswerRecord] = field(default_factory=list)
     actions: list[ActionCommand] = field(default_factory=list)
+    mapped: list[tuple[int, Pose2D | None]] = field(default_factory=list)  # frame stamp ns, pose used
 
-    def goal_requests(self) -> list[tuple[float, GoalRequest]]:
-        """The accepted goals, in order, as requests the runtime can take again."""
+    def goal_requests(self) -> list[tuple[int | None, GoalRequest]]:
+        """The accepted goals, in order, as requests the runtime can take again, each with the
+        stamp (ns) of the last frame that had arrived when it was accepted (None: before any)."""
         out = []
         for e in self.goal_events:
             if e["kind"] != "accepted" or e["request"] is None:
@@ -398,7 +413,7 @@ class Recording:
                     )
             out.append(
                 (
-                    ns_to_seconds(int(e["stamp_ns"])),
+                    e.get("after_frame_ns"),
                     GoalRequest(
                         kind=r["kind"],
                         name=r["name"],
@@ -472,6 +487,9 @@ def read_recording(path: str | Path) -> Recording:
             rec.vlm.append(vlm_from_json(json.loads(msg.data)))
         elif topic == ros.trace_topic:
             rec.actions.append(action_from_json(json.loads(msg.data)))
+        elif topic == MAPPED_TOPIC:
+            r = json.loads(msg.data)
+            rec.mapped.append((int(r["stamp_ns"]), None if r["pose"] is None else Pose2D(*r["pose"])))
     for seq, (ns, d) in enumerate(sorted(depth, key=lambda t: t[0])):
         if ns not in info:
             raise RecordingError(f"{path}: depth frame at {ns} ns has no camera_info")

@@ -1,0 +1,147 @@
+"""``edge replay``: the runtime on a recording must decide exactly as recorded."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags)")
+
+from edge.cli import main as edge_main
+from edge.config.loader import load_file
+from edge.decision.actions import Action
+from edge.decision.judge import JudgeAnswer
+from edge.runtime.clock import ManualClock
+from edge.runtime.pipeline import Runtime
+from edge.runtime.recording_mcap import McapRecorder, read_recording
+from edge.runtime.replay import EXIT_BAD_RECORDING, EXIT_IDENTICAL, EXIT_MISMATCH, compare, replay
+from edge.runtime.sim import SimEpisodeIO
+from sim_harness.backend import BuiltinBackend
+from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
+from sim_harness.episodes import load_episodes
+from sim_harness.runner import EpisodeSim, RunOptions
+
+DATA = Path(__file__).parent / "data"
+BUNDLED = DATA / "sim_replay"
+
+
+def test_bundled_simulator_recording_replays_to_identical_actions():
+    """The sim-parity regression on the robot side (CI): made by tests/data/make_sim_replay.sh."""
+    size = sum(p.stat().st_size for p in BUNDLED.iterdir())
+    assert size < 2_000_000
+    rec = read_recording(BUNDLED)
+    report = replay(BUNDLED)
+    assert report.identical, report.mismatches
+    assert report.decisions == report.recorded == len(rec.actions) > 300
+    kinds = {a.action for a in rec.actions}
+    assert {Action.STOP, Action.FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT, None} <= kinds
+    assert sum(1 for p in rec.perception if p.output.goal_detections) > 0  # goals were seen
+    assert {r.kind for _, r in rec.goal_requests()} == {"object", "description", "image"}
+
+
+class SeededJudge:
+    """A stand-in for the remote VLM whose answers are arbitrary but fixed by a seed."""
+
+    name = "seeded"
+    last_status = "ok"
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+
+    def judge(self, request):
+        p = self.rng.dirichlet(np.ones(len(request.frontiers)))
+        return JudgeAnswer(request.decision_id, tuple(float(v) for v in p), float(self.rng.uniform(0.6, 1.0)))
+
+
+def _record_sim(path: Path, judge=None, max_steps: int = 20) -> None:
+    cfg = load_file(DATA / "sim_replay.yaml")
+    cfg = dataclasses.replace(cfg, vlm=dataclasses.replace(cfg.vlm, enabled=judge is not None))
+    episode = load_episodes(str(BUNDLED_EPISODES))[0]
+    episode = dataclasses.replace(episode, subtasks=episode.subtasks[:2])
+    sim = EpisodeSim(episode, BuiltinBackend(cfg, str(BUNDLED_SCENES)), cfg, RunOptions(max_steps=max_steps))
+    clock = ManualClock(sim.stamp)
+    io = SimEpisodeIO(sim, clock)
+    rec = McapRecorder(path, cfg)
+    rt = Runtime(cfg, io, io, sim.perception, clock=clock, lockstep=True, events=[rec], judge=judge)
+    io.submit = rt.submit
+    asyncio.run(rt.run())
+    rec.close()
+
+
+def _rewrite(src: Path, dst: Path, topic: str, edit) -> None:
+    """Copy a recording, passing each ``topic`` message's JSON through ``edit``."""
+    from rosbags.rosbag2 import Reader, Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+
+    from edge.ros.kit import RosbagsKit
+
+    kit = RosbagsKit()
+    with Reader(src) as r, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=kit.typestore) for c in r.connections}
+        for c, ns, raw in r.messages():
+            if c.topic == topic:
+                msg = kit.deserialize(raw, c.msgtype)
+                msg.data = json.dumps(edit(json.loads(msg.data)))
+                raw = kit.serialize(msg)
+            w.write(conns[c.id], ns, raw)
+
+
+def test_replay_uses_the_recorded_vlm_answers(tmp_path):
+    _record_sim(tmp_path / "vlm", judge=SeededJudge(7))
+    rec = read_recording(tmp_path / "vlm")
+    assert len(rec.vlm) > 0 and all(v.answer is not None for v in rec.vlm)
+    report = replay(tmp_path / "vlm")
+    assert report.identical, report.mismatches
+    # Different answers (uniform over the frontiers, gate shut) give different decisions.
+    cfg = rec.config
+
+    def flatten(r):
+        n = len(r["answer"]["p_vlm"])
+        r["answer"]["p_vlm"] = [1.0 / n] * n
+        r["answer"]["gate"] = 0.0
+        return r
+
+    _rewrite(tmp_path / "vlm", tmp_path / "flat", cfg.ros.vlm_topic, flatten)
+    assert not replay(tmp_path / "flat").identical
+
+
+def test_a_changed_recorded_action_is_reported(tmp_path, capsys):
+    _record_sim(tmp_path / "run", max_steps=6)
+    assert edge_main(["replay", str(tmp_path / "run")]) == EXIT_IDENTICAL
+    cfg = read_recording(tmp_path / "run").config
+
+    def flip(r):
+        if r["seq"] == 3:
+            r["action"] = "TURN_LEFT" if r["action"] != "TURN_LEFT" else "TURN_RIGHT"
+        return r
+
+    _rewrite(tmp_path / "run", tmp_path / "bad", cfg.ros.trace_topic, flip)
+    capsys.readouterr()
+    assert edge_main(["replay", str(tmp_path / "bad")]) == EXIT_MISMATCH
+    err = capsys.readouterr().err
+    assert "decision 3:" in err and "recorded TURN_" in err
+
+
+def test_unreadable_recordings_exit_with_one_line(tmp_path, capsys):
+    assert edge_main(["replay", str(tmp_path / "nope.mcap")]) == EXIT_BAD_RECORDING
+    assert capsys.readouterr().err.strip() == f"edge replay: {tmp_path / 'nope.mcap'}: no such recording"
+
+
+def test_compare_names_the_first_differences():
+    from edge.runtime.interfaces import ActionCommand
+
+    def cmd(seq, action, trace):
+        return ActionCommand(action, "running", seq, seq * 0.5, seq, "g", 0.5, trace)
+
+    a = [cmd(1, Action.FORWARD, {"x": 1}), cmd(2, Action.TURN_LEFT, {"x": 2})]
+    b = [cmd(1, Action.FORWARD, {"x": 1}), cmd(2, Action.TURN_LEFT, {"x": 3}), cmd(3, Action.STOP, None)]
+    out = compare(a, b)
+    assert out == [
+        "decision 2: TURN_LEFT as recorded, but the decision trace differs",
+        "2 decisions replayed, 3 recorded",
+    ]
