@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     from edge.runtime.replay import add_replay_arguments
 
     add_replay_arguments(
-        sub.add_parser("replay", help="run the runtime on an MCAP recording; exit 0 only if the actions match")
+        sub.add_parser("replay", help="run the runtime on an MCAP recording; exit 0 only if actions match")
     )
     return parser
 

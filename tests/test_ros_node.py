@@ -207,7 +207,6 @@ def test_estop_states_follow_the_topic(peer, robot):
     states = []
 
     async def run():
-        await io.estop.start()
         it = io.estop.states().__aiter__()
         states.append(await _first(it))  # released until told otherwise
         assert connected(pub)

@@ -187,8 +187,8 @@ class _Bridged:
             self._bridge.put(item)
 
     async def _items(self) -> AsyncIterator[Any]:
-        if self._bridge is None:
-            raise RuntimeError(f"{type(self).__name__}: iterate after start()")
+        if self._bridge is None:  # protocols without start() (EStop) begin here, on the loop
+            await self.start()
         async for item in self._bridge:
             yield item
 
@@ -269,7 +269,13 @@ class RosEStop(_Bridged):
             self._put(EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}"))
 
     async def states(self) -> AsyncIterator[EStopState]:
-        yield EStopState(False, f"{self.topic}: no message yet")
+        if self._bridge is None:
+            await self.start()
+        engaged = self._engaged  # a message may have come before the runtime listened
+        if engaged is None:
+            yield EStopState(False, f"{self.topic}: no message yet")
+        else:
+            yield EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}")
         async for s in self._items():
             yield s
 
