@@ -3,12 +3,14 @@
 PY ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed-dev
+# The ROS 2 wheels, rosbags and pyrealsense2 (+ apt libusb-1.0-0) are tested for real: install them.
+EXTRAS ?= dev,ros,realsense
 OUT ?= out/demo
 
 .PHONY: demo sim flat test lint bench clean
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
-	PY=$(PY) bash scripts/bootstrap.sh dev
+	PY=$(PY) bash scripts/bootstrap.sh $(EXTRAS)
 	@touch $(STAMP)
 
 # The main job: the runtime driving the built-in simulator on bundled GOAT-format episodes.
