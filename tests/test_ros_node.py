@@ -150,6 +150,34 @@ def _publish_until(pub, msg, done, timeout=10.0):
     return go()
 
 
+def _receive_one(source, iterate, pubs, timeout=10.0):
+    """Start ``source`` and publish ``pubs`` ((publisher, message), ...) every 50 ms until its
+    iterator yields; return that first item. Best-effort readers may miss what is sent right
+    after discovery, hence the repeats."""
+    got = []
+
+    async def run():
+        await source.start()
+        it = iterate().__aiter__()
+
+        async def send():
+            while not got:
+                for pub, msg in pubs:
+                    pub.publish(msg)
+                await asyncio.sleep(0.05)
+
+        sender = asyncio.ensure_future(send())
+        try:
+            got.append(await _first(it, timeout))
+        finally:
+            got.append(None)
+            await sender
+            await source.stop()
+
+    asyncio.run(run())
+    return got[0]
+
+
 @pytest.mark.parametrize("kind", ["pose", "odom", None])
 def test_pose_topic_gives_planar_pose_samples(peer, request, kind):
     cfg = isolated(load("go1"), _tag(request))
@@ -162,22 +190,10 @@ def test_pose_topic_gives_planar_pose_samples(peer, request, kind):
     else:
         msg = m.pose_stamped_msg(k, Pose2D(1.5, -2.0, 0.75), stamp_ns, "map")
         pub = peer.publisher(cfg.ros.pose_topic, "geometry_msgs/msg/PoseStamped")
-    got = []
-
-    async def run():
-        src = io.pose_source
-        await src.start()
-        it = src.poses().__aiter__()
-        sender = asyncio.ensure_future(_publish_until(pub, msg, lambda: bool(got)))
-        got.append(await _first(it))
-        await sender
-        await src.stop()
-
     try:
-        asyncio.run(run())
+        s = _receive_one(io.pose_source, io.pose_source.poses, [(pub, msg)])
     finally:
         io.close()
-    s = got[0]
     assert (s.pose.x, s.pose.y) == (1.5, -2.0)
     assert s.pose.yaw == pytest.approx(0.75, abs=1e-12)
     assert s.stamp == pytest.approx(1_765_620_000.25, abs=1e-6)
@@ -337,28 +353,10 @@ def test_camera_topics_make_aligned_frames(peer, request):
             m.image_msg(k, depth_mm, ns, "cam", "16UC1"),
         ),
     ]
-    got = []
-
-    async def run():
-        await src.start()
-        it = src.frames().__aiter__()
-
-        async def send():
-            while not got:
-                for pub, msg in pubs:
-                    pub.publish(msg)
-                await asyncio.sleep(0.05)
-
-        sender = asyncio.ensure_future(send())
-        got.append(await _first(it))
-        await sender
-        await src.stop()
-
     try:
-        asyncio.run(run())
+        f = _receive_one(src, src.frames, pubs)
     finally:
         io.close()
-    f = got[0]
     assert f.intrinsics == intr and f.stamp == pytest.approx(1_765_620_001.0)
     np.testing.assert_allclose(f.depth, depth_mm * np.float32(0.001))
 
