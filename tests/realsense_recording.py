@@ -6,6 +6,7 @@ sqlite ``.db3``), so playback in the tests goes through the real ``rs.pipeline``
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +42,8 @@ def record(
     fps: int = 15,
     t0_ms: float = 1000.0,
     translation: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    domain=rs.timestamp_domain.hardware_clock,
+    pace_s: float = 0.005,
 ) -> list[float]:
     """Record one (depth, colour) frameset per entry; return the stamps (ms) given to the SDK."""
     dev = rs.software_device()
@@ -77,15 +80,17 @@ def record(
             f.bpp = bpp
             f.stride = bpp * pixels.shape[1]
             f.timestamp = t
-            f.domain = rs.timestamp_domain.hardware_clock
+            f.domain = domain
             f.frame_number = i
             f.profile = prof.as_video_stream_profile()
             if sensor is ds:
                 f.depth_units = 0.001
             sensor.on_video_frame(f)
-        time.sleep(0.005)
+        time.sleep(pace_s)
     for s in (ds, cs):
         s.stop()
         s.close()
-    del recorder  # the file is finalised when the recorder goes
+    # The file is complete only once the recorder is destroyed; nothing else may keep it alive.
+    del recorder, f, queue, ds, cs, dprof, cprof, dev
+    gc.collect()
     return stamps

@@ -122,8 +122,11 @@ class RosNode:
         self.cfg = cfg
         self.kit = RclpyKit()
         self.context = rclpy.Context()
+        from rclpy.signals import SignalHandlerOptions
+
         try:
-            rclpy.init(context=self.context)
+            # The runtime owns SIGTERM/SIGINT (a clean STOP, the last checkpoint): rclpy installs none.
+            rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
             self.node = rclpy.create_node(
                 name or cfg.ros.node_name, namespace=cfg.ros.namespace or None, context=self.context
             )

@@ -69,6 +69,7 @@ class RealSenseCamera:
         self._pipe: Any = None
         self._seq = 0
         self._last_depth: int | None = None
+        self._playback: Any = None
 
     # --- set-up ----------------------------------------------------------------------------
 
@@ -93,7 +94,8 @@ class RealSenseCamera:
             device.get_info(rs.camera_info.name) if device.supports(rs.camera_info.name) else ""
         )
         if self.playback is not None:
-            device.as_playback().set_real_time(self.real_time)
+            self._playback = device.as_playback()
+            self._playback.set_real_time(self.real_time)
         else:
             for sensor in device.query_sensors():
                 if sensor.supports(rs.option.global_time_enabled):
@@ -161,11 +163,15 @@ class RealSenseCamera:
             raise RuntimeError("RealSenseCamera.read before open")
         timeout_ms = int(self.cfg.realsense.frame_timeout_s * 1000)
         half_period_ms = 500.0 / self.cfg.realsense.fps
+        waits = 0
         while True:
             ok, frames = self._pipe.try_wait_for_frames(timeout_ms)
             if not ok:
-                if self.playback is not None:
-                    return None  # played out
+                waits += 1
+                if self._playback is not None and (self._played_out() or waits >= 10):
+                    return None
+                if self._playback is not None:
+                    continue  # a busy machine, not the end of the file
                 raise SourceError(f"RealSense: no frameset for {self.cfg.realsense.frame_timeout_s:g} s")
             depth, color = frames.get_depth_frame(), frames.get_color_frame()
             if not depth or not color or depth.get_frame_number() == self._last_depth:
@@ -194,6 +200,10 @@ class RealSenseCamera:
         self._seq += 1
         return frame
 
+    def _played_out(self) -> bool:
+        rs = _rs()
+        return self._playback.current_status() == rs.playback_status.stopped
+
     def close(self) -> None:
         if self._pipe is not None:
             with contextlib.suppress(RuntimeError):  # already stopped by the SDK
@@ -204,11 +214,12 @@ class RealSenseCamera:
 class RealSenseSource:
     """The FrameSource: a live camera (``recording=None``) or a ``.db3`` recording.
 
-    The SDK blocks, so reads run on a thread of the source's own; a recording is played without
-    drops as fast as the pipeline takes frames (``real_time=False``) or at the recorded rate.
+    The SDK blocks, so reads run on a thread of the source's own. A recording plays at its recorded
+    rate by default, as the camera would deliver it (frames the pipeline does not take in time are
+    superseded); ``real_time=False`` plays it without drops as fast as the pipeline takes frames.
     """
 
-    def __init__(self, cfg: EdgeConfig, recording: str | Path | None = None, real_time: bool = False):
+    def __init__(self, cfg: EdgeConfig, recording: str | Path | None = None, real_time: bool = True):
         self.camera = RealSenseCamera(cfg, recording, real_time)
         self.name = "realsense" if recording is None else f"playback:{Path(recording).name}"
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
