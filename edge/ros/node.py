@@ -307,6 +307,9 @@ class RosGoals:
             self.submitter.submit(raw, source)
         except GoalError as exc:
             return exc.reason
+        except Exception as exc:  # never let a callback exception stop the executor thread
+            log.error("goal from %s not taken: %s", source, exc)
+            return f"the runtime did not take the goal: {exc}"
         return None
 
     def _on_text(self, msg) -> None:
