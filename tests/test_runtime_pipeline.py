@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import statistics
 import threading
 
 import pytest
@@ -45,6 +46,15 @@ async def start(rt):
     return task
 
 
+async def running(seconds: float, goal="chair", cfg=None, **kw):
+    """A runtime that has pursued ``goal`` for ``seconds`` of fake time."""
+    rt, robot, clock, rec = make(cfg, **kw)
+    task = await start(rt)
+    rt.submit(goal)
+    await advance(clock, rt, seconds)
+    return rt, robot, clock, rec, task
+
+
 async def finish(rt, task):
     rt.request_stop("test over")
     return await asyncio.wait_for(task, 30)
@@ -56,25 +66,26 @@ def moving(cmds):
 
 @async_test
 async def test_decisions_at_the_mapping_rate_on_the_newest_frame_with_stage_stats():
-    rt, robot, clock, rec = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 5.0)
+    rt, robot, _clock, rec, task = await running(5.0)
     summary = await finish(rt, task)
     cmds = robot.commands
     # 2 Hz for 5 s (the first decision at the first frame)
     assert 9 <= len(cmds) <= 11, [c.stamp for c in cmds]
     sent = robot.sent_at
-    gaps = [b - a for a, b in itertools.pairwise(sent[1:])]  # after the first tick's phase
-    assert all(abs(g - 0.5) < 1 / 30 for g in gaps), gaps
-    # each decision used the newest frame: taken at most one camera period before it was sent
-    assert all(0 <= t - c.stamp <= 1 / 15 + 1 / 60 + 1e-9 for t, c in zip(sent, cmds, strict=True))
+    gaps = [b - a for a, b in itertools.pairwise(sent)]
+    # 2 Hz from a 15 fps camera: every 7th or 8th frame, the one nearest each tick
+    assert all(abs(g - 0.5) <= 1 / 30 + 1e-6 for g in gaps), gaps
+    assert abs(statistics.mean(gaps) - 0.5) < 0.02
+    # each decision acted on a frame the moment it arrived (no frame waits for a timer)
+    assert all(t - c.stamp <= 1 / 60 + 1e-9 for t, c in zip(sent, cmds, strict=True))
+    assert all(c.latency_s <= 1 / 60 + 1e-9 for c in cmds)
     assert [c.seq for c in cmds] == list(range(1, len(cmds) + 1))
     st = summary.status
     assert st["stages"]["mapping"]["count"] == st["stages"]["decision"]["count"] == len(cmds)
     assert "ms_p50" in st["stages"]["mapping"] and "ms_p99" in st["stages"]["perception"]
-    # 15 fps camera, 2 Hz perception: most frames are superseded, never queued
-    assert st["frames"] >= 70 and st["superseded"]["frames"] >= st["frames"] - 2 * len(cmds) - 2
+    # 15 fps camera, 2 Hz perception: most frames are skipped by the rate gate, none is queued
+    skipped = st["stages"]["perception"]["drops"]["rate"] + st["superseded"]["frames"]
+    assert st["frames"] >= 70 and skipped >= st["frames"] - 2 * len(cmds) - 2
     assert rec.statuses and rec.statuses[-1]["decisions"] <= len(cmds)
     assert all(c.period_s == 0.5 and c.trace is not None for c in cmds)
     assert robot.closed == 1
@@ -97,10 +108,7 @@ async def test_frames_are_paired_with_the_pose_at_their_stamp():
 
 @async_test
 async def test_stale_frames_hold_with_zero_velocity_and_resume():
-    rt, robot, clock, _rec = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 3.0)
+    rt, robot, clock, rec, task = await running(3.0)
     n = len(robot.commands)
     holds = len(robot.holds)
     robot.camera_on = False
@@ -118,15 +126,16 @@ async def test_stale_frames_hold_with_zero_velocity_and_resume():
     await advance(clock, rt, 2.0)
     await finish(rt, task)
     assert len(robot.commands) >= stopped_at + 3 and stopped_at >= n
+    # the first step after the hold told the agent its last motion may have been cut short
+    after = [m for m in rec.maps if m.stamp > t_hold]
+    assert after[0].interrupted and after[0].decided and not any(m.interrupted for m in after[1:])
+    assert [m.frame_seq for m in rec.maps if m.decided] == [c.frame_seq for c in robot.commands]
     assert rt.status()["holds"] == 2  # waiting for the first frame and pose, then the dropout
 
 
 @async_test
 async def test_stale_pose_holds_too():
-    rt, robot, clock, _ = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 2.0)
+    rt, robot, clock, _, task = await running(2.0)
     robot.mocap_on = False
     await advance(clock, rt, 1.0)
     assert "no fresh pose" in robot.holds[-1][1]
@@ -142,10 +151,7 @@ async def test_stale_pose_holds_too():
 @async_test
 async def test_estop_holds_at_once_and_releases():
     estop = ScriptedEStop()
-    rt, robot, clock, _ = make(estop=estop)
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 2.0)
+    rt, robot, clock, _, task = await running(2.0, estop=estop)
     estop.set(True, "operator button")
     await settle(rt)  # no clock tick needed: the e-stop acts on arrival
     assert "e-stop (operator button)" in robot.holds[-1][1]
@@ -179,10 +185,7 @@ async def test_per_goal_action_cap_ends_the_goal_and_the_next_starts():
 async def test_per_goal_time_cap_on_the_go1_profile_values():
     cfg = make_cfg("go1")
     assert (cfg.nav.max_steps, cfg.nav.max_wall_s) == (300, 600.0)  # the paper's Go1 caps
-    rt, robot, clock, _rec = make(make_cfg("go1", **{"nav.max_wall_s": 2.0}))
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 3.0)
+    rt, robot, _clock, _rec, task = await running(3.0, cfg=make_cfg("go1", **{"nav.max_wall_s": 2.0}))
     await finish(rt, task)
     last = [c for c in robot.commands if c.action is None]
     assert len(last) == 1 and last[0].status == "budget_exhausted:wall_clock"
@@ -245,10 +248,7 @@ async def test_preempting_goal_replaces_the_current_one():
 
 @async_test
 async def test_shutdown_sends_stop_once_and_nothing_after():
-    rt, robot, clock, _ = make()
-    task = await start(rt)
-    rt.submit("chair")
-    await advance(clock, rt, 1.0)
+    rt, robot, _clock, _, task = await running(1.0)
     n = len(robot.commands)
     summary = await finish(rt, task)
     assert robot.closed == 1 and robot.stopped and summary.reason == "test over"
@@ -299,3 +299,57 @@ async def test_frames_may_carry_their_pose():
     await advance(clock, rt, 1.5)
     await finish(rt, task)
     assert len(robot.commands) >= 3
+
+
+class CountingJudge:
+    """Answers every other frontier decision (the rest: "late"), like a VLM that is sometimes slow."""
+
+    last_status = "idle"
+    last_detail = None
+
+    def __init__(self):
+        self.requests = []
+
+    def judge(self, request):
+        from edge.decision.judge import JudgeAnswer
+
+        self.requests.append(request.decision_id)
+        if request.decision_id % 2:
+            self.last_status, self.last_detail = "late", None
+            return None
+        self.last_status, self.last_detail = "ok", {"caption": f"view {request.decision_id}"}
+        n = len(request.frontiers)
+        return JudgeAnswer(request.decision_id, tuple([1.0 / n] * n), 0.9)
+
+
+@async_test
+async def test_vlm_answers_are_recorded_and_a_replay_judge_hands_them_back():
+    from edge.runtime.judges import ReplayJudge
+
+    class Answers(Recorder):
+        def __init__(self):
+            super().__init__()
+            self.vlm = []
+
+        def on_vlm_answer(self, record):
+            self.vlm.append(record)
+
+    judge = CountingJudge()
+    rt, robot, clock, _ = make(judge=judge)
+    answers = Answers()
+    rt.events.append(answers)
+    task = await start(rt)
+    rt.submit("chair")
+    await advance(clock, rt, 3.0)
+    await finish(rt, task)
+    assert judge.requests and [r.decision_id for r in answers.vlm] == judge.requests
+    frame_stamps = {c.stamp for c in robot.commands}
+    assert all(r.stamp in frame_stamps for r in answers.vlm)
+    assert [r.status for r in answers.vlm] == ["late" if d % 2 else "ok" for d in judge.requests]
+    replay = ReplayJudge(answers.vlm)
+    for rec in answers.vlm:
+        req = type("R", (), {"decision_id": rec.decision_id})()
+        assert replay.judge(req) == rec.answer and replay.last_status == rec.status
+    assert (
+        replay.judge(type("R", (), {"decision_id": 999})()) is None and replay.last_status == "replay_missing"
+    )

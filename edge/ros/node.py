@@ -609,7 +609,7 @@ def open_ros(cfg: EdgeConfig, submitter: GoalSubmitter | None, options: dict | N
         if submitter is not None:
             RosGoals(ros, submitter)
         if options.get("camera") == "ros":
-            io.frame_source = RosFrameSource(ros)  # type: ignore[attr-defined]
+            io.frame_source = RosFrameSource(ros)
     except Exception:
         ros.close()
         raise

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import logging
 import os
 import sys
@@ -24,7 +25,7 @@ from edge.runtime.pipeline import Runtime
 
 log = logging.getLogger("edge.runtime")
 
-SOURCES = ("realsense", "playback", "sim")
+SOURCES = ("realsense", "playback", "ros", "sim")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -147,11 +148,18 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
     perception = build_robot_perception(cfg)
     if args.source == "playback" and not args.recording:
         raise SourceError("--source playback needs --recording FILE.db3")
-    try:
-        from edge.runtime.sources.realsense import RealSenseSource
-    except ImportError as exc:
-        raise SourceError(f"no camera: the RealSense source is unavailable ({exc})") from None
-    source = RealSenseSource(cfg, recording=args.recording if args.source == "playback" else None)
+    if args.source == "ros" and args.no_ros:
+        raise SourceError("--source ros reads the camera from ROS topics: it cannot run with --no-ros")
+    source = None
+    if args.source != "ros":
+        try:
+            from edge.runtime.sources.realsense import RealSenseSource
+        except ImportError as exc:
+            raise SourceError(f"no camera: the RealSense source is unavailable ({exc})") from None
+        if args.source == "playback":  # at the recorded rate, as the camera delivered it
+            source = RealSenseSource(cfg, recording=args.recording, real_time=True)
+        else:
+            source = RealSenseSource(cfg)
     submitter = _Submitter()
     io = RobotIO(sink=LogSink())
     if not args.no_ros:
@@ -161,7 +169,14 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
             raise MiddlewareError(
                 f"ROS 2 is unavailable ({exc}); install the 'ros' extra or use --no-ros"
             ) from None
-        io = open_ros(cfg, submitter, {"pose_topic": args.pose_topic, "pose_type": None, "robot": args.robot})
+        options = {"pose_topic": args.pose_topic, "pose_type": None, "robot": args.robot}
+        if args.source == "ros":
+            options["camera"] = "ros"
+        io = open_ros(cfg, submitter, options)
+    if source is None:
+        source = io.frame_source
+        if source is None:
+            raise SourceError("no camera: the ROS node provides no camera topics")
     events = [*io.events, *_events(cfg, args)]
     checkpointer = Checkpointer(checkpoint_dir(cfg, args.checkpoint_dir)) if cfg.runtime.checkpoints else None
     runtime = Runtime(
@@ -219,7 +234,16 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
     ck_root = (
         checkpoint_dir(cfg, args.checkpoint_dir) if args.checkpoint_dir and cfg.runtime.checkpoints else None
     )
-    runner = partial(_sim_episode, events=events, realtime=args.realtime, fps=args.fps, ck_root=ck_root)
+    from edge.service.sdnotify import SdNotifier
+
+    runner = partial(
+        _sim_episode,
+        events=events,
+        realtime=args.realtime,
+        fps=args.fps,
+        ck_root=ck_root,
+        notifier=SdNotifier.from_env(),
+    )
     out = Path(args.out)
     try:
         metrics = run(episodes, backend, cfg, opts, out, episode_runner=runner)
@@ -232,13 +256,13 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
             if close is not None:
                 close()
     keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
-    print({k: metrics[k] for k in keys})
+    print(json.dumps({k: metrics[k] for k in keys}))
     print(f"results: {out / 'metrics.json'}, {out / 'subtasks.csv'}, pictures in {out / 'episodes'}")
     return EXIT_OK
 
 
 def _sim_episode(
-    episode, backend, cfg, opts, recorder=None, perception=None, *, events, realtime, fps, ck_root
+    episode, backend, cfg, opts, recorder=None, perception=None, *, events, realtime, fps, ck_root, notifier
 ):
     from edge.runtime.sim import run_episode
 
@@ -259,6 +283,7 @@ def _sim_episode(
         realtime=realtime,
         fps=fps,
         checkpointer=checkpointer,
+        notifier=notifier,
         signals=True,
         on_end=stopped.append,
     )

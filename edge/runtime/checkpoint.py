@@ -170,6 +170,11 @@ class Checkpointer:
             with contextlib.suppress(OSError):
                 stray.unlink()
 
+    @property
+    def locked(self) -> bool:
+        """This process owns the folder (``prepare`` succeeded and ``release`` was not called)."""
+        return self._lock_fd is not None
+
     def release(self) -> None:
         if self._lock_fd is not None:
             os.close(self._lock_fd)
@@ -201,14 +206,26 @@ class Checkpointer:
         self.last_duration_s = time.perf_counter() - t0
         return self.current
 
+    def peek(self) -> Checkpoint | None:
+        """Read-only: the newest checkpoint that verifies (for tools watching a running runtime)."""
+        for path in (self.current, self.previous):
+            try:
+                return decode(path.read_bytes(), path)
+            except (OSError, ValueError):
+                continue
+        return None
+
     def load(self) -> Checkpoint | None:
-        """The newest checkpoint that verifies, or None; damaged files are moved aside."""
+        """The newest checkpoint that verifies, or None; damaged files are moved aside. Only the
+        owner of the folder (after ``prepare``) should call this."""
         moved = []
         for path in (self.current, self.previous):
-            if not path.exists():
+            try:
+                data = path.read_bytes()
+            except FileNotFoundError:
                 continue
             try:
-                ck = decode(path.read_bytes(), path)
+                ck = decode(data, path)
             except CheckpointCorrupt as exc:
                 moved.append(self.quarantine(path, "corrupt", str(exc)))
                 continue

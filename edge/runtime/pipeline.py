@@ -4,13 +4,16 @@ Stages, each working on the newest input (a one-slot Mailbox) so that none waits
 
 - intake: frames from the source, poses, goals and the e-stop as they arrive. Every arrival
   updates freshness (safety) and the recorder hooks.
-- perception: in its own thread, at ``runtime.perception_hz`` (default ``map.update_hz``) on the
-  newest frame; the detector runs on every ``nav.detector_interval_steps``-th perceived frame of a
-  goal (the first one included), as in the simulator harness.
-- step: mapping, then the decision, for the newest perceived frame, in the core thread, at most
-  ``map.update_hz``. The frame is paired with the pose at its stamp. Mapping and decision are
-  timed separately but always run as a pair: the agent judges each motion by the next frame, so
-  a frame mapped without a decision after a moving action would mark a phantom obstacle.
+- perception: in its own thread, at ``runtime.perception_hz`` (default ``map.update_hz``): the
+  frame nearest each tick is taken the moment it arrives (``RateGate``), so no frame waits for a
+  timer and a 15 fps camera is sampled every 7th or 8th frame at 2 Hz. The detector runs on
+  every ``nav.detector_interval_steps``-th perceived frame of a goal (the first one included),
+  as in the simulator harness.
+- step: mapping, then the decision, for the newest perceived frame, in the core thread, at
+  ``map.update_hz`` at most. The frame is paired with the pose at its stamp. Mapping and
+  decision are timed separately but always run as a pair: the agent judges each motion by the
+  next frame, so a frame mapped without a decision after a moving action would mark a phantom
+  obstacle.
 - act: the decision goes to the sink, unless safety holds the robot.
 
 Supervisors on the loop: safety (hold on stale data or e-stop, resume when data returns), status
@@ -47,7 +50,7 @@ from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.mapper import Mapper
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
 from edge.runtime.checkpoint import Checkpoint, Checkpointer
-from edge.runtime.clock import Clock, Pacer, WallClock
+from edge.runtime.clock import Clock, Pacer, RateGate, WallClock
 from edge.runtime.errors import PoseError, SourceError, StartupError
 from edge.runtime.goals import GoalManager
 from edge.runtime.interfaces import (
@@ -65,6 +68,7 @@ from edge.runtime.interfaces import (
     PoseSource,
     RuntimeEvents,
     VLMAnswerRecord,
+    parse_goal,
 )
 from edge.runtime.judges import RecordingJudge
 from edge.runtime.mailbox import Mailbox
@@ -143,6 +147,7 @@ class Runtime:
         self.poses = PoseBuffer(self.rcfg.pose_buffer_s, self.rcfg.pose_tolerance_s)
         self.period = 1.0 / cfg.map.update_hz
         self.agent: Agent | None = None
+        self._intrinsics: Intrinsics | None = None
         self._judge = self._make_judge(judge)
         self._disabled: set[tuple[int, str]] = set()
         self._want_maps = any(type(e).on_map is not RuntimeEvents.on_map for e in self.events)
@@ -185,9 +190,14 @@ class Runtime:
         loop = self._loop
         if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
             return self.goals.submit(raw, source)
+        try:  # parse (and load an image goal) here, off the loop
+            req = parse_goal(raw, source)
+        except GoalError as exc:
+            loop.call_soon_threadsafe(self.goals.reject, exc, raw)
+            raise
 
         async def on_loop() -> GoalRequest:
-            return self.goals.submit(raw, source)
+            return self.goals.submit(req, source)
 
         fut = asyncio.run_coroutine_threadsafe(on_loop(), loop)
         try:
@@ -198,7 +208,7 @@ class Runtime:
     def request_stop(self, reason: str = "stop requested") -> None:
         """Thread-safe; SIGTERM's handler. The run ends cleanly: STOP, zero twist, checkpoint."""
         loop = self._loop
-        if loop is None:
+        if loop is None or loop.is_closed():
             return
         if threading.get_ident() == self._loop_thread:
             self._set_stop(reason)
@@ -404,19 +414,24 @@ class Runtime:
     # --- stages ----------------------------------------------------------------------------
 
     async def _perception_stage(self) -> None:
-        pacer = Pacer(self.clock, self.rcfg.perception_hz or self.cfg.map.update_hz)
+        gate = RateGate(self.rcfg.perception_hz or self.cfg.map.update_hz)
         while True:
-            await pacer.wait()
             frame, arrived = await self._frame_box.get()
+            if not gate.admit(arrived):
+                self.stats["perception"].drop("rate")  # between ticks: a later frame is nearer
+                continue
             p = await self._perceive(frame, arrived)
             if p is not None:
-                self._perceived_box.put(p)
+                self._perceived_box.put((p, self.clock.now()))
 
     async def _step_stage(self) -> None:
-        pacer = Pacer(self.clock, self.cfg.map.update_hz)
+        gate = RateGate(self.cfg.map.update_hz)
         while True:
-            await pacer.wait()
-            await self._step(await self._perceived_box.get())
+            p, ready = await self._perceived_box.get()
+            if not gate.admit(ready):
+                self.stats["mapping"].drop("rate")
+                continue
+            await self._step(p)
 
     async def _in(self, executor, stats: StageStats | None, fn: Callable, *args):
         if stats is not None:
@@ -551,22 +566,25 @@ class Runtime:
         if agent.state is not None and gen == self._agent_gen:
             s = agent.state.session
             self._progress = (gen, s.steps, frame.stamp - s.start_stamp)
-        snap = self._snapshot(agent, frame.stamp, pose, result) if self._want_maps else None
+        snap = self._snapshot(agent, frame, pose, result, interrupted) if self._want_maps else None
         return _StepOut(result, (t1 - t0) * 1e3, (t2 - t1) * 1e3 if decide else None, snap)
 
     def _ensure_agent(self, intrinsics: Intrinsics) -> Agent:
         if self.agent is None:
             self.agent = Agent(self.cfg, 0, judge=self._judge, intrinsics=intrinsics)
+            self._intrinsics = intrinsics
             if self._pending is not None:
                 self._import_into(self.agent.mapper, self.agent.memory, self._pending)
                 self._pending = None
-        elif intrinsics != self.agent._intrinsics:
+        elif intrinsics != self._intrinsics:
             raise SourceError(
-                f"camera intrinsics changed while running ({self.agent._intrinsics} -> {intrinsics}); restart"
+                f"camera intrinsics changed while running ({self._intrinsics} -> {intrinsics}); restart"
             )
         return self.agent
 
-    def _snapshot(self, agent: Agent, stamp: float, pose: Pose2D, result: StepResult | None) -> MapSnapshot:
+    def _snapshot(
+        self, agent: Agent, frame: CameraFrame, pose: Pose2D, result: StepResult | None, interrupted: bool
+    ) -> MapSnapshot:
         grid = agent.grid
         target = kind = None
         if agent.state is not None and agent.state.target is not None:
@@ -582,7 +600,7 @@ class Runtime:
         rows, cols = cand.nonzero()
         xs, ys = grid.cell_to_world(rows[:500], cols[:500])
         return MapSnapshot(
-            stamp=stamp,
+            stamp=frame.stamp,
             occupancy=agent.mapper.occupancy.to_ros_occupancy(),
             resolution_m=grid.resolution,
             origin_xy=(grid.origin_x, grid.origin_y),
@@ -591,6 +609,9 @@ class Runtime:
             target_kind=kind,
             goal_candidates=tuple(zip(map(float, xs), map(float, ys), strict=True)),
             pose=pose,
+            frame_seq=frame.seq,
+            interrupted=interrupted,
+            decided=result is not None,
         )
 
     # --- safety ------------------------------------------------------------------------------
@@ -629,6 +650,8 @@ class Runtime:
         pacer = Pacer(self.clock, 1.0 / self.notifier.watchdog_interval_s)
         while True:
             await pacer.wait()
+            if not self._ready:  # until READY=1, systemd's start timeout applies, not the watchdog
+                continue
             why = self.healthy()
             if why:
                 if why != self._watchdog_unhealthy:
@@ -731,7 +754,7 @@ class Runtime:
                     await asyncio.wait_for(stop(), limit)
                 except Exception as exc:
                     log.warning("stopping a source failed: %s", exc)
-        if self.checkpointer is not None and self.checkpointer._lock_fd is not None:
+        if self.checkpointer is not None and self.checkpointer.locked:
             if core_free:
                 try:
                     await asyncio.wait_for(self._checkpoint(), limit)
