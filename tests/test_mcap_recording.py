@@ -78,7 +78,7 @@ def recorded(tmp_path):
         ),
         ActionCommand(None, "budget_exhausted:step_budget", 1, frames[1].stamp, 1, "g1", 0.5, None, 0.012),
     ]
-    rec = McapRecorder(tmp_path / "run", cfg)
+    rec = McapRecorder(tmp_path / "run", cfg, frames="all")
     for g in goals:
         rec.on_goal(g)
     for f in frames:
@@ -150,6 +150,23 @@ def test_recording_is_a_standard_rosbag2_mcap(recorded):
     assert counts[cfg.ros.depth_topic] == 4
     # The single .mcap file reads on its own as well.
     assert len(read_recording(mcap).frames) == 4
+
+
+def test_by_default_only_the_frames_perception_ran_on_are_written(tmp_path):
+    cfg = load("go1")
+    rng = np.random.default_rng(5)
+    frames = [_frame(i, rng) for i in range(12)]
+    rec = McapRecorder(tmp_path / "used", cfg, hold_frames=4)
+    for f in frames:
+        rec.on_frame(f)
+        if f.seq in (3, 9):  # perception takes the newest frame now and then
+            rec.on_perception(PerceptionRecord(f.seq, f.stamp, True, PerceptionOutput(None)))
+    rec.on_perception(PerceptionRecord(0, frames[0].stamp, True, PerceptionOutput(None)))  # long gone
+    rec.close()
+    r = read_recording(tmp_path / "used")
+    assert [f.stamp for f in r.frames] == [frames[3].stamp, frames[9].stamp]
+    np.testing.assert_array_equal(r.frames[1].depth, frames[9].depth)
+    assert len(r.perception) == 3  # the record of a frame no longer held is kept, its pixels are not
 
 
 def test_bad_recordings_are_named_errors(tmp_path):

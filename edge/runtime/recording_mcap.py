@@ -7,7 +7,7 @@ the mcap CLI open it. Topics (names from the ``ros`` config section):
 | topic                         | type                        | what                                     |
 |-------------------------------|-----------------------------|------------------------------------------|
 | ``/anygoal/config``           | std_msgs/String             | the effective config (JSON), first        |
-| ``ros.color_topic``           | sensor_msgs/Image rgb8      | every frame that arrived                 |
+| ``ros.color_topic``           | sensor_msgs/Image rgb8      | every frame perception ran on (or all)   |
 | ``ros.depth_topic``           | sensor_msgs/Image 32FC1     | aligned depth in metres, lossless        |
 | ``ros.camera_info_topic``     | sensor_msgs/CameraInfo      | the intrinsics of each frame             |
 | ``ros.pose_topic``            | geometry_msgs/PoseStamped   | every pose (for tools)                   |
@@ -246,14 +246,32 @@ def dumps(record: Any) -> str:
 
 
 class McapRecorder(RuntimeEvents):
-    """Runtime hooks -> one rosbag2/MCAP recording at ``path`` (a new directory)."""
+    """Runtime hooks -> one rosbag2/MCAP recording at ``path`` (a new directory).
 
-    def __init__(self, path: str | Path, cfg: EdgeConfig, max_queue: int = 512, compress: bool = True):
+    ``frames="used"`` (default) writes the frames perception ran on, which include every frame
+    mapped (what a replay needs), at the perception rate instead of the camera's (2 Hz rather than
+    15 fps on the Go1: a 424x240 frame costs ~0.3 MB and ~30 ms of the writer thread);
+    ``frames="all"`` writes every frame that arrived."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        cfg: EdgeConfig,
+        max_queue: int = 512,
+        compress: bool = True,
+        frames: str = "used",
+        hold_frames: int = 8,
+    ):
         from rosbags.rosbag2 import Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 
+        if frames not in ("used", "all"):
+            raise ValueError(f"McapRecorder frames must be 'used' or 'all', got {frames!r}")
         self.path = Path(path)
         self.cfg = cfg
+        self.frames = frames
+        self.hold_frames = hold_frames
+        self._held: dict[int, CameraFrame] = {}
         self.kit = RosbagsKit()
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compress:
@@ -307,8 +325,16 @@ class McapRecorder(RuntimeEvents):
                 log.error("MCAP recorder stopped writing %s: %s", self.path, exc)
 
     def on_frame(self, frame: CameraFrame) -> None:
-        ros, ns = self.cfg.ros, seconds_to_ns(frame.stamp)
-        self._last_frame_ns = ns
+        self._last_frame_ns = ns = seconds_to_ns(frame.stamp)
+        if self.frames == "all":
+            self._write_frame(frame, ns)
+        else:  # held until perception says the runtime used it (it takes the newest: keep a few)
+            self._held[ns] = frame
+            while len(self._held) > self.hold_frames:
+                self._held.pop(next(iter(self._held)))
+
+    def _write_frame(self, frame: CameraFrame, ns: int) -> None:
+        ros = self.cfg.ros
         if frame.rgb is not None:
             self._put(ros.color_topic, ns, lambda k: m.image_msg(k, frame.rgb, ns, CAMERA_FRAME_ID, "rgb8"))
         depth = np.asarray(frame.depth, dtype=np.float32)
@@ -341,6 +367,9 @@ class McapRecorder(RuntimeEvents):
 
     def on_perception(self, record: PerceptionRecord) -> None:
         rec = perception_to_json(record)
+        frame = self._held.pop(rec["stamp_ns"], None)
+        if frame is not None:
+            self._write_frame(frame, rec["stamp_ns"])
         self._put(PERCEPTION_TOPIC, rec["stamp_ns"], lambda k: m.string_msg(k, dumps(rec)))
 
     def on_vlm_answer(self, record: VLMAnswerRecord) -> None:
