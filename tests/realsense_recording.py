@@ -12,7 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pyrealsense2 as rs
+
+from edge.runtime.sources.realsense import import_pyrealsense2
+
+rs = import_pyrealsense2()  # after rclpy, never before it
 
 
 @dataclass(frozen=True)

@@ -8,12 +8,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-rs = pytest.importorskip("pyrealsense2", reason="the 'realsense' extra (pyrealsense2 + libusb-1.0-0)")
+try:
+    from edge.runtime.sources.realsense import import_pyrealsense2
 
-from edge.config.loader import load  # noqa: E402
-from edge.runtime.errors import EXIT_NO_CAMERA, SourceError  # noqa: E402
-from edge.runtime.sources.realsense import RealSenseCamera, RealSenseSource, parse_filters  # noqa: E402
-from tests.realsense_recording import StreamSpec, record  # noqa: E402
+    rs = import_pyrealsense2()  # after rclpy: see import_pyrealsense2
+except ImportError:
+    pytest.skip("the 'realsense' extra (pyrealsense2 + libusb-1.0-0)", allow_module_level=True)
+
+from edge.config.loader import load
+from edge.runtime.errors import EXIT_NO_CAMERA, SourceError
+from edge.runtime.sources.realsense import RealSenseCamera, RealSenseSource, parse_filters
+from tests.realsense_recording import StreamSpec, record
 
 W, H = 64, 48
 SPEC = StreamSpec(W, H, fx=50.0, fy=51.0, ppx=31.5, ppy=23.25)

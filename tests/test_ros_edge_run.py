@@ -4,6 +4,7 @@ then SIGTERM ends it with a STOP and a zero twist."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import subprocess
@@ -17,7 +18,8 @@ import pytest
 import yaml
 
 pytest.importorskip("rclpy", reason="the 'ros' extra (ROS 2 PyPI wheels)")
-pytest.importorskip("pyrealsense2", reason="the 'realsense' extra")
+if importlib.util.find_spec("pyrealsense2") is None:  # not imported here: the recording is made elsewhere
+    pytest.skip("the 'realsense' extra", allow_module_level=True)
 
 from edge.config.loader import load, to_dict
 from edge.geometry.transforms import Pose2D

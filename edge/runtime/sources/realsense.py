@@ -32,9 +32,24 @@ from edge.runtime.interfaces import CameraFrame
 FILTERS = ("threshold", "spatial", "temporal", "hole_filling")
 
 
+def import_pyrealsense2():
+    """pyrealsense2, imported after the ROS 2 middleware when that is installed.
+
+    The wheel links its own Fast DDS (librealsense's DDS devices) and exports its unique symbols; if
+    it is loaded first, the ROS 2 node's Fast DDS binds to them and the process crashes at exit
+    (reproduced: import pyrealsense2, then an rclpy node -> SIGSEGV on exit). Loading rclpy first
+    keeps the two apart.
+    """
+    with contextlib.suppress(ImportError):
+        import rclpy  # noqa: F401
+    import pyrealsense2
+
+    return pyrealsense2
+
+
 def _rs():
     try:
-        import pyrealsense2 as rs
+        rs = import_pyrealsense2()
     except ImportError as exc:  # the extra is missing, or libusb-1.0 is not installed
         raise SourceError(
             f"RealSense: pyrealsense2 does not import ({exc}); install the 'realsense' extra and libusb-1.0-0"
