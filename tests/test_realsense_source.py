@@ -170,3 +170,21 @@ def test_filter_list_is_validated():
         parse_filters("threshold,decimation")
     with pytest.raises(SourceError, match="listed twice"):
         parse_filters("spatial,spatial")
+
+
+def test_realsense_and_a_ros_node_share_a_process_without_crashing_at_exit():
+    """pyrealsense2 bundles its own Fast DDS: loaded before rclpy, a node makes the process die with
+    SIGSEGV at exit (what a systemd unit would see as a failure). The source imports it after rclpy."""
+    pytest.importorskip("rclpy")
+    import subprocess
+    import sys
+
+    code = (
+        "from edge.runtime.sources.realsense import import_pyrealsense2\n"
+        "import_pyrealsense2()\n"
+        "import rclpy\n"
+        "c = rclpy.Context(); rclpy.init(context=c)\n"
+        "rclpy.create_node('rs_and_ros', context=c).destroy_node(); rclpy.shutdown(context=c)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
