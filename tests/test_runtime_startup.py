@@ -9,7 +9,6 @@ import types
 import numpy as np
 import pytest
 
-import edge.perception
 from edge.cli import main
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
@@ -83,25 +82,31 @@ def test_no_camera_is_3(robot, capsys):
     assert one_line(capsys) == "edge run: no camera: no frame from fake-realsense within 0.5 s"
 
 
-def test_failing_models_are_4(robot, tmp_path, monkeypatch, capsys):
+def test_failing_models_are_4(robot, tmp_path, capsys):
+    # The real factory, on a manifest that is not there: one line naming it, exit 4.
     cfg = tmp_path / "models.yaml"
-    cfg.write_text("extends: go1\nperception:\n  backend: yolo_world\n")
-    monkeypatch.delattr(edge.perception, "build_perception", raising=False)
+    missing = tmp_path / "nowhere" / "manifest.yaml"
+    cfg.write_text(f"extends: go1\nperception:\n  backend: onnx\n  manifest: {missing}\n")
     assert robot("--no-ros", profile=str(cfg)) == errors.EXIT_MODELS == 4
-    assert "needs edge.perception.build_perception" in one_line(capsys)
+    line = one_line(capsys)
+    assert line.startswith("edge run: perception (onnx) failed to load: ") and str(missing) in line
 
-    class ModelError(Exception):
-        pass
-
-    def broken(cfg):
-        raise ModelError("models/yolo_world.onnx: expected input images [1,3,640,640], got [1,3,320,320]")
-
-    monkeypatch.setattr(edge.perception, "build_perception", broken, raising=False)
+    # A damaged model file behind a manifest that exists is the same exit code.
+    model = tmp_path / "m" / "yolo_world.onnx"
+    model.parent.mkdir()
+    model.write_bytes(b"not an onnx graph")
+    manifest = model.parent / "manifest.yaml"
+    manifest.write_text("models:\n  yolo_world:\n    file: yolo_world.onnx\n")
+    cfg.write_text(f"extends: go1\nperception:\n  backend: onnx\n  manifest: {manifest}\n")
     assert robot("--no-ros", profile=str(cfg)) == 4
-    assert one_line(capsys) == (
-        "edge run: perception (yolo_world) failed to load: models/yolo_world.onnx: expected input images "
-        "[1,3,640,640], got [1,3,320,320]"
-    )
+    assert "perception (onnx) failed to load: " in one_line(capsys)
+
+
+def test_oracle_perception_on_a_robot_is_4(robot, tmp_path, capsys):
+    cfg = tmp_path / "oracle.yaml"
+    cfg.write_text("extends: go1\nperception:\n  backend: oracle\n")
+    assert robot("--no-ros", profile=str(cfg)) == 4
+    assert "exists only with --source sim" in one_line(capsys)
 
 
 def test_no_pose_is_5(robot, capsys):
