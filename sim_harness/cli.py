@@ -62,6 +62,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from sim_harness.recording import replay
 
     report = replay(args.recording)
+    if report.problem is not None:
+        print(f"replay refused: {report.problem}", file=sys.stderr)
+        return 1
     if report.identical:
         print(f"replay identical: {report.steps} steps, every action and decision trace matched")
         return 0
@@ -110,7 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", action="store_true", help="record the first episode for parity replay")
     r.add_argument("--backend", default="builtin", choices=("builtin", "habitat"))
     r.set_defaults(func=_cmd_run)
-    rp = sub.add_parser("replay", help="replay a recording through the runtime; exit 1 on any difference")
+    rp = sub.add_parser(
+        "replay", help="check a recording is whole, replay it through the runtime; exit 1 on any difference"
+    )
     rp.add_argument("recording")
     rp.set_defaults(func=_cmd_replay)
     g = sub.add_parser("generate", help="generate procedural apartments and GOAT episodes")

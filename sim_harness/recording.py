@@ -1,17 +1,32 @@
 """Record a run's observation stream and decisions; replay the observations through the runtime.
 
-Format (a directory, no pickle anywhere): ``meta.json`` (effective config, agents), ``events.jsonl``
-(goal switches and per-step actions + traces, one JSON object per line, flushed as it goes, so a
-crash loses at most the current step) and ``obs/NNNNNN.npz`` (the exact arrays each agent was given:
-depth, pose, stamp, relevance, detection masks). Replaying feeds those arrays to a fresh Team and
-compares every action and trace.
+A recording is a directory (no pickle anywhere), format ``anygoal-recording`` version 2:
+
+- ``meta.json``: the format and version, the effective config, the number of agents, the event
+  types the writer used.
+- ``events.jsonl``: one JSON object per line, flushed as it goes (a crash loses at most the
+  current step). ``goal`` records start a subtask; ``step`` records carry the actions and traces
+  of every agent, the goal they belong to and the SHA-256 of their observation file.
+- ``obs/NNNNNN.npz``: the exact arrays each agent was given (depth, pose, stamp, relevance,
+  detection masks); ``obs/goal_NNNNNN.npy`` for image goals.
+- ``manifest.json``, written when the recorder closes: what the recording holds (each goal with its
+  step count and how it ended, the total steps, the event counts by type, the line count and
+  SHA-256 of ``events.jsonl``) and whether the run finished.
+
+Replay first checks the recording against its manifest (a cut, reordered, edited or partial
+recording is refused with one line saying what is missing), then feeds the observations to a
+fresh Team and compares every action and trace. New kinds of events (e.g. the VLM's answers) get
+their own ``type`` and a reader in ``_READERS``; a version the reader does not know is refused.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import math
-from dataclasses import dataclass
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +38,18 @@ from edge.decision.goals import Goal
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection
 from sim_harness.team import Team
+
+FORMAT = "anygoal-recording"
+VERSION = 2
+EVENT_TYPES = ("goal", "step")
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be replayed as a whole; ``str()`` is the one line to show."""
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def _pack_dets(prefix: str, dets, out: dict) -> None:
@@ -49,19 +76,47 @@ def _unpack_dets(prefix: str, z, shape) -> tuple[GoalDetection, ...] | None:
     )
 
 
+def end_of(actions: list[str | None]) -> str:
+    """How a subtask's last recorded step ended it: a STOP, every agent done, or the harness's cap."""
+    if "STOP" in actions:
+        return "stop"
+    if all(a is None for a in actions):
+        return "agents_done"
+    return "step_cap"
+
+
 class Recorder:
+    """Writes a recording as the run goes; ``close()`` seals it with its manifest.
+
+    ``close()`` called while an exception propagates (the runner closes in ``finally``) marks the
+    recording unfinished, so it can never replay as a whole run.
+    """
+
     def __init__(self, root: str | Path, cfg: EdgeConfig, n_agents: int):
         self.root = Path(root)
         (self.root / "obs").mkdir(parents=True, exist_ok=True)
-        (self.root / "meta.json").write_text(
-            json.dumps({"config": to_dict(cfg), "agents": n_agents}, indent=1)
-        )
-        self._events = (self.root / "events.jsonl").open("w", encoding="utf-8")
+        (self.root / "manifest.json").unlink(missing_ok=True)
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "config": to_dict(cfg),
+            "agents": n_agents,
+            "event_types": list(EVENT_TYPES),
+        }
+        (self.root / "meta.json").write_text(json.dumps(meta, indent=1))
+        self._events = (self.root / "events.jsonl").open("wb")
+        self._digest = hashlib.sha256()
+        self._lines = 0
         self._step = 0
+        self._goals: list[dict] = []
+        self._last_actions: list[str | None] | None = None
+        self._counts = dict.fromkeys(EVENT_TYPES, 0)
 
     def goal(self, goal: Goal, stamp: float, max_steps: int) -> None:
+        self._end_goal()
         rec = {
             "type": "goal",
+            "index": len(self._goals),
             "modality": goal.modality,
             "category": goal.category,
             "text": goal.text,
@@ -71,11 +126,19 @@ class Recorder:
         }
         if goal.image is not None:
             name = f"goal_{self._step:06d}.npy"
-            np.save(self.root / "obs" / name, goal.image, allow_pickle=False)
+            buf = io.BytesIO()
+            np.save(buf, goal.image, allow_pickle=False)
+            (self.root / "obs" / name).write_bytes(buf.getvalue())
             rec["image"] = name
+            rec["image_sha256"] = _sha256(buf.getvalue())
+        self._goals.append(
+            {"index": rec["index"], "category": goal.category, "modality": goal.modality, "steps": 0}
+        )
         self._write(rec)
 
     def step(self, observations: list[Observation], results: list[StepResult]) -> None:
+        if not self._goals:
+            raise RuntimeError("Recorder.step before any goal")
         arrays: dict[str, np.ndarray] = {}
         for i, o in enumerate(observations):
             arrays[f"a{i}_depth"] = np.asarray(o.depth)
@@ -84,33 +147,84 @@ class Recorder:
             arrays[f"a{i}_relevance"] = np.array(np.nan if o.relevance is None else o.relevance)
             _pack_dets(f"a{i}_goal", o.goal_detections, arrays)
             _pack_dets(f"a{i}_obj", o.object_detections, arrays)
-        np.savez_compressed(self.root / "obs" / f"{self._step:06d}.npz", **arrays)
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        (self.root / "obs" / f"{self._step:06d}.npz").write_bytes(buf.getvalue())
+        actions = [None if r.action is None else r.action.name for r in results]
         self._write(
             {
                 "type": "step",
                 "index": self._step,
-                "actions": [None if r.action is None else r.action.name for r in results],
+                "goal": len(self._goals) - 1,
+                "obs_sha256": _sha256(buf.getvalue()),
+                "actions": actions,
                 "traces": [r.trace for r in results],
             }
         )
+        self._goals[-1]["steps"] += 1
+        self._last_actions = actions
         self._step += 1
 
-    def _write(self, rec: dict) -> None:
-        self._events.write(json.dumps(rec) + "\n")
-        self._events.flush()
+    def _end_goal(self, interrupted: str | None = None) -> None:
+        if not self._goals or "end" in self._goals[-1]:
+            return
+        g = self._goals[-1]
+        if interrupted is not None:
+            g["end"] = "interrupted"
+        elif self._last_actions is None or g["steps"] == 0:
+            g["end"] = "no_steps"
+        else:
+            g["end"] = end_of(self._last_actions)
+        self._last_actions = None
 
-    def close(self) -> None:
+    def _write(self, rec: dict) -> None:
+        line = (json.dumps(rec) + "\n").encode()
+        self._events.write(line)
+        self._events.flush()
+        self._digest.update(line)
+        self._lines += 1
+        self._counts[rec["type"]] += 1
+
+    def close(self, error: str | None = None) -> None:
+        """Seal the recording. ``error``: why the run stopped early (taken from the exception being
+        raised when this is called from a ``finally`` block)."""
+        if self._events.closed:
+            return
+        exc = sys.exc_info()[1]
+        if error is None and exc is not None:
+            error = f"{type(exc).__name__}: {exc}"
         self._events.close()
+        self._end_goal(interrupted=error)
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "complete": error is None,
+            "error": error,
+            "goals": self._goals,
+            "steps": self._step,
+            "counts": self._counts,
+            "events": {"lines": self._lines, "sha256": self._digest.hexdigest()},
+        }
+        tmp = self.root / "manifest.json.tmp"
+        tmp.write_text(json.dumps(manifest, indent=1))
+        tmp.replace(self.root / "manifest.json")
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(None if exc is None else f"{exc_type.__name__}: {exc}")
 
 
 @dataclass(frozen=True)
 class ReplayReport:
     steps: int
     mismatches: list[str]
+    problem: str | None = None  # why the recording cannot be replayed as a whole run
 
     @property
     def identical(self) -> bool:
-        return not self.mismatches
+        return self.problem is None and not self.mismatches
 
 
 def load_observations(z, n_agents: int) -> list[Observation]:
@@ -132,35 +246,210 @@ def load_observations(z, n_agents: int) -> list[Observation]:
     return obs
 
 
-def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
-    """Feed a recording's observations to fresh agents; every action and trace must match."""
+def _read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise RecordingError(f"{path}: missing ({what})")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RecordingError(f"{path}: unreadable ({exc})") from None
+    if not isinstance(doc, dict):
+        raise RecordingError(f"{path}: expected a JSON object")
+    return doc
+
+
+def _check_format(path: Path, doc: dict) -> None:
+    if doc.get("format") != FORMAT or doc.get("version") != VERSION:
+        got = f"{doc.get('format', 'anygoal-recording')} version {doc.get('version', 1)}"
+        raise RecordingError(f"{path}: {got}; this replay reads {FORMAT} version {VERSION} (record again)")
+
+
+@dataclass
+class _Expect:
+    """What the events must contain, from the manifest, checked line by line."""
+
+    manifest: dict
+    goals: list[dict] = field(default_factory=list)  # as read from the events
+    steps: int = 0
+    last_actions: list | None = None
+
+
+def verify(root: str | Path) -> tuple[dict, dict, list[dict]]:
+    """(meta, manifest, events) of a recording that holds everything its manifest says, or
+    RecordingError naming the first thing missing or out of place."""
     root = Path(root)
-    meta = json.loads((root / "meta.json").read_text())
+    if not root.is_dir():
+        raise RecordingError(f"{root}: not a recording directory")
+    meta = _read_json(root / "meta.json", "the recording's config")
+    _check_format(root / "meta.json", meta)
+    man_path = root / "manifest.json"
+    if not man_path.is_file():
+        raise RecordingError(f"{man_path}: missing: the recording was never closed (the run did not finish)")
+    manifest = _read_json(man_path, "what the recording holds")
+    _check_format(man_path, manifest)
+    _check_manifest(man_path, manifest)
+    if not manifest.get("complete"):
+        g = manifest["goals"][-1]["index"] if manifest.get("goals") else None
+        where = "" if g is None else f" during goal {g} after {manifest['steps']} steps"
+        raise RecordingError(f"{root}: partial recording: the run stopped{where} ({manifest.get('error')})")
+    ev_path = root / "events.jsonl"
+    if not ev_path.is_file():
+        raise RecordingError(f"{ev_path}: missing (the goals and steps)")
+    raw = ev_path.read_bytes()
+    lines = raw.splitlines(keepends=True)
+    want_goals = manifest["goals"]
+    exp = _Expect(manifest)
+    events = []
+    for no, line in enumerate(lines, 1):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            raise RecordingError(
+                f"{ev_path}:{no}: not a JSON line (cut or edited; the manifest lists "
+                f"{manifest['events']['lines']} lines)"
+            ) from None
+        kind = rec.get("type") if isinstance(rec, dict) else None
+        reader = _READERS.get(kind)
+        if reader is None:
+            raise RecordingError(
+                f"{ev_path}:{no}: unknown event type {kind!r} (format {VERSION} has {', '.join(EVENT_TYPES)})"
+            )
+        reader.check(rec, exp, f"{ev_path}:{no}", root)
+        events.append(rec)
+    _close_goal(exp, f"{ev_path}:{len(lines)}")
+    if len(exp.goals) < len(want_goals):
+        g = want_goals[len(exp.goals)]
+        raise RecordingError(
+            f"{ev_path}: cut after line {len(lines)} of {manifest['events']['lines']}: goals "
+            f"{g['index']}-{want_goals[-1]['index']} of {len(want_goals)} missing "
+            f"(from {g['modality']} {g['category']!r}, {g['steps']} steps)"
+        )
+    if len(lines) != manifest["events"]["lines"] or _sha256(raw) != manifest["events"]["sha256"]:
+        raise RecordingError(
+            f"{ev_path}: content differs from the manifest's digest ({len(lines)} lines, manifest "
+            f"{manifest['events']['lines']}): edited or reordered"
+        )
+    return meta, manifest, events
+
+
+def _check_manifest(path: Path, m: dict) -> None:
+    ev = m.get("events")
+    ok = (
+        isinstance(m.get("goals"), list)
+        and all(
+            isinstance(g, dict) and {"index", "category", "modality", "steps", "end"} <= set(g)
+            for g in m["goals"]
+        )
+        and isinstance(m.get("steps"), int)
+        and isinstance(ev, dict)
+        and isinstance(ev.get("lines"), int)
+        and isinstance(ev.get("sha256"), str)
+    )
+    if not ok:
+        raise RecordingError(f"{path}: malformed manifest (needs goals, steps and events.lines/sha256)")
+
+
+def _close_goal(exp: _Expect, where: str) -> None:
+    """The goal read last must have the step count and ending the manifest gives it."""
+    if not exp.goals:
+        return
+    got = exp.goals[-1]
+    if "checked" in got:
+        return
+    got["checked"] = True
+    want = exp.manifest["goals"][got["index"]]
+    if got["steps"] != want["steps"]:
+        raise RecordingError(
+            f"{where}: goal {got['index']} has {got['steps']} of its {want['steps']} steps "
+            f"(cut or lines missing)"
+        )
+    end = "no_steps" if exp.last_actions is None else end_of(exp.last_actions)
+    if end != want["end"]:
+        raise RecordingError(f"{where}: goal {got['index']} ends by {end}, the manifest says {want['end']}")
+
+
+class _GoalReader:
+    @staticmethod
+    def check(rec: dict, exp: _Expect, where: str, root: Path) -> None:
+        _close_goal(exp, where)
+        k = len(exp.goals)
+        want = exp.manifest["goals"]
+        if k >= len(want):
+            raise RecordingError(f"{where}: goal {rec.get('index')} beyond the manifest's {len(want)} goals")
+        if rec.get("index") != k or rec.get("category") != want[k]["category"]:
+            raise RecordingError(
+                f"{where}: goal {rec.get('index')} ({rec.get('category')!r}) where goal {k} "
+                f"({want[k]['category']!r}) was expected (reordered or missing lines)"
+            )
+        if rec.get("image"):
+            img = root / "obs" / rec["image"]
+            if not img.is_file() or _sha256(img.read_bytes()) != rec.get("image_sha256"):
+                raise RecordingError(f"{img}: missing or differs from its digest at {where}")
+        exp.goals.append({"index": k, "steps": 0})
+        exp.last_actions = None
+
+    @staticmethod
+    def replay(rec: dict, team: Team, root: Path, n: int, where: str) -> None:
+        image = np.load(root / "obs" / rec["image"], allow_pickle=False) if rec["image"] else None
+        team.start_goal(
+            Goal(rec["modality"], rec["category"], rec["text"], image), rec["stamp"], rec["max_steps"]
+        )
+
+
+class _StepReader:
+    @staticmethod
+    def check(rec: dict, exp: _Expect, where: str, root: Path) -> None:
+        if not exp.goals:
+            raise RecordingError(f"{where}: step {rec.get('index')} before any goal (lines missing)")
+        if rec.get("index") != exp.steps or rec.get("goal") != exp.goals[-1]["index"]:
+            raise RecordingError(
+                f"{where}: step {rec.get('index')} of goal {rec.get('goal')} where step {exp.steps} of "
+                f"goal {exp.goals[-1]['index']} was expected (reordered or missing lines)"
+            )
+        obs = root / "obs" / f"{exp.steps:06d}.npz"
+        if not obs.is_file():
+            raise RecordingError(f"{obs}: missing (the observations of step {exp.steps})")
+        if _sha256(obs.read_bytes()) != rec.get("obs_sha256"):
+            raise RecordingError(f"{obs}: differs from the digest recorded at {where}")
+        exp.goals[-1]["steps"] += 1
+        exp.steps += 1
+        exp.last_actions = rec.get("actions")
+
+    @staticmethod
+    def replay(rec: dict, team: Team, root: Path, n: int, where: str) -> str | None:
+        with np.load(root / "obs" / f"{rec['index']:06d}.npz", allow_pickle=False) as z:
+            results = team.step(load_observations(z, n))
+        actions = [None if r.action is None else r.action.name for r in results]
+        if actions != rec["actions"]:
+            return f"{where}: step {rec['index']}: actions {actions} != recorded {rec['actions']}"
+        if json.dumps([r.trace for r in results]) != json.dumps(rec["traces"]):
+            return f"{where}: step {rec['index']}: decision trace differs"
+        return None
+
+
+_READERS = {"goal": _GoalReader, "step": _StepReader}
+
+
+def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
+    """Check the recording is whole, then feed its observations to fresh agents: every action and
+    trace must match. A recording that is not whole is reported in ``problem`` and not replayed."""
+    root = Path(root)
+    try:
+        meta, _, events = verify(root)
+    except RecordingError as exc:
+        return ReplayReport(0, [], str(exc))
     cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(root / "meta.json"))
     n = int(meta["agents"])
     team = Team(cfg, n)
     mismatches: list[str] = []
     steps = 0
-    with (root / "events.jsonl").open(encoding="utf-8") as f:
-        for line_no, line in enumerate(f, 1):
-            rec = json.loads(line)
-            if rec["type"] == "goal":
-                image = np.load(root / "obs" / rec["image"], allow_pickle=False) if rec["image"] else None
-                team.start_goal(
-                    Goal(rec["modality"], rec["category"], rec["text"], image), rec["stamp"], rec["max_steps"]
-                )
-                continue
-            with np.load(root / "obs" / f"{rec['index']:06d}.npz", allow_pickle=False) as z:
-                results = team.step(load_observations(z, n))
+    for line_no, rec in enumerate(events, 1):
+        where = f"events.jsonl:{line_no}"
+        bad = _READERS[rec["type"]].replay(rec, team, root, n, where)
+        if rec["type"] == "step":
             steps += 1
-            actions = [None if r.action is None else r.action.name for r in results]
-            if actions != rec["actions"]:
-                mismatches.append(
-                    f"events.jsonl:{line_no}: step {rec['index']}: "
-                    f"actions {actions} != recorded {rec['actions']}"
-                )
-            elif json.dumps([r.trace for r in results]) != json.dumps(rec["traces"]):
-                mismatches.append(f"events.jsonl:{line_no}: step {rec['index']}: decision trace differs")
+        if bad:
+            mismatches.append(bad)
             if len(mismatches) >= max_report:
                 break
     return ReplayReport(steps, mismatches)

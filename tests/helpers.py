@@ -66,3 +66,26 @@ def scripted_poses(start, waypoints, forward, turn):
             else:
                 pose = pose.compose_forward(min(forward, _math.hypot(wx - pose.x, wy - pose.y)))
             yield pose
+
+
+def reseal(root) -> None:
+    """Re-seal a recording after a test edited it, as a recorder running other code would have
+    written it: fresh observation digests in the step lines, then the events' line count and digest
+    in the manifest. What is left to catch the edit is the replay's comparison of decisions."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    root = Path(root)
+    lines = []
+    for line in (root / "events.jsonl").read_text().splitlines():
+        rec = json.loads(line)
+        if rec.get("type") == "step":
+            obs = (root / "obs" / f"{rec['index']:06d}.npz").read_bytes()
+            rec["obs_sha256"] = hashlib.sha256(obs).hexdigest()
+        lines.append(json.dumps(rec) + "\n")
+    raw = "".join(lines).encode()
+    (root / "events.jsonl").write_bytes(raw)
+    man = json.loads((root / "manifest.json").read_text())
+    man["events"] = {"lines": len(lines), "sha256": hashlib.sha256(raw).hexdigest()}
+    (root / "manifest.json").write_text(json.dumps(man))

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import cv2
 import pytest
+from helpers import reseal
 
 from edge.config.loader import load_profile
 from sim_harness.cli import main
@@ -63,8 +64,10 @@ def test_parity_replay_catches_a_changed_action(recorded_run, tmp_path):
     k = next(i for i, line in enumerate(lines) if '"type": "step"' in line and '"FORWARD"' in line)
     lines[k] = lines[k].replace('"FORWARD"', '"TURN_LEFT"', 1)
     (copy / "events.jsonl").write_text("\n".join(lines) + "\n")
+    assert "content differs from the manifest's digest" in replay(copy).problem
+    reseal(copy)  # as if another version of the code had recorded it
     report = replay(copy)
-    assert not report.identical and "actions" in report.mismatches[0]
+    assert report.problem is None and "actions" in report.mismatches[0]
 
 
 def test_replay_cli_exit_codes(recorded_run):

@@ -1,0 +1,332 @@
+"""Parity recordings: a whole recording replays identically; a cut, reordered, edited or partial one
+is refused with one line naming what is missing; decision and observation changes are caught."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from helpers import level_cfg, reseal, shoot
+
+from edge.decision.agent import Observation
+from edge.decision.goals import Goal
+from edge.demo.boxworld import Box, move, room_walls
+from edge.geometry.transforms import Pose2D
+from edge.mapping.goal_projector import GoalDetection
+from sim_harness.cli import main
+from sim_harness.recording import VERSION, Recorder, end_of, replay, verify
+from sim_harness.team import Team
+
+CHAIR = Box(2.0, 0.8, 0.0, 2.5, 1.3, 0.9, id=7, label="chair")
+SOFA = Box(-2.2, -2.0, 0.0, -1.2, -1.4, 0.8, id=8, label="sofa")
+BOXES = [*room_walls(-3.0, -3.0, 3.0, 3.0), CHAIR, SOFA]
+GOALS = [
+    Goal("object", "chair"),
+    Goal("description", "sofa", text="the grey sofa by the wall"),
+    Goal("image", "chair", image=np.arange(48, dtype=np.uint8).reshape(4, 4, 3)),
+]
+STEPS = 4  # per goal: the agents' budget, so each goal has 5 steps (the last one says "done")
+
+
+def _cfg():
+    return level_cfg(
+        **{"camera.width": 64, "camera.height": 48, "camera.depth_downsample": 1, "camera.hfov_deg": 87.0}
+    )
+
+
+def record(root, fail_at: int | None = None, agents: int = 2):
+    """A two-agent team in a small room, three goals (one of each modality). Detections on every
+    other step, object detections and relevance on some, so every packed field is exercised."""
+    cfg = _cfg()
+    team = Team(cfg, agents)
+    poses = [Pose2D(0.0, 0.0, 0.0), Pose2D(-0.5, 0.5, math.pi / 2)][:agents]
+    stamp, t = 0.0, 0
+    with Recorder(root, cfg, agents) as rec:
+        for goal in GOALS:
+            team.start_goal(goal, stamp, STEPS)
+            rec.goal(goal, stamp, STEPS)
+            while True:
+                if t == fail_at:
+                    raise RuntimeError("camera unplugged")
+                obs = []
+                for i, pose in enumerate(poses):
+                    depth, ids = shoot(cfg, BOXES, pose)
+                    dets = None if t % 2 else (GoalDetection(ids == CHAIR.id, 0.8, "chair"),)
+                    objs = (GoalDetection(ids == SOFA.id, 0.7, "sofa"),) if i == 0 else ()
+                    rel = None if i else 0.25 + 0.1 * (t % 3)
+                    obs.append(
+                        Observation(
+                            depth, pose, stamp, goal_detections=dets, object_detections=objs, relevance=rel
+                        )
+                    )
+                results = team.step(obs)
+                rec.step(obs, results)
+                stamp += 0.5
+                t += 1
+                if all(r.action is None for r in results) or any(
+                    r.action and r.action.name == "STOP" for r in results
+                ):
+                    break
+                poses = [
+                    p if r.action is None else move(BOXES, p, int(r.action), 0.25, math.radians(30), 0.17)
+                    for p, r in zip(poses, results, strict=True)
+                ]
+    return root
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    return record(tmp_path_factory.mktemp("rec") / "recording")
+
+
+@pytest.fixture
+def copy(recording, tmp_path):
+    dst = tmp_path / "rec"
+    shutil.copytree(recording, dst)
+    return dst
+
+
+def _lines(root):
+    return (root / "events.jsonl").read_text().splitlines(keepends=True)
+
+
+def _write_lines(root, lines):
+    (root / "events.jsonl").write_text("".join(lines))
+
+
+def test_manifest_states_what_the_recording_holds(recording):
+    man = json.loads((recording / "manifest.json").read_text())
+    assert man["complete"] and man["version"] == VERSION == 2
+    assert [(g["index"], g["category"], g["modality"], g["steps"], g["end"]) for g in man["goals"]] == [
+        (0, "chair", "object", 5, "agents_done"),
+        (1, "sofa", "description", 5, "agents_done"),
+        (2, "chair", "image", 5, "agents_done"),
+    ]
+    assert man["steps"] == 15 and man["counts"] == {"goal": 3, "step": 15}
+    assert man["events"]["lines"] == 18 == len(_lines(recording))
+    meta = json.loads((recording / "meta.json").read_text())
+    assert (meta["format"], meta["agents"], meta["event_types"]) == ("anygoal-recording", 2, ["goal", "step"])
+
+
+def test_whole_recording_replays_identically(recording):
+    report = replay(recording)
+    assert report.identical and report.problem is None and report.mismatches == []
+    assert report.steps == 15
+
+
+def test_image_goal_and_detections_round_trip(recording):
+    _, _, events = verify(recording)
+    img = [e for e in events if e["type"] == "goal"][2]["image"]
+    np.testing.assert_array_equal(np.load(recording / "obs" / img), GOALS[2].image)
+    from sim_harness.recording import load_observations
+
+    with np.load(recording / "obs" / "000000.npz") as z:
+        a, b = load_observations(z, 2)
+    depth, ids = shoot(_cfg(), BOXES, Pose2D(0.0, 0.0, 0.0))
+    np.testing.assert_array_equal(a.depth, depth)
+    np.testing.assert_array_equal(a.goal_detections[0].mask, ids == CHAIR.id)
+    assert (a.goal_detections[0].confidence, a.goal_detections[0].label) == (0.8, "chair")
+    assert [d.label for d in a.object_detections] == ["sofa"] and b.object_detections == ()
+    assert a.relevance == 0.25 and b.relevance is None
+    with np.load(recording / "obs" / "000001.npz") as z:
+        assert load_observations(z, 2)[0].goal_detections is None  # the detector did not run
+
+
+def test_cut_in_half_is_refused(copy):
+    lines = _lines(copy)
+    _write_lines(copy, lines[:9])  # goal 0 (6 lines), goal 1 and 2 of its 5 steps
+    report = replay(copy)
+    assert not report.identical and report.steps == 0
+    assert report.problem == f"{copy / 'events.jsonl'}:9: goal 1 has 2 of its 5 steps (cut or lines missing)"
+
+
+def test_cut_mid_line_is_refused(copy):
+    raw = (copy / "events.jsonl").read_bytes()
+    (copy / "events.jsonl").write_bytes(raw[: len(raw) // 2])
+    problem = replay(copy).problem
+    assert problem.startswith(f"{copy / 'events.jsonl'}:") and "not a JSON line" in problem
+    assert "the manifest lists 18 lines" in problem
+
+
+def test_removed_last_goal_is_refused(copy):
+    _write_lines(copy, _lines(copy)[:12])  # goals 0 and 1 whole; goal 2 gone
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}: cut after line 12 of 18: goals 2-2 of 3 missing "
+        "(from image 'chair', 5 steps)"
+    )
+
+
+def test_removed_middle_goal_is_refused(copy):
+    lines = _lines(copy)
+    _write_lines(copy, lines[:6] + lines[12:])
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:7: goal 2 ('chair') where goal 1 ('sofa') was expected "
+        "(reordered or missing lines)"
+    )
+
+
+def test_reordered_steps_are_refused(copy):
+    lines = _lines(copy)
+    lines[2], lines[3] = lines[3], lines[2]
+    _write_lines(copy, lines)
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:3: step 2 of goal 0 where step 1 of goal 0 was expected "
+        "(reordered or missing lines)"
+    )
+
+
+def test_a_dropped_step_line_is_refused(copy):
+    lines = _lines(copy)
+    _write_lines(copy, lines[:3] + lines[4:])
+    assert "where step 2 of goal 0 was expected" in replay(copy).problem
+
+
+def test_changed_observation_is_caught_by_its_digest(copy):
+    obs = copy / "obs" / "000003.npz"
+    with np.load(obs) as z:
+        arrays = dict(z)
+    arrays["a0_depth"] = np.where(arrays["a0_depth"] > 0, arrays["a0_depth"] * 0.5, 0).astype(np.float32)
+    np.savez_compressed(obs, **arrays)
+    assert replay(copy).problem == f"{obs}: differs from the digest recorded at {copy / 'events.jsonl'}:5"
+
+
+def test_changed_observation_changes_the_decisions(copy):
+    """Re-sealed, the edit is what another camera would have given: the runtime must decide otherwise."""
+    obs = copy / "obs" / "000001.npz"
+    with np.load(obs) as z:
+        arrays = dict(z)
+    arrays["a0_depth"] = np.where(arrays["a0_depth"] > 0, arrays["a0_depth"] * 0.5, 0).astype(np.float32)
+    np.savez_compressed(obs, **arrays)
+    reseal(copy)
+    report = replay(copy)
+    assert report.problem is None and not report.identical
+    assert report.mismatches[0].startswith("events.jsonl:3: step 1: ")
+
+
+def test_missing_observation_file_is_refused(copy):
+    (copy / "obs" / "000014.npz").unlink()
+    assert replay(copy).problem == f"{copy / 'obs' / '000014.npz'}: missing (the observations of step 14)"
+
+
+def test_trace_only_change_is_caught(copy):
+    lines = _lines(copy)
+    rec = json.loads(lines[2])
+    assert rec["type"] == "step"
+    rec["traces"][1]["mode"] = "goal" if rec["traces"][1].get("mode") != "goal" else "explore"
+    lines[2] = json.dumps(rec) + "\n"
+    _write_lines(copy, lines)
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}: content differs from the manifest's digest (18 lines, manifest 18): "
+        "edited or reordered"
+    )
+    reseal(copy)  # as if recorded by code whose traces differ while its actions do not
+    report = replay(copy)
+    assert report.problem is None
+    assert report.mismatches == ["events.jsonl:3: step 1: decision trace differs"]
+
+
+def test_changed_action_is_caught(copy):
+    lines = _lines(copy)
+    rec = json.loads(lines[1])
+    rec["actions"][0] = "TURN_RIGHT" if rec["actions"][0] != "TURN_RIGHT" else "TURN_LEFT"
+    lines[1] = json.dumps(rec) + "\n"
+    _write_lines(copy, lines)
+    reseal(copy)
+    (first,) = replay(copy, max_report=1).mismatches
+    assert first.startswith("events.jsonl:2: step 0: actions [") and "!= recorded [" in first
+
+
+def test_manifest_end_of_subtask_is_checked(copy):
+    man = json.loads((copy / "manifest.json").read_text())
+    man["goals"][0]["end"] = "stop"
+    (copy / "manifest.json").write_text(json.dumps(man))
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:7: goal 0 ends by agents_done, the manifest says stop"
+    )
+
+
+def test_crashed_run_is_a_partial_recording(tmp_path):
+    root = tmp_path / "rec"
+    with pytest.raises(RuntimeError, match="camera unplugged"):
+        record(root, fail_at=7, agents=1)
+    man = json.loads((root / "manifest.json").read_text())
+    assert not man["complete"] and man["goals"][-1]["end"] == "interrupted"
+    assert replay(root).problem == (
+        f"{root}: partial recording: the run stopped during goal 1 after 7 steps "
+        "(RuntimeError: camera unplugged)"
+    )
+
+
+def test_recording_never_closed_is_refused(copy):
+    (copy / "manifest.json").unlink()
+    assert replay(copy).problem == (
+        f"{copy / 'manifest.json'}: missing: the recording was never closed (the run did not finish)"
+    )
+
+
+def test_other_format_versions_are_refused(copy):
+    meta = json.loads((copy / "meta.json").read_text())
+    del meta["format"], meta["version"]  # what version 1 wrote
+    (copy / "meta.json").write_text(json.dumps(meta))
+    assert replay(copy).problem == (
+        f"{copy / 'meta.json'}: anygoal-recording version 1; this replay reads anygoal-recording "
+        "version 2 (record again)"
+    )
+
+
+def test_unknown_event_type_is_refused(copy):
+    lines = _lines(copy)
+    _write_lines(copy, [*lines[:2], json.dumps({"type": "vlm", "answer": "A"}) + "\n", *lines[2:]])
+    reseal(copy)
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:3: unknown event type 'vlm' (format 2 has goal, step)"
+    )
+
+
+def test_malformed_manifest_is_refused(copy):
+    (copy / "manifest.json").write_text(
+        json.dumps({"format": "anygoal-recording", "version": 2, "complete": True})
+    )
+    assert "malformed manifest" in replay(copy).problem
+
+
+@pytest.mark.parametrize(
+    ("actions", "end"),
+    [(["FORWARD", "STOP"], "stop"), ([None, None], "agents_done"), ([None, "FORWARD"], "step_cap")],
+)
+def test_end_of_a_subtask(actions, end):
+    assert end_of(actions) == end
+
+
+def test_replay_cli_exit_status(recording, copy, capsys):
+    ok = subprocess.run(
+        [sys.executable, "-m", "sim_harness", "replay", str(recording)], capture_output=True, text=True
+    )
+    assert ok.returncode == 0
+    assert ok.stdout == "replay identical: 15 steps, every action and decision trace matched\n"
+    lines = _lines(copy)
+    rec = json.loads(lines[2])
+    rec["traces"][0]["decision_marker"] = 1
+    lines[2] = json.dumps(rec) + "\n"
+    _write_lines(copy, lines)
+    reseal(copy)
+    differs = subprocess.run(
+        [sys.executable, "-m", "sim_harness", "replay", str(copy)], capture_output=True, text=True
+    )
+    assert differs.returncode == 1 and differs.stdout == ""
+    assert differs.stderr.splitlines() == [
+        "events.jsonl:3: step 1: decision trace differs",
+        "replay differs after 15 steps",
+    ]
+    _write_lines(copy, lines[:5])
+    assert main(["replay", str(copy)]) == 1
+    err = capsys.readouterr().err
+    assert (
+        err
+        == f"replay refused: {copy / 'events.jsonl'}:5: goal 0 has 4 of its 5 steps (cut or lines missing)\n"
+    )
