@@ -244,26 +244,6 @@ def test_nearest_frontier_baseline_takes_the_closest():
     assert ev["policy"] == "nearest_frontier" and ev["choice"] == int(np.argmin(dists))
 
 
-def test_two_agents_penalise_each_others_targets():
-    cfg = make_cfg("go1")
-    a, b = Agent(cfg, 0), Agent(cfg, 1)
-    for ag in (a, b):
-        ag.start_goal(Goal("object", "unicorn"), 0.0)
-    pose_a, pose_b = START, Pose2D(-3.0, 0.5, 0.0)
-    obs_a = Observation(shoot(cfg, flat_scene(), pose_a)[0], pose_a, 0.0)
-    obs_b = Observation(shoot(cfg, flat_scene(), pose_b)[0], pose_b, 0.0)
-    a.observe(obs_a)
-    b.observe(obs_b)
-    shared = SharedMap.from_mappers([a.mapper, b.mapper])
-    ra = a.decide(obs_a, shared, [])
-    rb = b.decide(obs_b, shared, [ra.target])
-    ev = rb.trace["eval"]
-    assert ev["peers"] == [list(ra.target)]
-    for f in ev["frontiers"]:
-        near = math.hypot(f["anchor"][0] - ra.target[0], f["anchor"][1] - ra.target[1]) < 100
-        assert f["s_alloc"] == pytest.approx(f["s"] * (0.6 if near else 1.0))
-
-
 def test_decide_before_a_goal_is_an_error():
     cfg = level_cfg()
     agent = Agent(cfg)

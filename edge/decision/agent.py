@@ -281,6 +281,12 @@ class Agent:
             elif not plan.reachable or plan.stg is None:
                 st.blacklist.append(st.target.cell)
                 st.force_eval = "target unreachable"
+            elif self._blocked and plan.distance_cells * self.cfg.map.resolution_m <= self.cfg.nav.forward_m:
+                # Minimal fix (issue 14, flagged for the agent's rewrite): a FORWARD that did not move
+                # with the target closer than one step marks the obstacle beyond the target, so the
+                # plan would not change and the agent would repeat the blocked motion forever.
+                st.blacklist.append(st.target.cell)
+                st.force_eval = "target blocked"
             else:
                 return self._move(obs.pose, plan, trace)
             st.target = None

@@ -40,8 +40,10 @@ def drive(
     relevance: tuple[float, float] | None = None,
     t0: float = 0.0,
     keep_observations: bool = False,
+    invisible: list[Box] = (),
 ) -> LoopRecord:
-    """Until STOP, an exhausted budget or ``max_steps``. ``relevance``: (goal in view, not in view)."""
+    """Until STOP, an exhausted budget or ``max_steps``. ``relevance``: (goal in view, not in view).
+    ``invisible``: boxes that block motion but that the camera does not see (glass, a black sofa)."""
     intr, mount = intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)
     min_area = cfg.perception.min_mask_area_px
     rec = LoopRecord(poses=[pose], stamp=t0)
@@ -67,7 +69,7 @@ def drive(
         if res.action is None or res.action.name == "STOP":
             break
         pose = move(
-            boxes,
+            [*boxes, *invisible],
             pose,
             int(res.action),
             cfg.nav.forward_m,

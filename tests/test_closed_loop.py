@@ -1,0 +1,100 @@
+"""Closed-loop behaviour in small built scenes: what the robot does, not how the code does it."""
+
+from __future__ import annotations
+
+import math
+
+from helpers import make_cfg, shoot
+
+from edge.decision.actions import Action
+from edge.decision.agent import Agent, Observation
+from edge.decision.goals import Goal
+from edge.demo.box_loop import drive
+from edge.demo.boxworld import Box, move, room_walls
+from edge.geometry.transforms import Pose2D
+from sim_harness.team import Team
+
+# Two rooms joined by two doorways; the one straight ahead holds a glass pane the depth camera
+# cannot see. The chair is in the far room, out of sight from the start behind a wall stub.
+CHAIR = Box(4.6, -2.6, 0.0, 5.2, -2.0, 0.9, id=5, label="chair")
+ROOMS = [
+    *room_walls(-1.5, -3.0, 6.0, 3.0),
+    Box(2.0, -3.0, 0.0, 2.1, -0.6, 2.5),  # dividing wall, doorway y in [-0.6, 0.6] (glass) ...
+    Box(2.0, 0.6, 0.0, 2.1, 1.6, 2.5),  # ... and an open one, y in [1.6, 3.0]
+    Box(3.0, -3.0, 0.0, 3.1, -0.8, 2.5),  # wall stub hiding the chair
+    CHAIR,
+]
+GLASS = Box(2.0, -0.6, 0.0, 2.1, 0.6, 2.0)
+
+
+def _footprint_distance(box: Box, pose: Pose2D) -> float:
+    dx = max(box.xmin - pose.x, 0.0, pose.x - box.xmax)
+    dy = max(box.ymin - pose.y, 0.0, pose.y - box.ymax)
+    return math.hypot(dx, dy)
+
+
+def test_invisible_obstacle_is_left_behind_and_the_goal_reached():
+    # The Stretch (GOAT) embodiment, with its depth image at the resolution the mapper projects anyway.
+    cfg = make_cfg(
+        "sim_goat",
+        **{
+            "camera.width": 90,
+            "camera.height": 160,
+            "camera.depth_downsample": 1,
+            "perception.min_mask_area_px": 10,
+        },
+    )
+    agent = Agent(cfg)
+    agent.start_goal(Goal("object", "chair"), 0.0)
+    rec = drive(agent, cfg, ROOMS, Pose2D(0.0, 0.0, 0.0), CHAIR.id, 220, invisible=[GLASS])
+    blocked = [
+        (p.x, p.y, p.yaw)
+        for p, q, r in zip(rec.poses, rec.poses[1:], rec.results, strict=False)
+        if r.action == Action.FORWARD and p == q
+    ]
+    assert blocked, "the agent never touched the glass: the scene does not test it"
+    assert all(x < 2.0 for x, _, _ in blocked)  # every bump was at the glass, from the near room
+    assert len(set(blocked)) == len(blocked), "a blocked motion was repeated from the same pose"
+    # The pane is felt out in a few bumps and then avoided (the marks are kept: forgetting them at
+    # each re-evaluation takes this run to 8 bumps).
+    assert len(blocked) <= 4
+    last = rec.results[-1]
+    assert last.action == Action.STOP and last.trace["stop_gate"]["reason"] == "ok"
+    assert rec.poses[-1].x > 2.1  # through the open doorway
+    assert _footprint_distance(CHAIR, rec.poses[-1]) <= cfg.nav.stop_distance_m + 0.1
+
+
+# A corridor open at both ends; the two agents start back to back in its middle.
+CORRIDOR = [Box(-5.5, 1.0, 0.0, 5.5, 1.1, 2.5), Box(-5.5, -1.1, 0.0, 5.5, -1.0, 2.5)]
+
+
+def _team_in_corridor(penalty: float, steps: int = 20):
+    cfg = make_cfg("go1", **{"allocator.separation_penalty": penalty})
+    team = Team(cfg, 2)
+    team.start_goal(Goal("object", "unicorn"), 0.0, 100)
+    poses = [Pose2D(0.0, 0.0, 0.0), Pose2D(0.0, 0.0, math.pi)]
+    for t in range(steps):
+        obs = [Observation(shoot(cfg, CORRIDOR, p)[0], p, 0.5 * t) for p in poses]
+        results = team.step(obs)
+        poses = [
+            move(CORRIDOR, p, int(r.action), cfg.nav.forward_m, math.radians(cfg.nav.turn_deg), 0.32)
+            for p, r in zip(poses, results, strict=True)
+        ]
+    grid = team.agents[0].grid
+    targets = [grid.cell_to_world(*r.target) for r in results]
+    return cfg, poses, [(float(x), float(y)) for x, y in targets], [r.target for r in results]
+
+
+def test_team_spreads_over_distinct_frontiers():
+    cfg, poses, targets, cells = _team_in_corridor(0.6)
+    (ax, _), (bx, _) = targets
+    assert ax > 3.0 and bx < -3.0  # one end of the corridor each
+    assert math.dist(cells[0], cells[1]) >= cfg.allocator.separation_px
+    assert poses[0].x > 0.5 and poses[1].x < -3.0  # and they drive there
+
+
+def test_without_the_separation_penalty_the_team_bunches():
+    """The ablation that makes the test above mean something: the same scene, no penalty."""
+    _, poses, targets, _ = _team_in_corridor(1.0)
+    assert all(x > 3.0 for x, _ in targets)  # both chase the same end
+    assert all(p.x > 0.0 for p in poses)
