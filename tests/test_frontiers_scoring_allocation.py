@@ -162,3 +162,96 @@ def test_single_agent_allocation_is_the_argmax(scores):
     s = np.array(scores)
     anchors = np.stack([np.zeros(len(s)), np.arange(len(s)) * 50.0], axis=1)
     assert allocate(s, anchors, [], None, ALLOC).index == int(np.argmax(s))
+
+
+def test_hysteresis_compares_against_the_penalised_previous_score():
+    """The previous target sits by a peer's target: its penalised 0.6 is what a switch must beat
+    by 1.5x (0.95 >= 0.9), although 0.95 < 1.5 x its raw 1.0."""
+    anchors = np.array([[0.0, 0.0], [0.0, 300.0]])
+    a = allocate(np.array([1.0, 0.95]), anchors, [(0, 50)], (0, 0), ALLOC)
+    assert (a.index, a.held) == (1, False)
+    assert a.reason == "switched: 0.9500 >= 1.5 x 0.6000"
+    np.testing.assert_allclose(a.adjusted, [0.6, 0.95])
+
+
+def test_hysteresis_holds_with_the_exact_reason_and_scores():
+    anchors = np.array([[0.0, 0.0], [0.0, 200.0]])
+    hold = allocate(np.array([0.5, 0.749]), anchors, [], (0, 10), ALLOC)
+    assert (hold.index, hold.held, hold.reason) == (0, True, "held: 0.7490 < 1.5 x 0.5000")
+    np.testing.assert_array_equal(hold.adjusted, [0.5, 0.749])
+
+
+def test_still_the_best_is_reported_as_held():
+    anchors = np.array([[0.0, 0.0], [0.0, 200.0]])
+    a = allocate(np.array([0.9, 0.2]), anchors, [], (0, 5), ALLOC)
+    assert (a.index, a.held, a.reason) == (0, True, "previous target is still the best")
+    assert a.held is True
+    np.testing.assert_array_equal(a.adjusted, [0.9, 0.2])
+
+
+def test_first_pick_and_vanished_target_are_not_held():
+    anchors = np.array([[0.0, 0.0], [0.0, 200.0]])
+    first = allocate(np.array([0.2, 0.9]), anchors, [], None, ALLOC)
+    assert (first.index, first.held, first.reason) == (1, False, "no previous target")
+    assert first.held is False
+    np.testing.assert_array_equal(first.adjusted, [0.2, 0.9])
+    gone = allocate(np.array([0.9, 0.2]), anchors, [], (100, 100), ALLOC)
+    assert (gone.index, gone.held, gone.reason) == (0, False, "previous target vanished")
+
+
+def test_reidentify_measures_distance_in_both_axes():
+    anchors = np.array([[50.0, 60.0], [200.0, 200.0]])
+    assert reidentify(anchors, (80, 60), 30) == 0  # 30 px along rows
+    assert reidentify(anchors, (50, 91), 30) is None  # 31 px along columns
+    assert reidentify(anchors, (50, 30), 30) == 0
+    assert reidentify(anchors, (190, 210), 30) == 1  # the nearest anchor, not the first
+    assert reidentify(np.array([[7.0, 9.0]]), (7, 9), 0) == 0  # a single frontier, exactly there
+    assert reidentify(np.zeros((0, 2)), (7, 9), 30) is None
+    assert reidentify(anchors, None, 30) is None
+
+
+def test_separation_penalty_measures_distance_in_both_axes():
+    anchors = np.array([[100.0, 0.0], [100.0, 150.0], [250.0, 0.0]])
+    np.testing.assert_allclose(separation_factors(anchors, [(100, 40)], ALLOC), [0.6, 1.0, 1.0])
+    np.testing.assert_allclose(separation_factors(anchors, [(180, 0)], ALLOC), [0.6, 1.0, 0.6])
+    np.testing.assert_allclose(separation_factors(anchors, [], ALLOC), [1.0, 1.0, 1.0])
+
+
+def test_minmax_edge_cases():
+    empty = minmax(np.array([], dtype=np.int64))
+    assert empty.dtype == np.float64 and empty.shape == (0,)
+    one = minmax(np.array([0.3]))
+    np.testing.assert_array_equal(one, [1.0])
+    tied = minmax(np.array([3, 3]))
+    assert tied.dtype == np.float64 and tied.shape == (2,)
+    np.testing.assert_array_equal(tied, [1.0, 1.0])
+    np.testing.assert_array_equal(minmax(np.array([0.0, 1e-12])), [1.0, 1.0])  # a tie within 1e-12
+    np.testing.assert_allclose(minmax(np.array([2.0, 4.0, 3.0])), [0.0, 1.0, 0.5])
+
+
+def test_no_answer_scores_carry_ucb_and_no_vlm():
+    fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
+    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig())
+    assert sc.source == "ucb_only:no_judge"
+    np.testing.assert_allclose(sc.ucb, [1.35, 1.24])
+    np.testing.assert_array_equal(sc.p_vlm, [0.0, 0.0])
+    assert sc.p_vlm.shape == (2,) and sc.gate is None and sc.gate_open is None
+    np.testing.assert_allclose(sc.s, [1.0, 0.0])
+    sc.s[0] = 7.0
+    assert sc.ucb_norm[0] == 1.0  # s is its own array
+
+
+def test_answer_without_a_gate_is_open_and_blended():
+    fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
+    sc = score_frontiers(fr, JudgeAnswer(1, (0, 1), None), BVMConfig(), ScoringConfig(w=0.25))
+    assert sc.gate_open is True and sc.gate is None and sc.source == "vlm"
+    assert sc.p_vlm.dtype == np.float64
+    np.testing.assert_allclose(sc.s, [0.25 * 1.0, 0.75 * 1.0 + 0.25 * 0.0])
+
+
+def test_open_gate_passes_its_value_through():
+    fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
+    sc = score_frontiers(fr, JudgeAnswer(1, (0.3, 0.7), 0.8), BVMConfig(beta=0.0), ScoringConfig())
+    assert sc.gate == 0.8 and sc.gate_open is True
+    np.testing.assert_allclose(sc.ucb, [0.5, 0.9])  # beta 0: the mean alone
+    np.testing.assert_allclose(sc.s, [0.5 * 0.3 + 0.0, 0.5 * 0.7 + 0.5])

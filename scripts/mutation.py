@@ -1,0 +1,165 @@
+"""Mutation score of the core with mutmut: one JSON line ``{"killed": K, "survived": S, "score": K/(K+S)}``.
+
+mutmut works on a copy of the project (``out/mutation/work``) configured for the modules asked for, so
+the worktree never holds ``mutants/`` and the module list is an argument, not a fixed setting:
+
+    python scripts/mutation.py edge/decision/allocator.py sim_harness/episodes.py
+    python scripts/mutation.py --resume ...      # keep the results of an interrupted run
+
+Modules run one at a time (chunks) under ``nice``; each mutant runs only the selected tests that
+executed its function. Killed counts timeouts and crashes (the tests did not pass); survived counts
+mutants no test covered and those that only finished suspiciously slowly. The survivors' diffs go to
+``out/mutation/survivors.txt``; a progress line per module goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_MODULES = [
+    "edge/decision/allocator.py",
+    "edge/decision/scoring.py",
+    "edge/decision/stop_gate.py",
+    "sim_harness/episodes.py",
+    "sim_harness/recording.py",
+]
+DEFAULT_TESTS = [
+    "tests/test_frontiers_scoring_allocation.py",
+    "tests/test_stop_gate.py",
+    "tests/test_sim_episodes_metrics.py",
+    "tests/test_episodes_loader.py",
+    "tests/test_recording.py",
+]
+KILLED = {"killed", "timeout", "segfault", "caught by type check"}
+SURVIVED = {"survived", "no tests", "suspicious"}
+
+
+def _toml_list(items: list[str]) -> str:
+    return "[" + ", ".join(json.dumps(i) for i in items) + "]"
+
+
+def prepare(work: Path, modules: list[str], tests: list[str], resume: bool) -> None:
+    """A copy of the tracked and unignored files (mtimes kept, so mutmut sees what changed)."""
+    if work.exists() and not resume:
+        shutil.rmtree(work)
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    ).stdout.split(b"\0")
+    for raw in filter(None, files):
+        rel = Path(raw.decode())
+        src, dst = ROOT / rel, work / rel
+        if not src.is_file():
+            continue
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst)
+    sources = sorted({m.split("/")[0] for m in modules})
+    config = (
+        "\n[tool.mutmut]\n"
+        f"source_paths = {_toml_list(sources)}\n"
+        f"only_mutate = {_toml_list(modules)}\n"
+        f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
+        'pytest_add_cli_args = ["-p", "no:cacheprovider"]\n'
+    )
+    with (work / "pyproject.toml").open("a", encoding="utf-8") as f:
+        f.write(config)
+
+
+def module_name(path: str) -> str:
+    return path.removesuffix(".py").replace("/", ".")
+
+
+def statuses(work: Path, module: str) -> dict[str, str]:
+    """mutant name -> mutmut status, from mutmut's own records of one module."""
+    meta = work / "mutants" / (module + ".meta")
+    if not meta.is_file():
+        return {}
+    from mutmut.stats import status_by_exit_code
+
+    codes = json.loads(meta.read_text())["exit_code_by_key"]
+    return {name: status_by_exit_code[code] for name, code in codes.items()}
+
+
+def run_module(work: Path, module: str, children: int) -> None:
+    pattern = module_name(module) + ".*"
+    cmd = [
+        "nice",
+        "-n",
+        "15",
+        sys.executable,
+        "-m",
+        "mutmut",
+        "run",
+        "--max-children",
+        str(children),
+        pattern,
+    ]
+    log = (work.parent / "mutmut.log").open("a", encoding="utf-8")
+    log.write(f"\n=== {' '.join(cmd)}\n")
+    log.flush()
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
+    proc = subprocess.run(cmd, cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env)
+    if proc.returncode != 0:
+        sys.exit(f"mutation: mutmut failed on {module} (exit {proc.returncode}); see {log.name}")
+
+
+def survivors_report(work: Path, names: list[str]) -> str:
+    out = []
+    for name in names:
+        shown = subprocess.run(
+            [sys.executable, "-m", "mutmut", "show", name], cwd=work, capture_output=True, text=True
+        )
+        out.append(f"### {name}\n{shown.stdout.strip()}\n")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("modules", nargs="*", default=DEFAULT_MODULES, help="source files to mutate")
+    p.add_argument("--tests", nargs="+", default=DEFAULT_TESTS, help="test files mutants are checked with")
+    p.add_argument("--out", default=str(ROOT / "out" / "mutation"))
+    p.add_argument("--children", type=int, default=max(1, (os.cpu_count() or 2) // 2))
+    p.add_argument("--resume", action="store_true", help="keep earlier results, run what is unchecked")
+    args = p.parse_args(argv)
+    for m in args.modules:
+        if not (ROOT / m).is_file() or not m.endswith(".py"):
+            p.error(f"not a Python source file of this project: {m}")
+    out = Path(args.out)
+    work = out / "work"
+    out.mkdir(parents=True, exist_ok=True)
+    prepare(work, args.modules, [t for t in args.tests if (ROOT / t).exists()], args.resume)
+    killed = survived = 0
+    survivors: list[str] = []
+    for m in args.modules:
+        st = statuses(work, m)
+        if not st or "not checked" in st.values() or not args.resume:
+            run_module(work, m, args.children)
+            st = statuses(work, m)
+        k = sum(s in KILLED for s in st.values())
+        s_names = sorted(n for n, s in st.items() if s in SURVIVED)
+        unchecked = sum(s not in KILLED | SURVIVED for s in st.values())
+        killed, survived = killed + k, survived + len(s_names)
+        survivors += s_names
+        note = f", {unchecked} unchecked" if unchecked else ""
+        print(f"mutation: {m}: {k} killed, {len(s_names)} survived{note}", file=sys.stderr)
+    (out / "survivors.txt").write_text(survivors_report(work, survivors))
+    total = killed + survived
+    print(
+        json.dumps(
+            {"killed": killed, "survived": survived, "score": round(killed / total, 4) if total else None}
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

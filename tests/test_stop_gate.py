@@ -1,0 +1,40 @@
+"""DistGate (paper Appendix): every branch, with the exact decision and reason, and the boundaries."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from edge.config.schema import StopGateConfig
+from edge.decision.stop_gate import GateDecision, check_stop
+
+PATCHED = StopGateConfig()  # 3.0 m, a projection required
+UNPATCHED = StopGateConfig(require_projection=False)
+
+
+@pytest.mark.parametrize(
+    ("distance", "cfg", "expected"),
+    [
+        (None, PATCHED, GateDecision(False, "no_projection")),
+        (None, UNPATCHED, GateDecision(True, "no_projection_allowed")),
+        (0.0, PATCHED, GateDecision(True, "ok")),
+        (2.99, PATCHED, GateDecision(True, "ok")),
+        (3.0, PATCHED, GateDecision(True, "ok")),  # at the limit: allowed
+        (3.0001, PATCHED, GateDecision(False, "too_far")),
+        (3.5, UNPATCHED, GateDecision(False, "too_far")),  # the unpatched gate still checks distance
+        (0.4, UNPATCHED, GateDecision(True, "ok")),
+        (1.5, StopGateConfig(max_stop_distance_m=1.0), GateDecision(False, "too_far")),
+    ],
+)
+def test_each_branch(distance, cfg, expected):
+    got = check_stop(distance, cfg)
+    assert got == expected
+    assert got.allowed is expected.allowed  # a real bool, not merely falsy
+
+
+@given(st.floats(0.0, 50.0), st.floats(0.0, 100.0))
+def test_a_projection_is_allowed_exactly_within_the_limit(distance, limit):
+    got = check_stop(distance, StopGateConfig(max_stop_distance_m=limit))
+    assert got.allowed == (distance <= limit)
+    assert got.reason == ("ok" if distance <= limit else "too_far")
