@@ -231,19 +231,32 @@ def parse_file(data: Any, src: str) -> list[Episode]:
     return out
 
 
+def content_files(content: Path) -> list[Path]:
+    """The content files of a split, in GOAT's order (sorted scene names). GOAT reads only
+    ``{scene}.json.gz``; a plain ``{scene}.json`` is read too where no ``.json.gz`` of that scene
+    exists (hand-edited fixtures), never both."""
+    by_scene: dict[str, Path] = {}
+    for f in sorted(content.glob("*.json")):
+        by_scene[f.name.removesuffix(".json")] = f
+    for f in sorted(content.glob("*.json.gz")):
+        by_scene[f.name.removesuffix(".json.gz")] = f
+    return [by_scene[k] for k in sorted(by_scene)]
+
+
 def load_episodes(path: str | Path) -> list[Episode]:
-    """A split file (with its ``content/`` beside it) or a single content file."""
+    """A split file (with its ``content/`` beside it) or a single content file.
+
+    As habitat-lab 0.2.3 (GOAT-Bench's) does: the split file's own episodes first, then, when a
+    ``content/`` directory is beside it, every content file's; ids are renumbered per file.
+    """
     path = Path(path)
-    data = _open_json(path)
-    eps = parse_file(data, str(path))
-    if eps:
-        return eps
+    eps = parse_file(_open_json(path), str(path))
     content = path.parent / "content"
-    files = sorted(content.glob("*.json.gz")) + sorted(content.glob("*.json"))
-    if not files:
+    if content.is_dir():
+        for f in content_files(content):
+            eps.extend(parse_file(_open_json(f), str(f)))
+    if not eps:
         raise EpisodeError(f"{path}: no episodes in the file and no content/*.json.gz beside it")
-    for f in files:
-        eps.extend(parse_file(_open_json(f), str(f)))
     return eps
 
 
