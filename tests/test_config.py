@@ -168,7 +168,7 @@ def test_every_field_documents_itself():
         ),
         (
             "nav:\n  max_wall_s: 0\n",
-            "config error: nav.max_wall_s = 0 (in {p}): expected a number in [1, inf] or null",
+            "config error: nav.max_wall_s = 0 (in {p}): expected a number >= 1, or .inf or null for no limit",
         ),
         ("bvm:\n  betta: 1.7\n", "config error: unknown key 'bvm.betta' (in {p}); did you mean 'bvm.beta'?"),
         (
@@ -278,3 +278,173 @@ def test_cli_bad_config_exits_2_with_one_line(tmp_path):
 def test_cli_unknown_profile_exits_2(capsys):
     assert main(["config", "show", "sim_goatt"]) == 2
     assert "did you mean 'sim_goat'?" in capsys.readouterr().err
+
+
+# One row per cross-key constraint (check_consistency): the YAML that breaks it and the exact line.
+CROSS_KEY = [
+    (
+        "occupancy:\n  clip_min: 0.0\n",
+        "occupancy.clip_min = 0.0 (in {p}): expected a number < 0 (the unknown prior)",
+    ),
+    (
+        "occupancy:\n  clip_max: 1.0\n",  # the default publish threshold 1.5 no longer fits
+        "occupancy.publish_threshold = 1.5 (in {p}): expected a number <= occupancy.clip_max (1)",
+    ),
+    (
+        "occupancy:\n  occupied_threshold: 3.6\n",
+        "occupancy.occupied_threshold = 3.6 (in {p}): expected a number in (0, occupancy.clip_max (3.5)]: "
+        "at 0 every unknown cell is an obstacle",
+    ),
+    (
+        "occupancy:\n  occupied_threshold: 0\n",
+        "occupancy.occupied_threshold = 0.0 (in {p}): expected a number in (0, occupancy.clip_max (3.5)]: "
+        "at 0 every unknown cell is an obstacle",
+    ),
+    (
+        "occupancy:\n  obstacle_min_height_m: 1.5\n",  # equal to the max: an empty band
+        "occupancy.obstacle_min_height_m = 1.5 (in {p}): expected a number < "
+        "occupancy.obstacle_max_height_m (1.5)",
+    ),
+    (
+        "camera:\n  min_depth_m: 5.0\n",
+        "camera.min_depth_m = 5.0 (in {p}): expected a number < camera.max_depth_m (5)",
+    ),
+    (
+        "camera:\n  width: 12\n  height: 10\n  depth_downsample: 11\n",
+        "camera.depth_downsample = 11 (in {p}): expected an integer no larger than the image (10)",
+    ),
+    (
+        "camera:\n  fx: 200\n  cx: 361\n",
+        "camera.cx = 361.0 (in {p}): expected a number in [0, 360] or null",
+    ),
+    (
+        "camera:\n  fx: 200\n  cy: 640.5\n",
+        "camera.cy = 640.5 (in {p}): expected a number in [0, 640] or null",
+    ),
+    ("camera:\n  fy: 200\n", "camera.fy = 200.0 (in {p}): expected null while camera.fx is null"),
+    ("camera:\n  cx: 180\n", "camera.cx = 180.0 (in {p}): expected null while camera.fx is null"),
+    ("camera:\n  cy: 320\n", "camera.cy = 320.0 (in {p}): expected null while camera.fx is null"),
+    (
+        "projector:\n  max_distance_m: 0.1\n",
+        "projector.max_distance_m = 0.1 (in {p}): expected a number > camera.min_depth_m (0.1)",
+    ),
+    (
+        "nav:\n  collision_threshold_m: 0.25\n",
+        "nav.collision_threshold_m = 0.25 (in {p}): expected a number < nav.forward_m (0.25)",
+    ),
+    (
+        "nav:\n  stop_distance_m: 3.5\n",
+        "stop_gate.max_stop_distance_m = 3.0 (in {p}): expected a number >= nav.stop_distance_m (3.5)",
+    ),
+    (
+        "fmm:\n  dilation_kernel_cells: 4\n",
+        "fmm.dilation_kernel_cells = 4 (in {p}): expected an odd integer or null",
+    ),
+]
+
+
+@pytest.mark.parametrize(("body", "expected"), CROSS_KEY)
+def test_each_cross_key_constraint(tmp_path, body, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(body)
+    with pytest.raises(ConfigError) as exc:
+        load_file(path)
+    assert str(exc.value) == "config error: " + expected.format(p=path)
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        "camera:\n  fx: 200\n  fy: 210\n  cx: 360\n  cy: 0\n",  # the principal point on the image edge
+        "occupancy:\n  clip_max: 1.5\n  occupied_threshold: 1.5\n",  # thresholds at the clip
+        "occupancy:\n  obstacle_min_height_m: 1.49\n",
+        "camera:\n  width: 12\n  height: 10\n  depth_downsample: 10\n",
+        "projector:\n  max_distance_m: 0.11\n",
+        "nav:\n  collision_threshold_m: 0.249\n",
+        "nav:\n  stop_distance_m: 3.0\n",
+        "fmm:\n  dilation_kernel_cells: 5\n",
+    ],
+)
+def test_cross_key_boundaries_that_are_allowed(tmp_path, body):
+    path = tmp_path / "ok.yaml"
+    path.write_text(body)
+    load_file(path)
+
+
+def test_every_profile_satisfies_the_constraints():
+    from edge.config.loader import check_consistency, profile_names
+
+    for name in profile_names():
+        check_consistency(load_profile(name))
+
+
+@pytest.mark.parametrize(
+    ("stages", "problem"),
+    [
+        ("gate,banana", "unknown banana"),
+        ("caption,gate", "select missing"),
+        ("select,gate,select", "select twice"),
+        ("", "select missing"),
+    ],
+)
+def test_vlm_stages_are_checked_at_load(tmp_path, stages, problem):
+    path = tmp_path / "bad.yaml"
+    path.write_text(f"vlm:\n  stages: '{stages}'\n")
+    with pytest.raises(ConfigError) as exc:
+        load_file(path)
+    assert str(exc.value) == (
+        f"config error: vlm.stages = {stages!r} (in {path}): expected a comma-separated list of caption, "
+        f"gate, frontier, select, each once, with select ({problem})"
+    )
+
+
+def test_vlm_stages_accept_any_order_and_spaces():
+    cfg = apply_overrides(EdgeConfig(), {"vlm": {"stages": " select , gate "}})
+    from edge.config.loader import parse_stages
+
+    assert parse_stages(cfg.vlm.stages) == ["select", "gate"]
+
+
+def test_the_judge_refuses_a_hand_built_config_the_same_way():
+    import dataclasses
+
+    from edge.vlm.judge import VLMJudge
+
+    cfg = EdgeConfig()
+    cfg = dataclasses.replace(cfg, vlm=dataclasses.replace(cfg.vlm, stages="gate,banana"))
+    with pytest.raises(ConfigError, match=r"vlm.stages = 'gate,banana': expected .* \(unknown banana\)"):
+        VLMJudge(cfg)
+
+
+def test_inf_means_no_wall_clock_limit(tmp_path):
+    path = tmp_path / "field.yaml"
+    path.write_text("extends: go1\nnav:\n  max_wall_s: .inf\n")
+    assert load_file(path).nav.max_wall_s is None  # the same as null: no limit
+    assert load_profile("go1").nav.max_wall_s == 600.0
+
+
+@pytest.mark.parametrize(
+    ("body", "expected"),
+    [
+        (
+            "nav:\n  max_wall_s: -.inf\n",
+            "nav.max_wall_s = -inf (in {p}): expected a finite number >= 1, or .inf or null for no limit",
+        ),
+        (
+            "nav:\n  max_wall_s: .nan\n",
+            "nav.max_wall_s = nan (in {p}): expected a finite number >= 1, or .inf or null for no limit",
+        ),
+        ("bvm:\n  beta: .inf\n", "bvm.beta = inf (in {p}): expected a finite number in [0, 100]"),
+        ("camera:\n  fx: .inf\n", "camera.fx = inf (in {p}): expected a finite number >= 1 or null"),
+        (
+            "nav:\n  max_steps: .inf\n",
+            "nav.max_steps = inf (in {p}): expected a finite integer in [1, 100000]",
+        ),
+    ],
+)
+def test_infinity_elsewhere_is_refused_saying_so(tmp_path, body, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(body)
+    with pytest.raises(ConfigError) as exc:
+        load_file(path)
+    assert str(exc.value) == "config error: " + expected.format(p=path)

@@ -17,9 +17,11 @@ from typing import Any
 
 import yaml
 
-from edge.config.schema import EdgeConfig
+from edge.config.schema import VLM_REQUIRED_STAGES, VLM_STAGES, EdgeConfig
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
+# Keys whose null means "no limit": YAML's .inf says the same and is read as null.
+NO_LIMIT_KEYS = frozenset({"nav.max_wall_s"})
 
 
 class ConfigError(ValueError):
@@ -64,10 +66,12 @@ def _describe_allowed(meta: Mapping[str, Any], kind: str) -> str:
     article = "an" if kind[0] in "aeiou" else "a"
     if lo is None and hi is None:
         return f"{article} {kind}"
+    if hi is None:
+        return f"{article} {kind} {'>' if meta.get('lo_open') else '>='} {lo:g}"
+    if lo is None:
+        return f"{article} {kind} <= {hi:g}"
     left = "(" if meta.get("lo_open") else "["
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    return f"{article} {kind} in {left}{lo_s}, {hi_s}]"
+    return f"{article} {kind} in {left}{lo:g}, {hi:g}]"
 
 
 def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: str | None) -> Any:
@@ -83,7 +87,9 @@ def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: st
 
     def fail(kind: str) -> ConfigError:
         allowed = _describe_allowed(meta, kind)
-        if optional:
+        if key in NO_LIMIT_KEYS:
+            allowed += ", or .inf or null for no limit"
+        elif optional:
             allowed += " or null"
         return ConfigError(f"config error: {key} = {value!r}{_where(source)}: expected {allowed}")
 
@@ -103,13 +109,18 @@ def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: st
             raise fail("pair")
         return tuple(float(v) for v in value)
     if hint in (int, float):
+        kind = "integer" if hint is int else "number"
+        if _is_number(value) and not math.isfinite(value):
+            if key in NO_LIMIT_KEYS and value > 0:
+                return None  # .inf: no limit
+            raise fail(f"finite {kind}")
         if not _is_number(value) or (hint is int and float(value) != int(value)):
-            raise fail("integer" if hint is int else "number")
+            raise fail(kind)
         num = int(value) if hint is int else float(value)
         lo, hi = meta.get("lo"), meta.get("hi")
         too_low = lo is not None and (num <= lo if meta.get("lo_open") else num < lo)
-        if too_low or (hi is not None and num > hi) or not math.isfinite(num):
-            raise fail("integer" if hint is int else "number")
+        if too_low or (hi is not None and num > hi):
+            raise fail(kind)
         return num
     raise TypeError(f"unsupported config annotation {hint!r} for {key}")  # programming error
 
@@ -148,16 +159,45 @@ def apply_overrides(base: EdgeConfig, overrides: Mapping[str, Any], source: str 
     return cfg
 
 
+def parse_stages(text: str, source: str | None = None) -> list[str]:
+    """``vlm.stages``: known stage names, each once, including the required ones."""
+    stages = [st.strip() for st in text.split(",") if st.strip()]
+    unknown = [st for st in stages if st not in VLM_STAGES]
+    twice = sorted({st for st in stages if stages.count(st) > 1})
+    missing = [st for st in VLM_REQUIRED_STAGES if st not in stages]
+    problem = (
+        f"unknown {', '.join(unknown)}"
+        if unknown
+        else f"{', '.join(twice)} twice"
+        if twice
+        else f"{', '.join(missing)} missing"
+        if missing
+        else None
+    )
+    if problem:
+        raise ConfigError(
+            f"config error: vlm.stages = {text!r}{_where(source)}: expected a comma-separated list of "
+            f"{', '.join(VLM_STAGES)}, each once, with {', '.join(VLM_REQUIRED_STAGES)} ({problem})"
+        )
+    return stages
+
+
 def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
-    """Constraints between keys that per-key bounds cannot express."""
+    """Constraints between keys (and inside one string) that per-key bounds cannot express.
+
+    Kept apart from the key-by-key coercion so each constraint reads as one line; every one has
+    its own test in tests/test_config.py.
+    """
     w = _where(source)
-    o, c = cfg.occupancy, cfg.camera
+    o, c, nav = cfg.occupancy, cfg.camera, cfg.nav
 
     def need(ok: bool, key: str, value: Any, allowed: str) -> None:
         if not ok:
             raise ConfigError(f"config error: {key} = {value!r}{w}: expected {allowed}")
 
-    need(o.clip_min < 0 < o.clip_max, "occupancy.clip_min", o.clip_min, "a number < 0 < clip_max")
+    # Log-odds: the prior (0) lies strictly inside the clip range, and a cell can become an
+    # obstacle (threshold reachable) without every unknown cell being one (threshold above 0).
+    need(o.clip_min < 0, "occupancy.clip_min", o.clip_min, "a number < 0 (the unknown prior)")
     need(
         o.publish_threshold <= o.clip_max,
         "occupancy.publish_threshold",
@@ -165,10 +205,10 @@ def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
         f"a number <= occupancy.clip_max ({o.clip_max:g})",
     )
     need(
-        o.occupied_threshold <= o.clip_max,
+        0 < o.occupied_threshold <= o.clip_max,
         "occupancy.occupied_threshold",
         o.occupied_threshold,
-        f"a number <= occupancy.clip_max ({o.clip_max:g})",
+        f"a number in (0, occupancy.clip_max ({o.clip_max:g})]: at 0 every unknown cell is an obstacle",
     )
     need(
         o.obstacle_min_height_m < o.obstacle_max_height_m,
@@ -176,6 +216,8 @@ def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
         o.obstacle_min_height_m,
         f"a number < occupancy.obstacle_max_height_m ({o.obstacle_max_height_m:g})",
     )
+    # Camera: a depth band that is not empty, a stride and a principal point inside the image, and
+    # fy/cx/cy only with fx (without fx the intrinsics come from the HFOV and they would be ignored).
     need(
         c.min_depth_m < c.max_depth_m,
         "camera.min_depth_m",
@@ -186,14 +228,38 @@ def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
         c.depth_downsample <= min(c.width, c.height),
         "camera.depth_downsample",
         c.depth_downsample,
-        "an integer no larger than the image",
+        f"an integer no larger than the image ({min(c.width, c.height)})",
     )
-    for name in ("cx", "cy"):
+    for name, limit in (("cx", c.width), ("cy", c.height)):
         val = getattr(c, name)
-        limit = c.width if name == "cx" else c.height
         need(val is None or val <= limit, f"camera.{name}", val, f"a number in [0, {limit}] or null")
+    for name in ("fy", "cx", "cy"):
+        val = getattr(c, name)
+        need(val is None or c.fx is not None, f"camera.{name}", val, "null while camera.fx is null")
+    # Projection: a mask must be able to lie within both the camera's depth band and the projector's.
+    need(
+        cfg.projector.max_distance_m > c.min_depth_m,
+        "projector.max_distance_m",
+        cfg.projector.max_distance_m,
+        f"a number > camera.min_depth_m ({c.min_depth_m:g})",
+    )
+    # Motion: a FORWARD that moved its full length must not count as blocked.
+    need(
+        nav.collision_threshold_m < nav.forward_m,
+        "nav.collision_threshold_m",
+        nav.collision_threshold_m,
+        f"a number < nav.forward_m ({nav.forward_m:g})",
+    )
+    # Stopping: DistGate must accept the STOP the approach makes at nav.stop_distance_m.
+    need(
+        cfg.stop_gate.max_stop_distance_m >= nav.stop_distance_m,
+        "stop_gate.max_stop_distance_m",
+        cfg.stop_gate.max_stop_distance_m,
+        f"a number >= nav.stop_distance_m ({nav.stop_distance_m:g})",
+    )
     k = cfg.fmm.dilation_kernel_cells
     need(k is None or k % 2 == 1, "fmm.dilation_kernel_cells", k, "an odd integer or null")
+    parse_stages(cfg.vlm.stages, source)
 
 
 def load_yaml(path: Path) -> dict[str, Any]:

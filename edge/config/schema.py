@@ -124,7 +124,7 @@ class NavConfig:
     forward_m: float = param(0.25, "FORWARD action length", lo=0.01, hi=2.0)
     turn_deg: float = param(30.0, "TURN_LEFT / TURN_RIGHT angle", lo=1.0, hi=180)
     max_steps: int = param(500, "discrete actions allowed per goal", lo=1, hi=100000)
-    max_wall_s: float | None = param(None, "wall-clock cap per goal, seconds; null: none", lo=1)
+    max_wall_s: float | None = param(None, "wall-clock cap per goal, seconds; null or .inf: none", lo=1)
     success_distance_m: float = param(1.0, "success radius (the simulator's rule)", lo=0.0, hi=10)
     stop_distance_m: float = param(1.0, "navigate to a goal candidate until this close", lo=0.0, hi=10)
     robot_radius_m: float = param(0.17, "footprint radius used for inflation and collision", lo=0, hi=2)
@@ -218,6 +218,10 @@ class ProjectorConfig:
     )
 
 
+VLM_STAGES = ("caption", "gate", "frontier", "select")  # the judge's chain, in the paper's order
+VLM_REQUIRED_STAGES = ("select",)  # the answer the blend needs
+
+
 @dataclass(frozen=True)
 class VLMConfig:
     enabled: bool = param(False, "ask the remote VLM judge at frontier decisions")
@@ -243,7 +247,8 @@ class VLMConfig:
     jpeg_quality: int = param(85, "JPEG quality of images sent", lo=10, hi=100)
     stages: str = param(
         "caption,gate,frontier,select",
-        "chain stages to run (gate and select feed the blend; caption and frontier go to the trace)",
+        "chain stages to run, comma-separated, from caption, gate, frontier, select ('select' required;"
+        " gate and select feed the blend, caption and frontier go to the trace)",
     )
     max_tokens_classify: int = param(8, "max new tokens for Yes/No and letter answers", lo=1, hi=4096)
     max_tokens_generate: int = param(512, "max new tokens for free generation", lo=1, hi=32768)

@@ -18,7 +18,8 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_EXCEPTION, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
-from edge.config.schema import EdgeConfig
+from edge.config.loader import parse_stages
+from edge.config.schema import VLM_REQUIRED_STAGES, VLM_STAGES, EdgeConfig
 from edge.decision.judge import JudgeAnswer, JudgeRequest
 from edge.vlm import prompts
 from edge.vlm.breaker import CircuitBreaker
@@ -35,8 +36,8 @@ from edge.vlm.telemetry import StageRecord, Telemetry
 from edge.vlm.transport import Transport
 
 log = logging.getLogger("edge.vlm")
-STAGES = ("caption", "gate", "frontier", "select")
-REQUIRED = ("select",)
+STAGES = VLM_STAGES
+REQUIRED = VLM_REQUIRED_STAGES
 
 
 @dataclass
@@ -76,12 +77,7 @@ class VLMJudge:
         self.rng = random.Random(seed)
         self.breaker = CircuitBreaker(self.v.breaker_failures, self.v.breaker_backoff_s, clock)
         self.telemetry = Telemetry()
-        self.stages = [s.strip() for s in self.v.stages.split(",") if s.strip()]
-        unknown = [s for s in self.stages if s not in STAGES]
-        if unknown or "select" not in self.stages:
-            raise ValueError(
-                f"vlm.stages must include 'select' and only {', '.join(STAGES)}, got {self.v.stages!r}"
-            )
+        self.stages = parse_stages(self.v.stages)  # the loader checked it; a hand-built config too
         self._pool = ThreadPoolExecutor(max_workers=len(self.stages), thread_name_prefix="vlm")
         self._lock = threading.Lock()
         self.last_status = "idle"
