@@ -119,8 +119,16 @@ def test_mapping_bench_prints_its_json_line():
         cwd=ROOT,
     )
     line = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert {"update_ms_median_240", "update_ms_median_480"} <= set(line)
-    assert line["reps"] >= 50
+    assert line["reps"] == 50 and line["depth_frame"] == "212x120"
+    base = line["baseline_skfmm_240_ms_median"]
+    assert base > 0 and line["update_ms_median_240"] > 0 and line["update_ms_median_480"] > 0
+    # The ratios are of the medians measured in the same run (rounded to 3 places).
+    assert line["ratio_240_to_skfmm"] == pytest.approx(
+        line["update_ms_median_240"] / base, rel=0.01, abs=2e-3
+    )
+    assert line["ratio_480_to_skfmm"] == pytest.approx(
+        line["update_ms_median_480"] / base, rel=0.01, abs=2e-3
+    )
 
 
 FORBIDDEN_IN_CORE = {"rclpy", "pyrealsense2", "habitat_sim", "habitat", "requests", "torch", "ultralytics"}

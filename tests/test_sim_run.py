@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
+import math
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 from helpers import reseal
 
 from edge.config.loader import load_profile
+from edge.decision.shared_map import SharedMap
 from sim_harness.cli import main
 from sim_harness.habitat_backend import INSTALL_HINT, HabitatBackend, habitat_sim, stretch_spec
 from sim_harness.recording import replay
@@ -79,30 +83,46 @@ def test_replay_cli_exit_codes(recorded_run):
     assert proc.returncode == 0 and "replay identical" in proc.stdout
 
 
-def test_two_agents_each_drive_and_share_one_map(tmp_path):
-    assert main(["run", "--limit", "1", "--max-steps", "15", "--agents", "2", "--out", str(tmp_path)]) == 0
-    m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["run"]["agents"] == 2
+def test_two_agents_each_drive_and_share_one_map():
+    from sim_harness.backend import BuiltinBackend
+    from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
+    from sim_harness.episodes import load_episodes
+    from sim_harness.runner import EpisodeSim, RunOptions
+    from sim_harness.team import Team
+
+    cfg = load_profile("sim_goat")
+    ep = load_episodes(BUNDLED_EPISODES)[0]
+    sim = EpisodeSim(ep, BuiltinBackend(cfg, str(BUNDLED_SCENES)), cfg, RunOptions(agents=2, max_steps=15))
+    team = Team(cfg, 2)
+    team.start_goal(sim.begin(ep.subtasks[0]), sim.stamp, sim.max_steps)
+    while not sim.apply(team.step(sim.observe())):
+        pass
+    paths = sim.log.paths
+    lengths = [sum(math.dist(p, q) for p, q in itertools.pairwise(path)) for path in paths]
+    assert all(n >= 1.0 for n in lengths), lengths  # each agent drove (4+ forward steps)
+    assert paths[0] != paths[1]
+    own = [a.mapper.occupancy.explored for a in team.agents]
+    shared = SharedMap.from_mappers([a.mapper for a in team.agents]).explored
+    np.testing.assert_array_equal(shared, own[0] | own[1])  # one map: the union of both
+    assert shared.sum() > max(o.sum() for o in own)  # each agent sees what the other mapped
 
 
-def test_nearest_frontier_baseline_runs(tmp_path):
-    assert (
-        main(
-            [
-                "run",
-                "--limit",
-                "1",
-                "--max-steps",
-                "10",
-                "--policy",
-                "nearest_frontier",
-                "--out",
-                str(tmp_path),
-            ]
-        )
-        == 0
-    )
+def test_nearest_frontier_baseline_takes_the_nearest_frontier(tmp_path):
+    args = ["run", "--limit", "1", "--max-steps", "10", "--policy", "nearest_frontier", "--record"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
     assert json.loads((tmp_path / "metrics.json").read_text())["run"]["policy"] == "nearest_frontier"
+    evals = [
+        t["eval"]
+        for line in (tmp_path / "recording" / "events.jsonl").read_text().splitlines()
+        if json.loads(line)["type"] == "step"
+        for t in json.loads(line)["traces"]
+        if t and "eval" in t and t["eval"].get("frontiers")
+    ]
+    assert evals, "the baseline never chose a frontier"
+    for ev in evals:
+        dists = [f["dist"] for f in ev["frontiers"]]
+        assert ev["policy"] == "nearest_frontier" and ev["choice"] == dists.index(min(dists))
+        assert "s" not in ev["frontiers"][0]  # no UCB/VLM scoring on the baseline
 
 
 def test_bad_episode_file_exits_2_with_one_line(tmp_path):
@@ -148,7 +168,11 @@ def test_bench_sim_prints_steps_per_s():
         check=True,
         cwd=root,
     )
-    assert "steps_per_s" in json.loads(proc.stdout.strip().splitlines()[-1])
+    line = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert line["frame"] == "360x640" and line["render_ms_median"] > 0
+    # Episode 0 has 5 subtasks; each ends after at most 10 actions plus its last rendered step.
+    assert 5 <= line["steps"] <= 5 * 11
+    assert line["steps_per_s"] == pytest.approx(line["steps"] / line["wall_s"], rel=0.05)
 
 
 def test_goat_code_rule_recomputes_missing_view_points():

@@ -166,6 +166,7 @@ def test_retries_are_bounded():
         cfg = _cfg(srv.url, **{"vlm.max_retries": 2, "vlm.breaker_failures": 100})
         judge = VLMJudge(cfg)
         assert judge.judge(_request(cfg)) is None
+        assert judge.last_status == "failed:http_503"
         assert len(srv.stage_requests("select")) == 3
         judge.close()
 
@@ -223,6 +224,10 @@ def test_unexpected_transport_error_does_not_reach_the_caller():
     cfg = _cfg("http://127.0.0.1:9")
     judge = VLMJudge(cfg, transport=Exploding())
     assert judge.judge(_request(cfg)) is None
+    assert judge.last_status == "error:RuntimeError" and judge.last_detail is None
+    judge.breaker.record(True)
+    assert judge.judge(_request(cfg, decision_id=2)) is None  # and again: the loop keeps going
+    assert judge.last_status == "error:RuntimeError"
     judge.close()
 
 
@@ -350,4 +355,8 @@ def test_vlm_bench_prints_its_json_line():
         cwd=root,
         timeout=120,
     )
-    assert "decision_overhead_ms_median" in json.loads(proc.stdout.strip().splitlines()[-1])
+    line = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert line["reps"] == 100
+    assert line["decision_overhead_ms_median"] > 0 and line["baseline_jpeg_frame_ms_median"] > 0
+    ratio = line["decision_overhead_ms_median"] / line["baseline_jpeg_frame_ms_median"]
+    assert line["ratio_to_jpeg"] == pytest.approx(ratio, rel=0.02, abs=0.01)  # the ratio of the medians
