@@ -5,7 +5,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed-dev
 OUT ?= out/demo
 
-.PHONY: demo sim flat test lint bench clean
+.PHONY: demo sim flat test lint bench mutation clean
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	PY=$(PY) bash scripts/bootstrap.sh dev
@@ -36,6 +36,19 @@ bench: $(STAMP)
 	$(VENV)/bin/python bench/mapping.py
 	$(VENV)/bin/python bench/step.py
 	$(VENV)/bin/python bench/sim.py
+
+# Mutation score of the core with mutmut (minutes of CPU, so not part of `make test` or CI): one JSON
+# line {"killed": K, "survived": S, "score": K/(K+S)}; survivors' diffs in out/mutation/survivors.txt.
+# MODULES="edge/mapping/occupancy.py sim_harness/metrics.py" picks the modules, MUTATION_ARGS="--resume"
+# keeps the results of an interrupted run.
+MODULES ?=
+MUTATION_ARGS ?=
+$(VENV)/.installed-mutation: pyproject.toml scripts/bootstrap.sh
+	PY=$(PY) bash scripts/bootstrap.sh dev,mutation
+	@touch $@
+
+mutation: $(VENV)/.installed-mutation
+	@$(VENV)/bin/python scripts/mutation.py $(MUTATION_ARGS) $(MODULES)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .ruff_cache

@@ -30,13 +30,28 @@ DEFAULT_MODULES = [
     "sim_harness/episodes.py",
     "sim_harness/recording.py",
 ]
-DEFAULT_TESTS = [
-    "tests/test_frontiers_scoring_allocation.py",
-    "tests/test_stop_gate.py",
-    "tests/test_sim_episodes_metrics.py",
-    "tests/test_episodes_loader.py",
-    "tests/test_recording.py",
-]
+# The fast tests that exercise each module (prefix match); --tests replaces the whole selection.
+TESTS_FOR = {
+    "edge/decision/allocator.py": ["tests/test_frontiers_scoring_allocation.py"],
+    "edge/decision/scoring.py": ["tests/test_frontiers_scoring_allocation.py"],
+    "edge/decision/stop_gate.py": ["tests/test_stop_gate.py"],
+    "sim_harness/episodes.py": ["tests/test_episodes_loader.py", "tests/test_sim_episodes_metrics.py"],
+    "sim_harness/recording.py": ["tests/test_recording.py"],
+    "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py"],
+    "edge/mapping/": [
+        "tests/test_occupancy.py",
+        "tests/test_value_map.py",
+        "tests/test_goal_projector.py",
+        "tests/test_mapper.py",
+    ],
+}
+
+
+def default_tests(modules: list[str]) -> list[str]:
+    tests = [t for m in modules for prefix, ts in TESTS_FOR.items() if m.startswith(prefix) for t in ts]
+    return list(dict.fromkeys(tests)) or ["tests"]
+
+
 KILLED = {"killed", "timeout", "segfault", "caught by type check"}
 SURVIVED = {"survived", "no tests", "suspicious"}
 
@@ -125,7 +140,7 @@ def survivors_report(work: Path, names: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("modules", nargs="*", default=DEFAULT_MODULES, help="source files to mutate")
-    p.add_argument("--tests", nargs="+", default=DEFAULT_TESTS, help="test files mutants are checked with")
+    p.add_argument("--tests", nargs="+", default=None, help="test files mutants are checked with")
     p.add_argument("--out", default=str(ROOT / "out" / "mutation"))
     p.add_argument("--children", type=int, default=max(1, (os.cpu_count() or 2) // 2))
     p.add_argument("--resume", action="store_true", help="keep earlier results, run what is unchecked")
@@ -136,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     work = out / "work"
     out.mkdir(parents=True, exist_ok=True)
-    prepare(work, args.modules, [t for t in args.tests if (ROOT / t).exists()], args.resume)
+    tests = args.tests or default_tests(args.modules)
+    prepare(work, args.modules, [t for t in tests if (ROOT / t).exists()], args.resume)
     killed = survived = 0
     survivors: list[str] = []
     for m in args.modules:

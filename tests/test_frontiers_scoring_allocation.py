@@ -255,3 +255,15 @@ def test_open_gate_passes_its_value_through():
     assert sc.gate == 0.8 and sc.gate_open is True
     np.testing.assert_allclose(sc.ucb, [0.5, 0.9])  # beta 0: the mean alone
     np.testing.assert_allclose(sc.s, [0.5 * 0.3 + 0.0, 0.5 * 0.7 + 0.5])
+
+
+def test_scores_are_float64_whatever_the_frontier_statistics_are():
+    """Frontier statistics come out of float32 maps; the scores are computed in float64."""
+    fr = [
+        Frontier((0, 10 * i), 10, np.float32(m), np.float32(v), 5.0)
+        for i, (m, v) in enumerate([(0.1, 0.2), (0.7, 0.3)])
+    ]
+    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig())
+    assert sc.ucb.dtype == np.float64
+    expected = np.float64(np.float32(0.1)) + 1.7 * np.sqrt(np.float64(np.float32(0.2)))
+    assert sc.ucb[0] == expected
