@@ -47,11 +47,7 @@ def test_invisible_obstacle_is_left_behind_and_the_goal_reached():
     agent = Agent(cfg)
     agent.start_goal(Goal("object", "chair"), 0.0)
     rec = drive(agent, cfg, ROOMS, Pose2D(0.0, 0.0, 0.0), CHAIR.id, 220, invisible=[GLASS])
-    blocked = [
-        (p.x, p.y, p.yaw)
-        for p, q, r in zip(rec.poses, rec.poses[1:], rec.results, strict=False)
-        if r.action == Action.FORWARD and p == q
-    ]
+    blocked = _blocked_forwards(rec)
     assert blocked, "the agent never touched the glass: the scene does not test it"
     assert all(x < 2.0 for x, _, _ in blocked)  # every bump was at the glass, from the near room
     assert len(set(blocked)) == len(blocked), "a blocked motion was repeated from the same pose"
@@ -62,6 +58,39 @@ def test_invisible_obstacle_is_left_behind_and_the_goal_reached():
     assert last.action == Action.STOP and last.trace["stop_gate"]["reason"] == "ok"
     assert rec.poses[-1].x > 2.1  # through the open doorway
     assert _footprint_distance(CHAIR, rec.poses[-1]) <= cfg.nav.stop_distance_m + 0.1
+
+
+def _blocked_forwards(rec) -> list[tuple[float, float, float]]:
+    return [
+        (p.x, p.y, p.yaw)
+        for p, q, r in zip(rec.poses, rec.poses[1:], rec.results, strict=False)
+        if r.action == Action.FORWARD and p == q
+    ]
+
+
+def test_a_blocked_forward_is_never_repeated_from_the_same_pose():
+    """The Go1 (0.32 m radius) and a 0.9 m side doorway: exploring, it bumps the glass and the door
+    frame with its frontier target less than a step away. The collision mark then lies beyond the
+    target, so the plan would not change: the agent must give that target up, not push again."""
+    cfg = make_cfg(
+        "go1",
+        **{
+            "camera.width": 106,
+            "camera.height": 60,
+            "camera.depth_downsample": 1,
+            "perception.min_mask_area_px": 6,
+        },
+    )
+    rooms = [b for b in ROOMS if b.ymin != 0.6] + [
+        Box(2.0, 0.6, 0.0, 2.1, 2.0, 2.5),
+        Box(2.0, 2.9, 0.0, 2.1, 3.0, 2.5),
+    ]
+    agent = Agent(cfg)
+    agent.start_goal(Goal("object", "chair"), 0.0)
+    rec = drive(agent, cfg, rooms, Pose2D(0.0, 0.0, 0.0), CHAIR.id, 120, invisible=[GLASS])
+    blocked = _blocked_forwards(rec)
+    assert blocked, "the scene no longer makes the agent bump into anything"
+    assert len(set(blocked)) == len(blocked), f"blocked FORWARD repeated: {blocked}"
 
 
 # A corridor open at both ends; the two agents start back to back in its middle.
