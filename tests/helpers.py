@@ -89,3 +89,30 @@ def reseal(root) -> None:
     man = json.loads((root / "manifest.json").read_text())
     man["events"] = {"lines": len(lines), "sha256": hashlib.sha256(raw).hexdigest()}
     (root / "manifest.json").write_text(json.dumps(man))
+
+
+def goat_goal(cat, oid, desc="a thing", children=(), images=True) -> dict:
+    """One GOAT-Bench goal instance as the content files hold it. ``images``: True for one image
+    goal, False for no ``image_goals`` key, None for ``"image_goals": null``."""
+    g = {
+        "object_category": cat,
+        "object_id": oid,
+        "position": [1.0, 0.5, 2.0],
+        "view_points": [{"agent_state": {"position": [1.0, 0.0, 1.0], "rotation": [0, 0, 0, 1]}, "iou": 0.5}],
+        "lang_desc": desc,
+        "children_object_categories": list(children),
+    }
+    if images is True:
+        g["image_goals"] = [
+            {
+                "position": [1, 1.31, 1],
+                "rotation": [0, 0, 0, 1],
+                "hfov": 42,
+                "image_dimensions": [224, 224],
+                "frame_coverage": 0.1,
+                "object_coverage": 1.0,
+            }
+        ]
+    elif images is None:
+        g["image_goals"] = None
+    return g

@@ -343,13 +343,19 @@ CROSS_KEY = [
 ]
 
 
-@pytest.mark.parametrize(("body", "expected"), CROSS_KEY)
-def test_each_cross_key_constraint(tmp_path, body, expected):
+def _load_error(tmp_path, body: str) -> tuple[str, object]:
+    """(the ConfigError's line, the file) for a YAML body that must be refused."""
     path = tmp_path / "bad.yaml"
     path.write_text(body)
     with pytest.raises(ConfigError) as exc:
         load_file(path)
-    assert str(exc.value) == "config error: " + expected.format(p=path)
+    return str(exc.value), path
+
+
+@pytest.mark.parametrize(("body", "expected"), CROSS_KEY)
+def test_each_cross_key_constraint(tmp_path, body, expected):
+    message, path = _load_error(tmp_path, body)
+    assert message == "config error: " + expected.format(p=path)
 
 
 @pytest.mark.parametrize(
@@ -388,11 +394,8 @@ def test_every_profile_satisfies_the_constraints():
     ],
 )
 def test_vlm_stages_are_checked_at_load(tmp_path, stages, problem):
-    path = tmp_path / "bad.yaml"
-    path.write_text(f"vlm:\n  stages: '{stages}'\n")
-    with pytest.raises(ConfigError) as exc:
-        load_file(path)
-    assert str(exc.value) == (
+    message, path = _load_error(tmp_path, f"vlm:\n  stages: '{stages}'\n")
+    assert message == (
         f"config error: vlm.stages = {stages!r} (in {path}): expected a comma-separated list of caption, "
         f"gate, frontier, select, each once, with select ({problem})"
     )
@@ -443,8 +446,5 @@ def test_inf_means_no_wall_clock_limit(tmp_path):
     ],
 )
 def test_infinity_elsewhere_is_refused_saying_so(tmp_path, body, expected):
-    path = tmp_path / "bad.yaml"
-    path.write_text(body)
-    with pytest.raises(ConfigError) as exc:
-        load_file(path)
-    assert str(exc.value) == "config error: " + expected.format(p=path)
+    message, path = _load_error(tmp_path, body)
+    assert message == "config error: " + expected.format(p=path)

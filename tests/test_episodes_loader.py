@@ -7,26 +7,9 @@ import gzip
 import json
 
 import pytest
+from helpers import goat_goal as _goal
 
 from sim_harness.episodes import MAX_DESCRIPTION_WORDS, EpisodeError, content_files, load_episodes
-
-
-def _goal(cat, oid, desc="a thing", children=(), images=True):
-    g = {
-        "object_category": cat,
-        "object_id": oid,
-        "position": [1.0, 0.5, 2.0],
-        "view_points": [{"agent_state": {"position": [1.0, 0.0, 1.0], "rotation": [0, 0, 0, 1]}, "iou": 0.5}],
-        "lang_desc": desc,
-        "children_object_categories": list(children),
-    }
-    if images is True:
-        g["image_goals"] = [
-            {"position": [1, 1.31, 1], "rotation": [0, 0, 0, 1], "hfov": 42, "image_dimensions": [224, 224]}
-        ]
-    elif images is None:
-        g["image_goals"] = None
-    return g
 
 
 def _episode(scene, tasks, eid):

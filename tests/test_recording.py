@@ -153,55 +153,66 @@ def test_cut_mid_line_is_refused(copy):
     assert "the manifest lists 18 lines" in problem
 
 
-def test_removed_last_goal_is_refused(copy):
-    _write_lines(copy, _lines(copy)[:12])  # goals 0 and 1 whole; goal 2 gone
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}: cut after line 12 of 18: goals 2-2 of 3 missing "
-        "(from image 'chair', 5 steps)"
-    )
+def _swap(lines, i, j):
+    lines = list(lines)
+    lines[i], lines[j] = lines[j], lines[i]
+    return lines
 
 
-def test_removed_middle_goal_is_refused(copy):
-    lines = _lines(copy)
-    _write_lines(copy, lines[:6] + lines[12:])
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:7: goal 2 ('chair') where goal 1 ('sofa') was expected "
-        "(reordered or missing lines)"
-    )
+@pytest.mark.parametrize(
+    ("edit", "where", "expected"),
+    [
+        (  # goals 0 and 1 whole; goal 2 gone
+            lambda lines: lines[:12],
+            "",
+            "cut after line 12 of 18: goals 2-2 of 3 missing (from image 'chair', 5 steps)",
+        ),
+        (
+            lambda lines: lines[:6] + lines[12:],
+            ":7",
+            "goal 2 ('chair') where goal 1 ('sofa') was expected (reordered or missing lines)",
+        ),
+        (
+            lambda lines: _swap(lines, 2, 3),
+            ":3",
+            "step 2 of goal 0 where step 1 of goal 0 was expected (reordered or missing lines)",
+        ),
+        (
+            lambda lines: lines[:3] + lines[4:],
+            ":4",
+            "step 3 of goal 0 where step 2 of goal 0 was expected (reordered or missing lines)",
+        ),
+        (
+            lambda lines: lines[1:],
+            ":1",
+            "step 0 before any goal (lines missing)",
+        ),
+    ],
+    ids=["last goal removed", "middle goal removed", "steps reordered", "step dropped", "goal line dropped"],
+)
+def test_missing_or_reordered_lines_are_refused(copy, edit, where, expected):
+    _write_lines(copy, edit(_lines(copy)))
+    assert replay(copy).problem == f"{copy / 'events.jsonl'}{where}: {expected}"
 
 
-def test_reordered_steps_are_refused(copy):
-    lines = _lines(copy)
-    lines[2], lines[3] = lines[3], lines[2]
-    _write_lines(copy, lines)
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:3: step 2 of goal 0 where step 1 of goal 0 was expected "
-        "(reordered or missing lines)"
-    )
-
-
-def test_a_dropped_step_line_is_refused(copy):
-    lines = _lines(copy)
-    _write_lines(copy, lines[:3] + lines[4:])
-    assert "where step 2 of goal 0 was expected" in replay(copy).problem
-
-
-def test_changed_observation_is_caught_by_its_digest(copy):
-    obs = copy / "obs" / "000003.npz"
+def _halve_depth(obs):
+    """Agent 0's depth at half range: what another camera could have reported."""
     with np.load(obs) as z:
         arrays = dict(z)
     arrays["a0_depth"] = np.where(arrays["a0_depth"] > 0, arrays["a0_depth"] * 0.5, 0).astype(np.float32)
     np.savez_compressed(obs, **arrays)
+
+
+def test_changed_observation_is_caught_by_its_digest(copy):
+    obs = copy / "obs" / "000003.npz"
+    _halve_depth(obs)
     assert replay(copy).problem == f"{obs}: differs from the digest recorded at {copy / 'events.jsonl'}:5"
 
 
 def test_changed_observation_changes_the_decisions(copy):
     """Re-sealed, the edit is what another camera would have given: the runtime must decide otherwise."""
     obs = copy / "obs" / "000001.npz"
-    with np.load(obs) as z:
-        arrays = dict(z)
-    arrays["a0_depth"] = np.where(arrays["a0_depth"] > 0, arrays["a0_depth"] * 0.5, 0).astype(np.float32)
-    np.savez_compressed(obs, **arrays)
+    _halve_depth(obs)
     reseal(copy)
     report = replay(copy)
     assert report.problem is None and not report.identical

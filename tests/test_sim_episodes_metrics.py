@@ -9,6 +9,7 @@ from collections import Counter
 import cv2
 import numpy as np
 import pytest
+from helpers import goat_goal as _goal
 
 from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import EpisodeError, load_episodes, write_split
@@ -16,29 +17,6 @@ from sim_harness.generator import generate_episodes, generate_scene
 from sim_harness.metrics import SPL, DistanceToGoal, SoftSPL, SubtaskOutcome, aggregate, outcome_kind
 from sim_harness.oracle import OracleConfig, OraclePerception
 from sim_harness.scene import load_scene
-
-
-def _goal(cat, oid, desc="a thing", children=(), images=True):
-    g = {
-        "object_category": cat,
-        "object_id": oid,
-        "position": [1.0, 0.5, 2.0],
-        "view_points": [{"agent_state": {"position": [1.0, 0.0, 1.0], "rotation": [0, 0, 0, 1]}, "iou": 0.5}],
-        "lang_desc": desc,
-        "children_object_categories": list(children),
-    }
-    if images:
-        g["image_goals"] = [
-            {
-                "position": [1, 1.31, 1],
-                "rotation": [0, 0, 0, 1],
-                "hfov": 42,
-                "image_dimensions": [224, 224],
-                "frame_coverage": 0.1,
-                "object_coverage": 1.0,
-            }
-        ]
-    return g
 
 
 def _content(tasks, long_words=60):
