@@ -35,7 +35,13 @@ TESTS_FOR = {
     "edge/decision/allocator.py": ["tests/test_frontiers_scoring_allocation.py"],
     "edge/decision/scoring.py": ["tests/test_frontiers_scoring_allocation.py"],
     "edge/decision/stop_gate.py": ["tests/test_stop_gate.py"],
-    "sim_harness/episodes.py": ["tests/test_episodes_loader.py", "tests/test_sim_episodes_metrics.py"],
+    "sim_harness/episodes.py": [
+        "tests/test_episodes_loader.py",
+        "tests/test_sim_episodes_metrics.py::test_goat_layout_quirks",
+        "tests/test_sim_episodes_metrics.py::test_exactly_55_words_is_kept",
+        "tests/test_sim_episodes_metrics.py::test_bad_episode_files_name_file_and_field",
+        "tests/test_sim_episodes_metrics.py::test_unreadable_files",
+    ],
     "sim_harness/recording.py": ["tests/test_recording.py"],
     "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py"],
     "edge/mapping/": [
@@ -152,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     work = out / "work"
     out.mkdir(parents=True, exist_ok=True)
     tests = args.tests or default_tests(args.modules)
-    prepare(work, args.modules, [t for t in tests if (ROOT / t).exists()], args.resume)
+    prepare(work, args.modules, [t for t in tests if (ROOT / t.split("::")[0]).exists()], args.resume)
     killed = survived = 0
     survivors: list[str] = []
     for m in args.modules:

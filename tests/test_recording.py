@@ -315,18 +315,15 @@ def test_end_of_a_subtask(actions, end):
 
 
 def test_replay_cli_exit_status(recording, copy, capsys):
-    ok = subprocess.run(
-        [sys.executable, "-m", "sim_harness", "replay", str(recording)], capture_output=True, text=True
-    )
-    assert ok.returncode == 0
-    assert ok.stdout == "replay identical: 15 steps, every action and decision trace matched\n"
+    assert main(["replay", str(recording)]) == 0
+    assert capsys.readouterr().out == "replay identical: 15 steps, every action and decision trace matched\n"
     lines = _lines(copy)
     rec = json.loads(lines[2])
     rec["traces"][0]["decision_marker"] = 1
     lines[2] = json.dumps(rec) + "\n"
     _write_lines(copy, lines)
     reseal(copy)
-    differs = subprocess.run(
+    differs = subprocess.run(  # the real command line, as CI runs it
         [sys.executable, "-m", "sim_harness", "replay", str(copy)], capture_output=True, text=True
     )
     assert differs.returncode == 1 and differs.stdout == ""
@@ -336,8 +333,8 @@ def test_replay_cli_exit_status(recording, copy, capsys):
     ]
     _write_lines(copy, lines[:5])
     assert main(["replay", str(copy)]) == 1
-    err = capsys.readouterr().err
-    assert (
-        err
-        == f"replay refused: {copy / 'events.jsonl'}:5: goal 0 has 4 of its 5 steps (cut or lines missing)\n"
+    assert capsys.readouterr().err == (
+        f"replay refused: {copy / 'events.jsonl'}:5: goal 0 has 4 of its 5 steps (cut or lines missing)\n"
     )
+    assert main(["replay", str(copy / "nowhere")]) == 1
+    assert capsys.readouterr().err == f"replay refused: {copy / 'nowhere'}: not a recording directory\n"
