@@ -59,8 +59,8 @@ def _pack_dets(prefix: str, dets, out: dict) -> None:
     out[f"{prefix}_n"] = np.array(len(dets))
     if dets:
         out[f"{prefix}_masks"] = np.packbits(np.stack([np.asarray(d.mask, bool) for d in dets]), axis=-1)
-        out[f"{prefix}_conf"] = np.array([d.confidence for d in dets], np.float64)
-        out[f"{prefix}_labels"] = np.array([d.label for d in dets], dtype=str)
+        out[f"{prefix}_conf"] = np.array([float(d.confidence) for d in dets])
+        out[f"{prefix}_labels"] = np.array([str(d.label) for d in dets])
 
 
 def _unpack_dets(prefix: str, z, shape) -> tuple[GoalDetection, ...] | None:
@@ -103,13 +103,13 @@ class Recorder:
             "agents": n_agents,
             "event_types": list(EVENT_TYPES),
         }
-        (self.root / "meta.json").write_text(json.dumps(meta, indent=1))
+        (self.root / "meta.json").write_text(json.dumps(meta))
         self._events = (self.root / "events.jsonl").open("wb")
         self._digest = hashlib.sha256()
         self._lines = 0
         self._step = 0
         self._goals: list[dict] = []
-        self._last_actions: list[str | None] | None = None
+        self._last_actions: list[str | None] = []
         self._counts = dict.fromkeys(EVENT_TYPES, 0)
 
     def goal(self, goal: Goal, stamp: float, max_steps: int) -> None:
@@ -166,16 +166,14 @@ class Recorder:
         self._step += 1
 
     def _end_goal(self, interrupted: str | None = None) -> None:
-        if not self._goals or "end" in self._goals[-1]:
+        """Say how the current goal ended (called when the next one starts, and on close)."""
+        if not self._goals:
             return
         g = self._goals[-1]
         if interrupted is not None:
             g["end"] = "interrupted"
-        elif self._last_actions is None or g["steps"] == 0:
-            g["end"] = "no_steps"
         else:
-            g["end"] = end_of(self._last_actions)
-        self._last_actions = None
+            g["end"] = end_of(self._last_actions) if g["steps"] else "no_steps"
 
     def _write(self, rec: dict) -> None:
         line = (json.dumps(rec) + "\n").encode()
@@ -206,7 +204,7 @@ class Recorder:
             "events": {"lines": self._lines, "sha256": self._digest.hexdigest()},
         }
         tmp = self.root / "manifest.json.tmp"
-        tmp.write_text(json.dumps(manifest, indent=1))
+        tmp.write_text(json.dumps(manifest))
         tmp.replace(self.root / "manifest.json")
 
     def __enter__(self) -> Recorder:
@@ -271,7 +269,7 @@ class _Expect:
     manifest: dict
     goals: list[dict] = field(default_factory=list)  # as read from the events
     steps: int = 0
-    last_actions: list | None = None
+    last_actions: list = field(default_factory=list)
 
 
 def verify(root: str | Path) -> tuple[dict, dict, list[dict]]:
@@ -354,16 +352,13 @@ def _close_goal(exp: _Expect, where: str) -> None:
     if not exp.goals:
         return
     got = exp.goals[-1]
-    if "checked" in got:
-        return
-    got["checked"] = True
     want = exp.manifest["goals"][got["index"]]
     if got["steps"] != want["steps"]:
         raise RecordingError(
             f"{where}: goal {got['index']} has {got['steps']} of its {want['steps']} steps "
             f"(cut or lines missing)"
         )
-    end = "no_steps" if exp.last_actions is None else end_of(exp.last_actions)
+    end = end_of(exp.last_actions) if got["steps"] else "no_steps"
     if end != want["end"]:
         raise RecordingError(f"{where}: goal {got['index']} ends by {end}, the manifest says {want['end']}")
 
@@ -386,7 +381,6 @@ class _GoalReader:
             if not img.is_file() or _sha256(img.read_bytes()) != rec.get("image_sha256"):
                 raise RecordingError(f"{img}: missing or differs from its digest at {where}")
         exp.goals.append({"index": k, "steps": 0})
-        exp.last_actions = None
 
     @staticmethod
     def replay(rec: dict, team: Team, root: Path, n: int, where: str) -> None:

@@ -338,3 +338,195 @@ def test_replay_cli_exit_status(recording, copy, capsys):
     )
     assert main(["replay", str(copy / "nowhere")]) == 1
     assert capsys.readouterr().err == f"replay refused: {copy / 'nowhere'}: not a recording directory\n"
+
+
+def _manifest(root):
+    return json.loads((root / "manifest.json").read_text())
+
+
+def _edit_line(root, k, change):
+    lines = _lines(root)
+    rec = json.loads(lines[k])
+    change(rec)
+    lines[k] = json.dumps(rec) + "\n"
+    _write_lines(root, lines)
+    reseal(root)
+
+
+def test_poses_and_stamps_round_trip(recording):
+    from sim_harness.recording import load_observations
+
+    with np.load(recording / "obs" / "000000.npz") as z:
+        a, b = load_observations(z, 2)
+    assert (a.pose, b.pose) == (Pose2D(0.0, 0.0, 0.0), Pose2D(-0.5, 0.5, math.pi / 2))
+    assert a.stamp == b.stamp == 0.0
+    with np.load(recording / "obs" / "000002.npz") as z:
+        assert load_observations(z, 2)[1].stamp == 1.0
+
+
+def test_a_goal_without_steps_and_the_events_on_disk_as_they_go(tmp_path):
+    cfg = _cfg()
+    team = Team(cfg, 1)
+    rec = Recorder(tmp_path / "r", cfg, 1)
+    with pytest.raises(RuntimeError, match=r"Recorder\.step before any goal"):
+        rec.step([], [])
+    rec.goal(GOALS[0], 0.0, 3)  # a goal the run skipped: no steps
+    rec.goal(GOALS[1], 0.0, 3)
+    team.start_goal(GOALS[1], 0.0, 3)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    obs = [Observation(shoot(cfg, BOXES, pose)[0], pose, 0.0)]
+    rec.step(obs, team.step(obs))
+    assert len((tmp_path / "r" / "events.jsonl").read_text().splitlines()) == 3  # flushed line by line
+    rec.close()
+    rec.close("a later error")  # closing twice changes nothing
+    man = _manifest(tmp_path / "r")
+    assert man["complete"] and man["error"] is None
+    assert [(g["steps"], g["end"]) for g in man["goals"]] == [(0, "no_steps"), (1, "step_cap")]
+    report = replay(tmp_path / "r")
+    assert report.identical and report.steps == 1
+
+
+def test_runner_style_finally_marks_the_recording_partial(tmp_path):
+    rec = Recorder(tmp_path / "r", _cfg(), 1)
+    rec.goal(GOALS[0], 0.0, 3)
+    with pytest.raises(KeyError):
+        try:
+            raise KeyError("backend lost the scene")
+        finally:
+            rec.close()  # what runner.run does
+    man = _manifest(tmp_path / "r")
+    assert not man["complete"] and man["error"] == "KeyError: 'backend lost the scene'"
+    assert replay(tmp_path / "r").problem == (
+        f"{tmp_path / 'r'}: partial recording: the run stopped during goal 0 after 0 steps "
+        "(KeyError: 'backend lost the scene')"
+    )
+
+
+def test_a_killed_run_leaves_no_manifest_even_over_an_old_one(recording, tmp_path):
+    root = tmp_path / "r"
+    shutil.copytree(recording, root)
+    rec = Recorder(root, _cfg(), 1)  # recording again into the same directory, then SIGKILL
+    rec.goal(GOALS[0], 0.0, 3)
+    assert replay(root).problem == (
+        f"{root / 'manifest.json'}: missing: the recording was never closed (the run did not finish)"
+    )
+
+
+def test_partial_recording_before_any_goal(tmp_path):
+    rec = Recorder(tmp_path / "r", _cfg(), 1)
+    rec.close("OSError: disk full")
+    assert (
+        replay(tmp_path / "r").problem
+        == f"{tmp_path / 'r'}: partial recording: the run stopped (OSError: disk full)"
+    )
+
+
+def test_cut_mid_line_names_the_line(copy):
+    raw = (copy / "events.jsonl").read_bytes()
+    (copy / "events.jsonl").write_bytes(raw[: raw.index(b"\n", len(raw) // 2) - 10])
+    n = raw[: len(raw) // 2].count(b"\n") + 1
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:{n}: not a JSON line (cut or edited; the manifest lists 18 lines)"
+    )
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda m: m.pop("goals"),
+        lambda m: m.__setitem__("goals", {"0": {}}),
+        lambda m: m["goals"][1].pop("end"),
+        lambda m: m["goals"].__setitem__(0, "goal 0"),
+        lambda m: m.__setitem__("steps", "15"),
+        lambda m: m.__setitem__("events", [18]),
+        lambda m: m["events"].__setitem__("lines", 18.0),
+        lambda m: m["events"].pop("sha256"),
+    ],
+)
+def test_malformed_manifests_are_refused(copy, change):
+    man = _manifest(copy)
+    change(man)
+    (copy / "manifest.json").write_text(json.dumps(man))
+    assert replay(copy).problem == (
+        f"{copy / 'manifest.json'}: malformed manifest (needs goals, steps and events.lines/sha256)"
+    )
+
+
+def test_manifest_line_count_is_checked(copy):
+    man = _manifest(copy)
+    man["events"]["lines"] = 19
+    (copy / "manifest.json").write_text(json.dumps(man))
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}: content differs from the manifest's digest (18 lines, manifest 19): "
+        "edited or reordered"
+    )
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "what"),
+    [
+        ("meta.json", None, "missing (the recording's config)"),
+        (
+            "meta.json",
+            "{not json",
+            "unreadable (Expecting property name enclosed in double quotes: line 1 column 2 (char 1))",
+        ),
+        ("meta.json", "[1, 2]", "expected a JSON object"),
+        (
+            "manifest.json",
+            '{"format": "anygoal-recording", "version": 3}',
+            "anygoal-recording version 3; this replay reads anygoal-recording version 2 (record again)",
+        ),
+        ("events.jsonl", None, "missing (the goals and steps)"),
+    ],
+)
+def test_unreadable_recording_files(copy, name, content, what):
+    path = copy / name
+    if content is None:
+        path.unlink()
+    else:
+        path.write_text(content)
+    assert replay(copy).problem == f"{path}: {what}"
+
+
+def test_goal_lines_must_match_the_manifest(copy):
+    _edit_line(copy, 6, lambda r: r.__setitem__("category", "bed"))
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:7: goal 1 ('bed') where goal 1 ('sofa') was expected "
+        "(reordered or missing lines)"
+    )
+
+
+def test_a_goal_beyond_the_manifest_is_refused(copy):
+    lines = _lines(copy)
+    extra = json.loads(lines[0])
+    extra["index"] = 3
+    _write_lines(copy, [*lines, json.dumps(extra) + "\n"])
+    reseal(copy)
+    assert replay(copy).problem == f"{copy / 'events.jsonl'}:19: goal 3 beyond the manifest's 3 goals"
+
+
+def test_a_step_of_another_goal_is_refused(copy):
+    _edit_line(copy, 3, lambda r: r.__setitem__("goal", 1))
+    assert replay(copy).problem == (
+        f"{copy / 'events.jsonl'}:4: step 2 of goal 1 where step 2 of goal 0 was expected "
+        "(reordered or missing lines)"
+    )
+
+
+def test_goal_image_is_checked(copy):
+    img = copy / "obs" / "goal_000010.npy"
+    assert img.is_file()
+    np.save(img, np.zeros((4, 4, 3), np.uint8))
+    where = f"{copy / 'events.jsonl'}:13"
+    assert replay(copy).problem == f"{img}: missing or differs from its digest at {where}"
+    img.unlink()
+    assert replay(copy).problem == f"{img}: missing or differs from its digest at {where}"
+
+
+def test_mismatches_are_reported_up_to_the_limit(copy):
+    for k in (1, 8):
+        _edit_line(copy, k, lambda r: r["actions"].__setitem__(1, "STOP"))
+    assert len(replay(copy).mismatches) == 2
+    (only,) = replay(copy, max_report=1).mismatches
+    assert only.startswith("events.jsonl:2: step 0: actions [")
