@@ -102,8 +102,10 @@ def _vec(src: str, v: Any, n: int, where: str) -> tuple[float, ...]:
 
 
 def _parse_instance(src: str, g: Any, where: str) -> GoalInstance:
+    if not isinstance(g, dict):
+        raise EpisodeError(f"{src}: {where}: expected an object")
     vps = []
-    for k, vp in enumerate(g.get("view_points") or [] if isinstance(g, dict) else []):
+    for k, vp in enumerate(g.get("view_points") or []):
         st = _get(src, vp, "agent_state", f"{where}.view_points[{k}]")
         vps.append(
             (

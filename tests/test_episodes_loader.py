@@ -177,3 +177,119 @@ def test_empty_split_with_an_empty_content_dir(tmp_path):
     top = _split(tmp_path, {})
     with pytest.raises(EpisodeError, match="no episodes in the file and no content"):
         load_episodes(top)
+
+
+def test_view_points_are_parsed_with_a_default_rotation(tmp_path):
+    g = _goal("bed", 1)
+    g["view_points"] = [
+        {"agent_state": {"position": [1, 0, 2], "rotation": [0, 0.5, 0, 0.5]}},
+        {"agent_state": {"position": [3.5, 0, -1]}},
+    ]
+    bare = _goal("sofa", 3)
+    del bare["view_points"]
+    docs = {
+        "sa": _doc("sa", [[["bed", "object", 1]]], {"bed": [g]}),
+        "sb": _doc("sb", [[["sofa", "object", 3]]], {"sofa": [bare]}),
+    }
+    a, b = load_episodes(_split(tmp_path, docs))
+    assert a.subtasks[0].instances[0].view_points == (
+        ((1.0, 0.0, 2.0), (0.0, 0.5, 0.0, 0.5)),
+        ((3.5, 0.0, -1.0), (0.0, 0.0, 0.0, 1.0)),
+    )
+    assert b.subtasks[0].instances[0].view_points == ()
+    ig = a.subtasks[0].instances[0].image_goals[0]
+    assert (ig.position, ig.rotation, ig.hfov, ig.dimensions) == (
+        (1.0, 1.31, 1.0),
+        (0.0, 0.0, 0.0, 1.0),
+        42.0,
+        (224, 224),
+    )
+
+
+def _bad(change):
+    g = _goal("sofa", 3)
+    change(g)
+    return {"sofa": [g]}
+
+
+@pytest.mark.parametrize(
+    ("goals", "field", "problem"),
+    [
+        (
+            _bad(lambda g: g["view_points"][0].pop("agent_state")),
+            ".view_points[0].agent_state",
+            "missing required field",
+        ),
+        (
+            _bad(lambda g: g["view_points"][0]["agent_state"].pop("position")),
+            ".view_points[0].agent_state.position",
+            "missing required field",
+        ),
+        (
+            _bad(lambda g: g["view_points"][0]["agent_state"].__setitem__("position", [1, True, 2])),
+            ".view_points[0].agent_state.position",
+            "expected 3 numbers, got [1, True, 2]",
+        ),
+        (
+            _bad(lambda g: g["view_points"][0]["agent_state"].__setitem__("rotation", [0, 0, 1])),
+            ".view_points[0].agent_state.rotation",
+            "expected 4 numbers, got [0, 0, 1]",
+        ),
+        (
+            _bad(lambda g: g["image_goals"][0].pop("image_dimensions")),
+            ".image_goals[0].image_dimensions",
+            "missing required field",
+        ),
+        (
+            _bad(lambda g: g["image_goals"][0].__setitem__("position", [1, float("nan"), 1])),
+            ".image_goals[0].position",
+            "expected 3 numbers, got [1, nan, 1]",
+        ),
+        (
+            _bad(lambda g: g["image_goals"][0].__setitem__("rotation", [0, 0, 0])),
+            ".image_goals[0].rotation",
+            "expected 4 numbers, got [0, 0, 0]",
+        ),
+        (
+            _bad(lambda g: g["image_goals"][0].__setitem__("hfov", "42")),
+            ".image_goals[0].hfov",
+            "expected 1 numbers, got ['42']",
+        ),
+        (
+            _bad(lambda g: g["image_goals"][0].__setitem__("image_dimensions", [224])),
+            ".image_goals[0].image_dimensions",
+            "expected 2 numbers, got [224]",
+        ),
+        (_bad(lambda g: g.__setitem__("object_id", "3")), ".object_id", "expected an integer, got '3'"),
+        (_bad(lambda g: g.__setitem__("object_id", True)), ".object_id", "expected an integer, got True"),
+        (_bad(lambda g: g.__setitem__("lang_desc", 7)), ".lang_desc", "expected a string, got 7"),
+        (_bad(lambda g: g.pop("object_category")), ".object_category", "missing required field"),
+        ({"sofa": ["a sofa"]}, "", "expected an object"),
+        ({"sofa": []}, None, "expected a non-empty list of goal instances"),
+    ],
+)
+def test_bad_goal_instances_name_the_field(tmp_path, goals, field, problem):
+    docs = {
+        "sa": _doc("sa", [[["bed", "object", 1]]], {"bed": [_goal("bed", 1)]}),
+        "sb": _doc("sb", [[["sofa", "object", 3]]], goals),
+    }
+    with pytest.raises(EpisodeError) as exc:
+        load_episodes(_split(tmp_path, docs))
+    src = tmp_path / "val" / "content" / "sb.json.gz"
+    where = "goals['sb.basis.glb_sofa']" + ("" if field is None else f"[0]{field}")
+    assert str(exc.value) == f"{src}: {where}: {problem}"
+
+
+def test_write_split_is_byte_for_byte_reproducible(tmp_path):
+    from sim_harness.episodes import write_split
+
+    doc = _doc("sa", [[["bed", "object", 1]]], {"bed": [_goal("bed", 1)]})
+    top = write_split(tmp_path, "val", {"sb": doc, "sa": doc})
+    first = {p.name: p.read_bytes() for p in (tmp_path / "val").rglob("*.gz")}
+    assert write_split(tmp_path, "val", {"sb": doc, "sa": doc}) == top == tmp_path / "val" / "val.json.gz"
+    again = {p.name: p.read_bytes() for p in (tmp_path / "val").rglob("*.gz")}
+    assert first == again and set(first) == {"val.json.gz", "sa.json.gz", "sb.json.gz"}
+    assert all(raw[4:8] == b"\0\0\0\0" for raw in first.values())  # gzip mtime 0: no timestamp inside
+    assert json.loads(gzip.decompress(first["val.json.gz"])) == {"episodes": []}
+    assert json.loads(gzip.decompress(first["sa.json.gz"])) == doc
+    assert b", " not in gzip.decompress(first["sa.json.gz"])  # compact separators
