@@ -293,3 +293,87 @@ def test_write_split_is_byte_for_byte_reproducible(tmp_path):
     assert json.loads(gzip.decompress(first["val.json.gz"])) == {"episodes": []}
     assert json.loads(gzip.decompress(first["sa.json.gz"])) == doc
     assert b", " not in gzip.decompress(first["sa.json.gz"])  # compact separators
+
+
+def _one(tmp_path, episodes=None, goals=None, raw=None):
+    """A split whose second content file (sb) is ``raw``, or built from episodes and goals."""
+    docs = {"sa": _doc("sa", [[["bed", "object", 1]]], {"bed": [_goal("bed", 1)]})}
+    if raw is None:
+        raw = _doc("sb", episodes or [[["sofa", "object", 3]]], goals or {"sofa": [_goal("sofa", 3)]})
+    docs["sb"] = raw
+    return _split(tmp_path, docs), tmp_path / "val" / "content" / "sb.json.gz"
+
+
+@pytest.mark.parametrize(
+    ("raw", "problem"),
+    [
+        ({"episodes": {}}, "episodes: expected a list"),
+        ({"episodes": [{}]}, "top level.goals: missing required field"),
+        ({"episodes": [{}], "goals": []}, "goals: expected an object keyed '<scene>_<category>'"),
+        ([1], "top level: expected an object"),
+    ],
+)
+def test_bad_top_level(tmp_path, raw, problem):
+    top, src = _one(tmp_path, raw=raw)
+    with pytest.raises(EpisodeError) as exc:
+        load_episodes(top)
+    assert str(exc.value) == f"{src}: {problem}"
+
+
+@pytest.mark.parametrize(
+    ("tasks", "problem"),
+    [
+        ([], "episodes[0].tasks: expected a non-empty list"),
+        (
+            [["sofa", "object"]],
+            "episodes[0].tasks[0]: expected [category, modality, object_id(, image_index)], "
+            "got ['sofa', 'object']",
+        ),
+        (
+            ["sofa"],
+            "episodes[0].tasks[0]: expected [category, modality, object_id(, image_index)], got 'sofa'",
+        ),
+        ([["sofa", "image", 3, 1]], "episodes[0].tasks[0][3]: image index 1 out of range"),
+        ([["sofa", "image", 3, -1]], "episodes[0].tasks[0][3]: image index -1 out of range"),
+    ],
+)
+def test_bad_tasks(tmp_path, tasks, problem):
+    top, src = _one(tmp_path, episodes=[tasks])
+    with pytest.raises(EpisodeError) as exc:
+        load_episodes(top)
+    assert str(exc.value) == f"{src}: {problem}"
+
+
+def test_task_fields_and_episode_poses(tmp_path):
+    two = _goal("sofa", 3)
+    two["image_goals"] = two["image_goals"] * 2
+    tasks = [
+        ["sofa", "object", None],
+        ["sofa", "image", 3, 1],
+        ["sofa", "image", 3, "1"],
+        ["sofa", "object", 3],
+    ]
+    top, _ = _one(tmp_path, episodes=[tasks], goals={"sofa": [two]})
+    raw = json.loads(gzip.decompress((tmp_path / "val" / "content" / "sb.json.gz").read_bytes()))
+    raw["episodes"][0]["start_position"] = [1.5, 0.0, -2]
+    raw["episodes"][0]["start_rotation"] = [0, 1, 0, 0]
+    (tmp_path / "val" / "content" / "sb.json.gz").write_bytes(gzip.compress(json.dumps(raw).encode()))
+    ep = load_episodes(top)[1]
+    assert (ep.start_position, ep.start_rotation) == ((1.5, 0.0, -2.0), (0.0, 1.0, 0.0, 0.0))
+    assert ep.scene_id == "hm3d/val/sb.basis.glb"
+    obj, img1, img_str, obj3 = ep.subtasks
+    assert obj.object_id is None and obj3.object_id == 3  # an object task's id is informative only
+    assert (img1.image_index, img_str.image_index) == (1, 0)  # a non-integer index reads as 0
+    assert [s.index for s in ep.subtasks] == [0, 1, 2, 3]
+
+
+def test_unreadable_content_file_names_the_line(tmp_path):
+    top, src = _one(tmp_path)
+    src.write_bytes(gzip.compress(b'{"episodes": [\n  1,\n}'))
+    with pytest.raises(EpisodeError) as exc:
+        load_episodes(top)
+    assert str(exc.value) == f"{src}: invalid JSON at line 3: Expecting value"
+    missing = tmp_path / "nope" / "val.json.gz"
+    with pytest.raises(EpisodeError) as exc:
+        load_episodes(missing)
+    assert str(exc.value) == f"{missing}: file not found"
