@@ -4,7 +4,8 @@ mutmut works on a copy of the project (``out/mutation/work``) configured for the
 the worktree never holds ``mutants/`` and the module list is an argument, not a fixed setting:
 
     python scripts/mutation.py edge/decision/allocator.py sim_harness/episodes.py
-    python scripts/mutation.py --resume ...      # keep the results of an interrupted run
+    python scripts/mutation.py --resume ...      # keep earlier results: finish what is unchecked,
+                                                 # re-check the survivors (after adding tests)
 
 Modules run one at a time (chunks) under ``nice``; each mutant runs only the selected tests that
 executed its function. Killed counts timeouts and crashes (the tests did not pass); survived counts
@@ -149,7 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tests", nargs="+", default=None, help="test files mutants are checked with")
     p.add_argument("--out", default=str(ROOT / "out" / "mutation"))
     p.add_argument("--children", type=int, default=max(1, (os.cpu_count() or 2) // 2))
-    p.add_argument("--resume", action="store_true", help="keep earlier results, run what is unchecked")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep earlier results; run what is unchecked, re-check survivors",
+    )
     args = p.parse_args(argv)
     for m in args.modules:
         if not (ROOT / m).is_file() or not m.endswith(".py"):
@@ -163,9 +168,13 @@ def main(argv: list[str] | None = None) -> int:
     survivors: list[str] = []
     for m in args.modules:
         st = statuses(work, m)
-        if not st or "not checked" in st.values() or not args.resume:
+        if not args.resume or not st:
             run_module(work, m, args.children)
-            st = statuses(work, m)
+        else:  # what is unchecked, and the survivors again: tests may have been added since
+            again = sorted(n for n, s in st.items() if s not in KILLED)
+            if again:
+                run_module(work, m, args.children, again)
+        st = statuses(work, m)
         k = sum(s in KILLED for s in st.values())
         s_names = sorted(n for n, s in st.items() if s in SURVIVED)
         unchecked = sum(s not in KILLED | SURVIVED for s in st.values())

@@ -260,6 +260,18 @@ def _bad(change):
             ".image_goals[0].image_dimensions",
             "expected 2 numbers, got [224]",
         ),
+        (
+            _bad(lambda g: g["image_goals"][0].pop("position")),
+            ".image_goals[0].position",
+            "missing required field",
+        ),
+        (
+            _bad(lambda g: g["image_goals"][0].pop("rotation")),
+            ".image_goals[0].rotation",
+            "missing required field",
+        ),
+        (_bad(lambda g: g["image_goals"][0].pop("hfov")), ".image_goals[0].hfov", "missing required field"),
+        (_bad(lambda g: g.pop("object_id")), ".object_id", "missing required field"),
         (_bad(lambda g: g.__setitem__("object_id", "3")), ".object_id", "expected an integer, got '3'"),
         (_bad(lambda g: g.__setitem__("object_id", True)), ".object_id", "expected an integer, got True"),
         (_bad(lambda g: g.__setitem__("lang_desc", 7)), ".lang_desc", "expected a string, got 7"),
@@ -377,3 +389,10 @@ def test_unreadable_content_file_names_the_line(tmp_path):
     with pytest.raises(EpisodeError) as exc:
         load_episodes(missing)
     assert str(exc.value) == f"{missing}: file not found"
+
+
+def test_a_goal_without_a_description_has_an_empty_one(tmp_path):
+    quiet = _goal("sofa", 3)
+    del quiet["lang_desc"]
+    top, _ = _one(tmp_path, goals={"sofa": [quiet]})
+    assert load_episodes(top)[1].subtasks[0].instances[0].lang_desc == ""
