@@ -65,7 +65,7 @@ def _pack_dets(prefix: str, dets, out: dict) -> None:
 
 def _unpack_dets(prefix: str, z, shape) -> tuple[GoalDetection, ...] | None:
     n = int(z[f"{prefix}_n"])
-    if n < 0:
+    if n == -1:
         return None
     if n == 0:
         return ()
@@ -108,12 +108,10 @@ class Recorder:
         self._digest = hashlib.sha256()
         self._lines = 0
         self._step = 0
-        self._goals: list[dict] = []
-        self._last_actions: list[str | None] = []
+        self._goals: list[dict] = []  # what the manifest will list; "end" kept up to date per step
         self._counts = dict.fromkeys(EVENT_TYPES, 0)
 
     def goal(self, goal: Goal, stamp: float, max_steps: int) -> None:
-        self._end_goal()
         rec = {
             "type": "goal",
             "index": len(self._goals),
@@ -132,7 +130,13 @@ class Recorder:
             rec["image"] = name
             rec["image_sha256"] = _sha256(buf.getvalue())
         self._goals.append(
-            {"index": rec["index"], "category": goal.category, "modality": goal.modality, "steps": 0}
+            {
+                "index": rec["index"],
+                "category": goal.category,
+                "modality": goal.modality,
+                "steps": 0,
+                "end": "no_steps",
+            }
         )
         self._write(rec)
 
@@ -162,18 +166,8 @@ class Recorder:
             }
         )
         self._goals[-1]["steps"] += 1
-        self._last_actions = actions
+        self._goals[-1]["end"] = end_of(actions)  # the last step says how the goal ended
         self._step += 1
-
-    def _end_goal(self, interrupted: str | None = None) -> None:
-        """Say how the current goal ended (called when the next one starts, and on close)."""
-        if not self._goals:
-            return
-        g = self._goals[-1]
-        if interrupted is not None:
-            g["end"] = "interrupted"
-        else:
-            g["end"] = end_of(self._last_actions) if g["steps"] else "no_steps"
 
     def _write(self, rec: dict) -> None:
         line = (json.dumps(rec) + "\n").encode()
@@ -192,7 +186,8 @@ class Recorder:
         if error is None and exc is not None:
             error = f"{type(exc).__name__}: {exc}"
         self._events.close()
-        self._end_goal(interrupted=error)
+        if error is not None and self._goals:
+            self._goals[-1]["end"] = "interrupted"
         manifest = {
             "format": FORMAT,
             "version": VERSION,
@@ -211,7 +206,7 @@ class Recorder:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self.close(None if exc is None else f"{exc_type.__name__}: {exc}")
+        self.close()  # an exception leaving the block is the one close() sees being raised
 
 
 @dataclass(frozen=True)

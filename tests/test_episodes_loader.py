@@ -396,3 +396,42 @@ def test_a_goal_without_a_description_has_an_empty_one(tmp_path):
     del quiet["lang_desc"]
     top, _ = _one(tmp_path, goals={"sofa": [quiet]})
     assert load_episodes(top)[1].subtasks[0].instances[0].lang_desc == ""
+
+
+@pytest.mark.parametrize(
+    ("change", "problem"),
+    [
+        (lambda ep: ep.pop("scene_id"), "episodes[0].scene_id: missing required field"),
+        (lambda ep: ep.pop("tasks"), "episodes[0].tasks: missing required field"),
+        (lambda ep: ep.pop("start_rotation"), "episodes[0].start_rotation: missing required field"),
+        (
+            lambda ep: ep.__setitem__("start_position", [0, 0]),
+            "episodes[0].start_position: expected 3 numbers, got [0, 0]",
+        ),
+        (
+            lambda ep: ep.__setitem__("start_rotation", [0, 0, 0, "1"]),
+            "episodes[0].start_rotation: expected 4 numbers, got [0, 0, 0, '1']",
+        ),
+        (
+            lambda ep: ep["tasks"].append(["sofa", "smell", 3]),
+            "episodes[0].tasks[1][1]: modality must be one of object, image, description, got 'smell'",
+        ),
+    ],
+)
+def test_bad_episode_fields(tmp_path, change, problem):
+    raw = _doc("sb", [[["sofa", "object", 3]]], {"sofa": [_goal("sofa", 3)]})
+    change(raw["episodes"][0])
+    top, src = _one(tmp_path, raw=raw)
+    with pytest.raises(EpisodeError) as exc:
+        load_episodes(top)
+    assert str(exc.value) == f"{src}: {problem}"
+
+
+def test_dropped_descriptions_are_counted_and_object_ids_kept_only_when_integers(tmp_path):
+    goals = {"sofa": [_goal("sofa", 3, desc=_words(56)), _goal("sofa", 4, desc=_words(60))]}
+    tasks = [["sofa", "description", 3], ["sofa", "object", "3"], ["sofa", "description", 4]]
+    top, _ = _one(tmp_path, episodes=[tasks], goals=goals)
+    ep = load_episodes(top)[1]
+    assert ep.dropped_subtasks == 2
+    (obj,) = ep.subtasks
+    assert obj.object_id is None and obj.target is None  # "3" is not an object id

@@ -368,7 +368,7 @@ def test_a_goal_without_steps_and_the_events_on_disk_as_they_go(tmp_path):
     cfg = _cfg()
     team = Team(cfg, 1)
     rec = Recorder(tmp_path / "r", cfg, 1)
-    with pytest.raises(RuntimeError, match=r"Recorder\.step before any goal"):
+    with pytest.raises(RuntimeError, match=r"^Recorder\.step before any goal$"):
         rec.step([], [])
     rec.goal(GOALS[0], 0.0, 3)  # a goal the run skipped: no steps
     rec.goal(GOALS[1], 0.0, 3)
@@ -530,3 +530,89 @@ def test_mismatches_are_reported_up_to_the_limit(copy):
     assert len(replay(copy).mismatches) == 2
     (only,) = replay(copy, max_report=1).mismatches
     assert only.startswith("events.jsonl:2: step 0: actions [")
+
+
+def test_every_recorded_field_round_trips(tmp_path):
+    """A recording of its own (not the shared fixture), so that every field the recorder writes is
+    checked against what the agents were given: detections absent / empty / present, relevance
+    absent / present, poses, stamps, the image goal."""
+    cfg = _cfg()
+    team = Team(cfg, 2)
+    root = tmp_path / "r"
+    given = []
+    image_goal = GOALS[2]
+    with Recorder(root, cfg, 2) as rec:
+        for k, goal in enumerate([GOALS[0], image_goal]):
+            team.start_goal(goal, 1.0 * k, 2)
+            rec.goal(goal, 1.0 * k, 2)
+            for t in range(3):
+                obs = []
+                for i, pose in enumerate([Pose2D(0.1 * t, 0.0, 0.2 * k), Pose2D(-0.5, 0.5 + 0.1 * t, 1.0)]):
+                    depth, ids = shoot(cfg, BOXES, pose)
+                    dets = [None, (), (GoalDetection(ids == CHAIR.id, 0.625, "chair"),)][(t + i) % 3]
+                    objs = (
+                        GoalDetection(ids == SOFA.id, 0.75, "sofa"),
+                        GoalDetection(ids == 0, 0.5, "floor"),
+                    )
+                    obs.append(
+                        Observation(
+                            depth,
+                            pose,
+                            10.0 * k + t,
+                            goal_detections=dets,
+                            object_detections=objs[: (t + i) % 3],
+                            relevance=None if i else 0.5 + t / 8,
+                        )
+                    )
+                rec.step(obs, team.step(obs))
+                given.append(obs)
+    from sim_harness.recording import load_observations
+
+    for step, originals in enumerate(given):
+        with np.load(root / "obs" / f"{step:06d}.npz") as z:
+            back = load_observations(z, 2)
+        for o, b in zip(originals, back, strict=True):
+            np.testing.assert_array_equal(b.depth, o.depth)
+            assert (b.pose, b.stamp, b.relevance) == (o.pose, o.stamp, o.relevance)
+            for got, want in (
+                (b.goal_detections, o.goal_detections),
+                (b.object_detections, o.object_detections),
+            ):
+                if want is None:
+                    assert got is None
+                    continue
+                assert len(got) == len(want) and isinstance(got, tuple)
+                for g, w in zip(got, want, strict=True):
+                    assert g.mask.shape == w.mask.shape and (g.mask == w.mask).all()
+                    assert (g.confidence, g.label) == (w.confidence, w.label)
+    _, _, events = verify(root)
+    img = next(e for e in events if e["type"] == "goal" and e["image"])
+    np.testing.assert_array_equal(np.load(root / "obs" / img["image"]), image_goal.image)
+    assert replay(root).identical
+
+
+def test_a_recording_never_unpickles(copy, tmp_path):
+    """Observation files are plain arrays: one that carries a pickle is refused, never executed."""
+    from pathlib import Path
+
+    marker = tmp_path / "unpickled"
+
+    class Payload:
+        def __reduce__(self):
+            return (Path.touch, (marker,))
+
+    obs = copy / "obs" / "000000.npz"
+    with np.load(obs) as z:
+        arrays = dict(z)
+    arrays["a0_depth"] = np.array([Payload()], dtype=object)
+    np.savez(obs, **arrays)  # savez pickles object arrays
+    reseal(copy)
+    with pytest.raises(ValueError, match="allow_pickle"):
+        replay(copy)
+    assert not marker.exists()
+
+
+def test_an_object_array_goal_image_is_not_recorded(tmp_path):
+    rec = Recorder(tmp_path / "r", _cfg(), 1)
+    with pytest.raises(ValueError, match="allow_pickle"):
+        rec.goal(Goal("image", "chair", image=np.array([object()], dtype=object)), 0.0, 3)
