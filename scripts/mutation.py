@@ -111,8 +111,9 @@ def statuses(work: Path, module: str) -> dict[str, str]:
     return {name: status_by_exit_code[code] for name, code in codes.items()}
 
 
-def run_module(work: Path, module: str, children: int) -> None:
-    pattern = module_name(module) + ".*"
+def run_module(work: Path, module: str, children: int, names: list[str] | None = None) -> None:
+    """All of a module's mutants, or only ``names`` (mutmut re-checks mutants it is given by name)."""
+    targets = names or [module_name(module) + ".*"]
     cmd = [
         "nice",
         "-n",
@@ -123,10 +124,10 @@ def run_module(work: Path, module: str, children: int) -> None:
         "run",
         "--max-children",
         str(children),
-        pattern,
+        *targets,
     ]
     log = (work.parent / "mutmut.log").open("a", encoding="utf-8")
-    log.write(f"\n=== {' '.join(cmd)}\n")
+    log.write(f"\n=== {' '.join(cmd[:9])} ({len(targets)} targets)\n")
     log.flush()
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
     proc = subprocess.run(cmd, cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env)
