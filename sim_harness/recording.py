@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.config.loader import apply_overrides, to_dict
+from edge.config.loader import ConfigError, apply_overrides, to_dict
 from edge.config.schema import EdgeConfig
 from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
@@ -276,9 +276,7 @@ def verify(root: str | Path) -> tuple[dict, dict, list[dict]]:
     meta = _read_json(root / "meta.json", "the recording's config")
     _check_format(root / "meta.json", meta)
     man_path = root / "manifest.json"
-    if not man_path.is_file():
-        raise RecordingError(f"{man_path}: missing: the recording was never closed (the run did not finish)")
-    manifest = _read_json(man_path, "what the recording holds")
+    manifest = _read_json(man_path, "the recording was never closed: the run did not finish")
     _check_format(man_path, manifest)
     _check_manifest(man_path, manifest)
     if not manifest.get("complete"):
@@ -289,7 +287,7 @@ def verify(root: str | Path) -> tuple[dict, dict, list[dict]]:
     if not ev_path.is_file():
         raise RecordingError(f"{ev_path}: missing (the goals and steps)")
     raw = ev_path.read_bytes()
-    lines = raw.splitlines(keepends=True)
+    lines = raw.splitlines()
     want_goals = manifest["goals"]
     exp = _Expect(manifest)
     events = []
@@ -425,9 +423,9 @@ def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
     root = Path(root)
     try:
         meta, _, events = verify(root)
-    except RecordingError as exc:
+        cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(root / "meta.json"))
+    except (RecordingError, ConfigError) as exc:
         return ReplayReport(0, [], str(exc))
-    cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(root / "meta.json"))
     n = int(meta["agents"])
     team = Team(cfg, n)
     mismatches: list[str] = []

@@ -80,7 +80,7 @@ def reseal(root) -> None:
     lines = []
     for line in (root / "events.jsonl").read_text().splitlines():
         rec = json.loads(line)
-        if rec.get("type") == "step":
+        if isinstance(rec, dict) and rec.get("type") == "step":
             obs = (root / "obs" / f"{rec['index']:06d}.npz").read_bytes()
             rec["obs_sha256"] = hashlib.sha256(obs).hexdigest()
         lines.append(json.dumps(rec) + "\n")

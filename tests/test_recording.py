@@ -276,7 +276,7 @@ def test_crashed_run_is_a_partial_recording(tmp_path):
 def test_recording_never_closed_is_refused(copy):
     (copy / "manifest.json").unlink()
     assert replay(copy).problem == (
-        f"{copy / 'manifest.json'}: missing: the recording was never closed (the run did not finish)"
+        f"{copy / 'manifest.json'}: missing (the recording was never closed: the run did not finish)"
     )
 
 
@@ -408,7 +408,7 @@ def test_a_killed_run_leaves_no_manifest_even_over_an_old_one(recording, tmp_pat
     rec = Recorder(root, _cfg(), 1)  # recording again into the same directory, then SIGKILL
     rec.goal(GOALS[0], 0.0, 3)
     assert replay(root).problem == (
-        f"{root / 'manifest.json'}: missing: the recording was never closed (the run did not finish)"
+        f"{root / 'manifest.json'}: missing (the recording was never closed: the run did not finish)"
     )
 
 
@@ -616,3 +616,88 @@ def test_an_object_array_goal_image_is_not_recorded(tmp_path):
     rec = Recorder(tmp_path / "r", _cfg(), 1)
     with pytest.raises(ValueError, match="allow_pickle"):
         rec.goal(Goal("image", "chair", image=np.array([object()], dtype=object)), 0.0, 3)
+
+
+def test_a_foreign_format_is_named(copy):
+    meta = json.loads((copy / "meta.json").read_text())
+    meta["format"] = "rosbag2"
+    (copy / "meta.json").write_text(json.dumps(meta))
+    report = replay(copy)
+    assert report.problem == (
+        f"{copy / 'meta.json'}: rosbag2 version 2; this replay reads anygoal-recording version 2 "
+        "(record again)"
+    )
+    assert report.mismatches == [] and report.steps == 0
+
+
+def test_an_invalid_recorded_config_is_a_problem_naming_the_file(copy):
+    meta = json.loads((copy / "meta.json").read_text())
+    meta["config"]["bvm"]["beta"] = -1
+    (copy / "meta.json").write_text(json.dumps(meta))
+    assert replay(copy).problem == (
+        f"config error: bvm.beta = -1 (in {copy / 'meta.json'}): expected a number in [0, 100]"
+    )
+
+
+def test_a_json_line_that_is_not_an_event_is_refused(copy):
+    lines = _lines(copy)
+    _write_lines(copy, [*lines[:2], "[1, 2]\n", *lines[2:]])
+    reseal(copy)
+    assert (
+        replay(copy).problem
+        == f"{copy / 'events.jsonl'}:3: unknown event type None (format 2 has goal, step)"
+    )
+
+
+def test_at_most_ten_mismatches_by_default(copy):
+    for k in range(1, 18):
+        if k not in (0, 6, 12, 5, 11, 17):  # not the goal lines, nor the last step of a goal (its end)
+            _edit_line(copy, k, lambda r: r["actions"].__setitem__(1, "STOP"))
+    report = replay(copy)
+    assert len(report.mismatches) == 10 and report.steps == 12  # stopped at the 10th, step 11
+
+
+def test_masks_of_any_width_and_dtype_round_trip(tmp_path):
+    """Packed bits: a width that is not a multiple of 8, and a float mask, come back as bool masks."""
+    cfg = level_cfg(
+        **{"camera.width": 60, "camera.height": 20, "camera.depth_downsample": 1, "camera.hfov_deg": 87.0}
+    )
+    team = Team(cfg, 1)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    depth, ids = shoot(cfg, BOXES, pose)
+    soft = np.where(ids == CHAIR.id, 0.9, 0.0).astype(np.float32)
+    obs = [Observation(depth, pose, 0.0, goal_detections=(GoalDetection(soft, 0.8, "chair"),))]
+    with Recorder(tmp_path / "r", cfg, 1) as rec:
+        rec.goal(GOALS[0], 0.0, 1)
+        team.start_goal(GOALS[0], 0.0, 1)
+        rec.step(obs, team.step(obs))
+    from sim_harness.recording import load_observations
+
+    with np.load(tmp_path / "r" / "obs" / "000000.npz") as z:
+        (det,) = load_observations(z, 1)[0].goal_detections
+    assert det.mask.dtype == bool and det.mask.shape == (20, 60)
+    np.testing.assert_array_equal(det.mask, ids == CHAIR.id)
+
+
+def test_a_goal_image_that_carries_a_pickle_is_refused(copy, tmp_path):
+    from pathlib import Path
+
+    marker = tmp_path / "unpickled"
+
+    class Payload:
+        def __reduce__(self):
+            return (Path.touch, (marker,))
+
+    img = copy / "obs" / "goal_000010.npy"
+    np.save(img, np.array([Payload()], dtype=object), allow_pickle=True)
+    lines = _lines(copy)
+    rec = json.loads(lines[12])
+    import hashlib
+
+    rec["image_sha256"] = hashlib.sha256(img.read_bytes()).hexdigest()
+    lines[12] = json.dumps(rec) + "\n"
+    _write_lines(copy, lines)
+    reseal(copy)
+    with pytest.raises(ValueError, match="allow_pickle"):
+        replay(copy)
+    assert not marker.exists()
