@@ -113,7 +113,7 @@ def statuses(work: Path, module: str) -> dict[str, str]:
 
 def run_module(work: Path, module: str, children: int, names: list[str] | None = None) -> None:
     """All of a module's mutants, or only ``names`` (mutmut re-checks mutants it is given by name)."""
-    targets = names or [module_name(module) + ".*"]
+    targets = [module_name(module) + ".*"] if names is None else names
     cmd = [
         "nice",
         "-n",
@@ -167,12 +167,14 @@ def main(argv: list[str] | None = None) -> int:
     prepare(work, args.modules, [t for t in tests if (ROOT / t.split("::")[0]).exists()], args.resume)
     killed = survived = 0
     survivors: list[str] = []
+    if args.resume:  # first what is unchecked (new modules, functions changed since): mutmut's default
+        run_module(work, "the unchecked mutants", args.children, [])
     for m in args.modules:
         st = statuses(work, m)
-        if not args.resume or not st:
+        if not args.resume:
             run_module(work, m, args.children)
-        else:  # what is unchecked, and the survivors again: tests may have been added since
-            again = sorted(n for n, s in st.items() if s not in KILLED)
+        else:  # the survivors again, by name: tests may have been added since
+            again = sorted(n for n, s in st.items() if s in SURVIVED)
             if again:
                 run_module(work, m, args.children, again)
         st = statuses(work, m)

@@ -26,7 +26,7 @@ class Scores:
 def minmax(x: np.ndarray) -> np.ndarray:
     """Min-max normalisation; when all values tie every frontier is equally best (all ones)."""
     if x.size == 0:
-        return x.astype(np.float64)
+        return np.zeros(0)
     lo, hi = float(x.min()), float(x.max())
     if hi - lo <= 1e-12:
         return np.ones_like(x, dtype=np.float64)
@@ -40,9 +40,7 @@ def score_frontiers(
     cfg: ScoringConfig,
     why_no_answer: str = "no_judge",
 ) -> Scores:
-    mu = np.array([f.mu for f in frontiers], dtype=np.float64)
-    var = np.array([f.var for f in frontiers], dtype=np.float64)
-    u = ucb(mu, var, bvm.beta)
+    u = ucb([f.mu for f in frontiers], [f.var for f in frontiers], bvm.beta)  # float64, whatever the stats
     un = minmax(u)
     if answer is None:
         return Scores(u, un, np.zeros_like(u), un.copy(), None, None, f"ucb_only:{why_no_answer}")
