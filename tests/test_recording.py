@@ -591,20 +591,25 @@ def test_every_recorded_field_round_trips(tmp_path):
     assert replay(root).identical
 
 
+class _Payload:
+    """Unpickling it touches ``marker``: proof that a pickle inside a recording was executed."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        from pathlib import Path
+
+        return (Path.touch, (self.marker,))
+
+
 def test_a_recording_never_unpickles(copy, tmp_path):
     """Observation files are plain arrays: one that carries a pickle is refused, never executed."""
-    from pathlib import Path
-
     marker = tmp_path / "unpickled"
-
-    class Payload:
-        def __reduce__(self):
-            return (Path.touch, (marker,))
-
     obs = copy / "obs" / "000000.npz"
     with np.load(obs) as z:
         arrays = dict(z)
-    arrays["a0_depth"] = np.array([Payload()], dtype=object)
+    arrays["a0_depth"] = np.array([_Payload(marker)], dtype=object)
     np.savez(obs, **arrays)  # savez pickles object arrays
     reseal(copy)
     with pytest.raises(ValueError, match="allow_pickle"):
@@ -680,16 +685,9 @@ def test_masks_of_any_width_and_dtype_round_trip(tmp_path):
 
 
 def test_a_goal_image_that_carries_a_pickle_is_refused(copy, tmp_path):
-    from pathlib import Path
-
     marker = tmp_path / "unpickled"
-
-    class Payload:
-        def __reduce__(self):
-            return (Path.touch, (marker,))
-
     img = copy / "obs" / "goal_000010.npy"
-    np.save(img, np.array([Payload()], dtype=object), allow_pickle=True)
+    np.save(img, np.array([_Payload(marker)], dtype=object), allow_pickle=True)
     lines = _lines(copy)
     rec = json.loads(lines[12])
     import hashlib
