@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-dev
 EXTRAS ?= dev,ros,realsense
 OUT ?= out/demo
 
-.PHONY: demo sim flat test lint bench bench-perception clean testdata test-export
+.PHONY: demo sim flat test lint bench bench-perception mutation clean testdata test-export
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	PY=$(PY) bash scripts/bootstrap.sh $(EXTRAS)
@@ -58,6 +58,19 @@ bench: $(STAMP)
 MANIFEST ?= out/models-random/manifest.yaml
 bench-perception: $(STAMP)
 	$(VENV)/bin/python bench/perception.py --manifest $(MANIFEST)
+
+# Mutation score of the core with mutmut (minutes of CPU, so not part of `make test` or CI): one JSON
+# line {"killed": K, "survived": S, "score": K/(K+S)}; survivors' diffs in out/mutation/survivors.txt.
+# MODULES="edge/mapping/occupancy.py sim_harness/metrics.py" picks the modules, MUTATION_ARGS="--resume"
+# keeps the results of an interrupted run.
+MODULES ?=
+MUTATION_ARGS ?=
+$(VENV)/.installed-mutation: pyproject.toml scripts/bootstrap.sh
+	PY=$(PY) bash scripts/bootstrap.sh dev,mutation
+	@touch $@
+
+mutation: $(VENV)/.installed-mutation
+	@$(VENV)/bin/python scripts/mutation.py $(MUTATION_ARGS) $(MODULES)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis .ruff_cache

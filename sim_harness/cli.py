@@ -85,6 +85,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from sim_harness.recording import replay
 
     report = replay(args.recording)
+    if report.problem is not None:
+        print(f"replay refused: {report.problem}", file=sys.stderr)
+        return 1
     if report.identical:
         print(f"replay identical: {report.steps} steps, every action and decision trace matched")
         return 0
@@ -145,7 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="oracle (instance masks) or onnx (the robot's models on rendered RGB; the profile's manifest)",
     )
     r.set_defaults(func=_cmd_run)
-    rp = sub.add_parser("replay", help="replay a recording through the runtime; exit 1 on any difference")
+    rp = sub.add_parser(
+        "replay", help="check a recording is whole, replay it through the runtime; exit 1 on any difference"
+    )
     rp.add_argument("recording")
     rp.set_defaults(func=_cmd_replay)
     g = sub.add_parser("generate", help="generate procedural apartments and GOAT episodes")

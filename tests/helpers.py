@@ -66,3 +66,53 @@ def scripted_poses(start, waypoints, forward, turn):
             else:
                 pose = pose.compose_forward(min(forward, _math.hypot(wx - pose.x, wy - pose.y)))
             yield pose
+
+
+def reseal(root) -> None:
+    """Re-seal a recording after a test edited it, as a recorder running other code would have
+    written it: fresh observation digests in the step lines, then the events' line count and digest
+    in the manifest. What is left to catch the edit is the replay's comparison of decisions."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    root = Path(root)
+    lines = []
+    for line in (root / "events.jsonl").read_text().splitlines():
+        rec = json.loads(line)
+        if isinstance(rec, dict) and rec.get("type") == "step":
+            obs = (root / "obs" / f"{rec['index']:06d}.npz").read_bytes()
+            rec["obs_sha256"] = hashlib.sha256(obs).hexdigest()
+        lines.append(json.dumps(rec) + "\n")
+    raw = "".join(lines).encode()
+    (root / "events.jsonl").write_bytes(raw)
+    man = json.loads((root / "manifest.json").read_text())
+    man["events"] = {"lines": len(lines), "sha256": hashlib.sha256(raw).hexdigest()}
+    (root / "manifest.json").write_text(json.dumps(man))
+
+
+def goat_goal(cat, oid, desc="a thing", children=(), images=True) -> dict:
+    """One GOAT-Bench goal instance as the content files hold it. ``images``: True for one image
+    goal, False for no ``image_goals`` key, None for ``"image_goals": null``."""
+    g = {
+        "object_category": cat,
+        "object_id": oid,
+        "position": [1.0, 0.5, 2.0],
+        "view_points": [{"agent_state": {"position": [1.0, 0.0, 1.0], "rotation": [0, 0, 0, 1]}, "iou": 0.5}],
+        "lang_desc": desc,
+        "children_object_categories": list(children),
+    }
+    if images is True:
+        g["image_goals"] = [
+            {
+                "position": [1, 1.31, 1],
+                "rotation": [0, 0, 0, 1],
+                "hfov": 42,
+                "image_dimensions": [224, 224],
+                "frame_coverage": 0.1,
+                "object_coverage": 1.0,
+            }
+        ]
+    elif images is None:
+        g["image_goals"] = None
+    return g

@@ -15,6 +15,7 @@ from sim_harness.cli import BUNDLED_EPISODES, main
 from sim_harness.episodes import load_episodes
 from sim_harness.frames import hab_to_map_xy
 from sim_harness.recording import replay
+from tests.helpers import reseal
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +77,10 @@ def test_replay_catches_a_changed_or_missing_judge_answer(vlm_run, tmp_path):
             del ev["judge"]
         lines[k] = json.dumps(ev)
         (rec / "events.jsonl").write_text("\n".join(lines) + "\n")
+        assert "content differs from the manifest's digest" in replay(rec).problem
+        reseal(rec)  # as a recorder running other code would have written it: the judge must catch it
         report = replay(rec, max_report=1)
-        assert not report.identical
+        assert not report.identical and report.problem is None
         if how == "missing":
             assert f"events.jsonl:{k + 1}: agent 0 decision 1 asked the judge" in report.mismatches[0]
         else:
