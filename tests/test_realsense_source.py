@@ -101,15 +101,24 @@ def test_threshold_filter_removes_blind_zone_and_out_of_range_depth(recording):
         assert np.count_nonzero(d) >= 0.85 * d.size
 
 
-def test_spatial_temporal_and_hole_filling_run_in_the_sdk(recording):
-    path, _, _, _ = recording
+def test_spatial_temporal_and_hole_filling_run_in_the_sdk(tmp_path):
+    """A 10x10 patch with no return: hole filling (before alignment) fills it, the threshold alone
+    leaves it empty. The temporal filter's smoothing costs at most millimetres of lag on the plane."""
+    depth, rgb = _frames(10)
+    for d in depth:
+        d[20:30, 30:40] = 0
+    path = tmp_path / "patch.db3"
+    record(path, depth, rgb, SPEC, SPEC)
     _, plain = _play(path, _cfg("threshold"))
     _, filled = _play(path, _cfg("threshold,spatial,temporal,hole_filling"))
-    holes = lambda frames: sum(int(np.count_nonzero(f.depth == 0)) for f in frames)  # noqa: E731
-    assert holes(filled) < holes(plain)
+    assert len(plain) >= 6 and len(filled) >= 6
+    # Alignment leaves rounding holes of its own; the patch's interior is well clear of them.
+    for f in plain:
+        assert np.count_nonzero(f.depth[21:29, 31:39]) == 0
+    for f in filled:
+        assert np.count_nonzero(f.depth[21:29, 31:39]) >= 0.9 * 64
     f = filled[-1]
     i = int(f.rgb[0, 0, 0])
-    # The plane stays where it was: the disparity round trip costs at most millimetres at 1.5 m.
     valid = f.depth[f.depth > 0]
     assert np.median(valid) == pytest.approx((1500 + i) * 0.001, abs=0.005)
 
