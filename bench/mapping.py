@@ -1,14 +1,16 @@
 """Benchmark: one full mapping update (occupancy + BVM + GoalProjector) from a 212x120 depth frame.
 
-Median over >= 50 repetitions into a 240x240 and a 480x480 grid, on one core. The baseline run in
-the same process is one ``skfmm.distance`` on a 240x240 grid (the planner's unit of cost), so the
-ratios stay comparable across machines. Prints one JSON line.
+The map has no fixed size: it is tiles that grow with the explored area. Median over >= 50
+repetitions into a map that already holds a 12 x 12 m ("240", the old 240x240 window), a 24 x 24 m
+("480") and a 60 x 60 m explored square ("60m", grown tile by tile), on one core: the update touches
+only the cells in view, so the three should cost the same. The baseline run in the same process is
+one ``skfmm.distance`` on a 240x240 grid (the planner's unit of cost), so the ratios stay comparable
+across machines. Prints one JSON line, with the resident bytes of each map.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
@@ -18,7 +20,8 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2
-from _baseline import skfmm_240_ms
+import numpy as np
+from _baseline import Baseline
 
 from edge.config.loader import load_profile
 from edge.demo.boxworld import render
@@ -29,12 +32,30 @@ from edge.mapping.goal_projector import GoalDetection
 from edge.mapping.mapper import Mapper
 
 
-def _config(size: int):
-    cfg = load_profile("go1")  # 424x240 depth, stride 2 -> 212x120 projected
-    half = size * cfg.map.resolution_m / 2
-    return dataclasses.replace(
-        cfg, map=dataclasses.replace(cfg.map, size_cells=size, origin_xy=(-half, -half))
+def _config():
+    return load_profile("go1")  # 424x240 depth, stride 2 -> 212x120 projected
+
+
+def prefill(mapper: Mapper, side_m: float) -> None:
+    """Give ``mapper`` every tile of a ``side_m`` square around the origin, as explored free space
+    seen once (through ``import_state``, the checkpoint path)."""
+    meta, arrays = mapper.export_state()
+    t, res = mapper.geometry.tile, mapper.geometry.lattice.resolution
+    n = math.ceil(side_m / 2 / res / t)
+    keys = np.array([(i, j) for i in range(-n, n) for j in range(-n, n)], dtype=np.int64)
+    shape = (len(keys), t, t)
+    arrays.update(
+        {
+            "occupancy.keys": keys,
+            "occupancy.logodds": np.full(shape, -0.2, np.float32),
+            "occupancy.explored": np.ones(shape, bool),
+            "occupancy.visited": np.zeros(shape, bool),
+            "value_map.keys": keys,
+            "value_map.mu": np.full(shape, 0.5, np.float32),
+            "value_map.var": np.full(shape, 0.3, np.float32),
+        }
     )
+    mapper.import_state(meta, arrays)
 
 
 def _frames(cfg, n: int):
@@ -49,11 +70,13 @@ def _frames(cfg, n: int):
     return frames
 
 
-def bench_update(size: int, reps: int) -> float:
-    cfg = _config(size)
+def bench_update(side_m: float, reps: int, base: Baseline) -> tuple[float, float, int]:
+    """(update median ms, baseline median ms over the same stretch, resident bytes)."""
+    cfg = _config()
     mapper = Mapper(cfg)
+    prefill(mapper, side_m)
     frames = _frames(cfg, 10)
-    times = []
+    times, mark = [], len(base.times_ms)
     for i in range(reps + 5):
         pose, depth, goal = frames[i % len(frames)]
         dets = [GoalDetection(goal, 0.8)] if goal.any() else []
@@ -61,7 +84,10 @@ def bench_update(size: int, reps: int) -> float:
         mapper.update(depth, pose, 0.7, dets)
         if i >= 5:  # warm-up
             times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+            if i % 2 == 0:
+                base.sample()
+    baseline = statistics.median(base.times_ms[mark:])
+    return statistics.median(times) * 1e3, baseline, mapper.resident_bytes
 
 
 def main() -> None:
@@ -70,22 +96,17 @@ def main() -> None:
     args = parser.parse_args()
     reps = max(50, args.reps)
     cv2.setNumThreads(1)
-    base = skfmm_240_ms(reps)
-    u240 = bench_update(240, reps)
-    u480 = bench_update(480, reps)
-    print(
-        json.dumps(
-            {
-                "update_ms_median_240": round(u240, 3),
-                "update_ms_median_480": round(u480, 3),
-                "baseline_skfmm_240_ms_median": round(base, 3),
-                "ratio_240_to_skfmm": round(u240 / base, 3),
-                "ratio_480_to_skfmm": round(u480 / base, 3),
-                "reps": reps,
-                "depth_frame": "212x120",
-            }
-        )
+    base = Baseline()
+    line = {}
+    for name, side in (("240", 12.0), ("480", 24.0), ("60m", 60.0)):
+        ms, baseline, nbytes = bench_update(side, reps, base)
+        line[f"update_ms_median_{name}"] = round(ms, 3)
+        line[f"ratio_{name}_to_skfmm"] = round(ms / baseline, 3)
+        line[f"map_resident_bytes_{name}"] = nbytes
+    line.update(
+        {"baseline_skfmm_240_ms_median": round(base.median_ms(), 3), "reps": reps, "depth_frame": "212x120"}
     )
+    print(json.dumps(line))
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from edge.decision.shared_map import SharedMap
 from edge.decision.stop_gate import check_stop
 from edge.demo.boxworld import Box, room_walls
 from edge.demo.flat_demo import GOAL_ID, flat_scene
+from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 
 START = Pose2D(-3.0, -0.5, 0.0)
@@ -138,13 +139,14 @@ def test_goal_switch_keeps_maps_and_resets_goal_state():
     agent = Agent(cfg)
     agent.start_goal(CHAIR, 0.0)
     closed_loop(agent, cfg, flat_scene(), START, GOAL_ID, max_steps=150)
-    occ = agent.mapper.occupancy.logodds.copy()
-    mu, var = agent.mapper.value_map.mu.copy(), agent.mapper.value_map.var.copy()
-    assert agent.mapper.goals.candidates().any()
+    _, before = agent.mapper.export_state()
+    assert agent.mapper.goals.candidate_cells()[0].size
     agent.start_goal(Goal("object", "sofa"), 75.0)
-    assert np.array_equal(agent.mapper.occupancy.logodds, occ)
-    assert np.array_equal(agent.mapper.value_map.mu, mu) and np.array_equal(agent.mapper.value_map.var, var)
-    assert not agent.mapper.goals.evidence.any()
+    _, after = agent.mapper.export_state()
+    for name in before:
+        if not name.startswith("goals."):
+            assert np.array_equal(before[name], after[name]), name
+    assert after["goals.keys"].shape[0] == 0 and not agent.mapper.goals.candidate_cells()[0].size
     assert agent.state.target is None and agent.state.session.steps == 0
 
 
@@ -183,15 +185,14 @@ def test_collision_marks_an_obstacle_ahead():
     agent._last_action = Action.FORWARD
     agent._last_pose = pose  # a FORWARD that did not move
     agent.observe(Observation(blank, pose, 0.0))
-    r, c = (int(v) for v in agent.grid.world_to_cell(0.32 + 0.05, 0.0))
-    from edge.decision.shared_map import SharedMap
-
-    planning = agent._obstacles(SharedMap.from_mappers([agent.mapper]))
-    assert planning[r, c] and not agent.mapper.occupancy.obstacle_mask()[r, c]  # the agent's own mark
-    behind = tuple(int(v) for v in agent.grid.world_to_cell(-0.5, 0.0))
+    crop = SharedMap.from_mappers([agent.mapper]).crop(GridSpec.from_config(cfg.map).bounds)
+    r, c = (int(v) for v in crop.grid.world_to_cell(0.32 + 0.05, 0.0))
+    planning = agent._obstacles(crop)
+    assert planning[r, c] and not crop.obstacle[r, c]  # the agent's own mark
+    behind = tuple(int(v) for v in crop.grid.world_to_cell(-0.5, 0.0))
     assert not planning[behind]
-    agent._forget_collisions_near((r, c), 1.0)
-    assert not agent._obstacles(SharedMap.from_mappers([agent.mapper]))[r, c]
+    agent._forget_collisions_near(crop.grid.to_lattice(r, c), 1.0)
+    assert not agent._obstacles(crop)[r, c]
 
 
 class ScriptedJudge:

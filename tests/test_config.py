@@ -16,7 +16,6 @@ from edge.config.schema import EdgeConfig
 PAPER_DEFAULTS = [
     ("bvm.beta", 1.7),
     ("scoring.w", 0.5),
-    ("map.size_cells", 480),
     ("map.resolution_m", 0.05),
     ("bvm.mu0", 0.5),
     ("bvm.var0", 0.5),
@@ -69,9 +68,9 @@ PAPER_DEFAULTS = [
 ]
 
 GO1 = [
-    ("map.size_cells", 240),
     ("map.resolution_m", 0.05),
-    ("map.origin_xy", [-6.0, -6.0]),
+    ("map.tile_cells", 64),
+    ("map.max_extent_m", 100.0),
     ("camera.width", 424),
     ("camera.height", 240),
     ("camera.depth_downsample", 2),
@@ -89,7 +88,7 @@ GO1 = [
 ]
 
 SIM_GOAT = [
-    ("map.size_cells", 480),
+    ("map.max_extent_m", 200.0),
     ("map.resolution_m", 0.05),
     ("camera.width", 360),
     ("camera.height", 640),
@@ -142,12 +141,18 @@ def test_every_field_documents_itself():
         ("bvm:\n  beta: -1\n", "config error: bvm.beta = -1 (in {p}): expected a number in [0, 100]"),
         ("scoring:\n  w: 1.5\n", "config error: scoring.w = 1.5 (in {p}): expected a number in [0, 1]"),
         (
-            "map:\n  size_cells: 240.5\n",
-            "config error: map.size_cells = 240.5 (in {p}): expected an integer in [16, 4096]",
+            "map:\n  tile_cells: 64.5\n",
+            "config error: map.tile_cells = 64.5 (in {p}): expected an integer in [8, 1024]",
         ),
         (
-            "map:\n  size_cells: '240'\n",
-            "config error: map.size_cells = '240' (in {p}): expected an integer in [16, 4096]",
+            "map:\n  tile_cells: '64'\n",
+            "config error: map.tile_cells = '64' (in {p}): expected an integer in [8, 1024]",
+        ),
+        (
+            "map:\n  size_cells: 240\n",
+            "config error: map.size_cells (in {p}) was removed: the map grows with the explored area and"
+            " has no fixed window; set map.max_extent_m (the hard limit, metres) and map.tile_cells"
+            " (the allocation unit) instead",
         ),
         (
             "stop_gate:\n  require_projection: 1\n",
@@ -163,8 +168,9 @@ def test_every_field_documents_itself():
             "expected one of 'yolo_world', 'oracle', 'none'",
         ),
         (
-            "map:\n  origin_xy: [1.0]\n",
-            "config error: map.origin_xy = [1.0] (in {p}): expected a list of 2 numbers",
+            "map:\n  origin_xy: [-6.0, -6.0]\n",
+            "config error: map.origin_xy (in {p}) was removed: cells are indexed from the map-frame"
+            " origin, which never moves; the hard limit map.max_extent_m is a square centred on it",
         ),
         (
             "nav:\n  max_wall_s: 0\n",
@@ -230,7 +236,7 @@ def test_extends_a_profile_then_overrides(tmp_path):
     path.write_text("extends: go1\nscoring:\n  gate_threshold: 0.7\n")
     cfg = load_file(path)
     assert cfg.scoring.gate_threshold == 0.7
-    assert cfg.map.size_cells == 240  # from go1
+    assert cfg.map.max_extent_m == 100.0  # from go1
     assert cfg.occupancy.l_occ == 0.7  # from the defaults
 
 
@@ -247,14 +253,14 @@ def test_overrides_do_not_mutate_the_base():
 
 
 def test_int_accepted_for_float_and_canonicalised():
-    cfg = apply_overrides(EdgeConfig(), {"bvm": {"beta": 2}, "map": {"origin_xy": [-1, -2]}})
-    assert isinstance(cfg.bvm.beta, float) and cfg.map.origin_xy == (-1.0, -2.0)
+    cfg = apply_overrides(EdgeConfig(), {"bvm": {"beta": 2}, "map": {"max_extent_m": 80}})
+    assert isinstance(cfg.bvm.beta, float) and isinstance(cfg.map.max_extent_m, float)
 
 
 def test_cli_show_round_trips_through_check(tmp_path, capsys):
     assert main(["config", "show", "go1"]) == 0
     shown = capsys.readouterr().out
-    assert yaml.safe_load(shown)["map"]["size_cells"] == 240
+    assert yaml.safe_load(shown)["map"]["max_extent_m"] == 100.0
     path = tmp_path / "shown.yaml"
     path.write_text(shown)
     assert main(["config", "check", str(path)]) == 0

@@ -7,12 +7,18 @@ import pytest
 from helpers import level_cfg, shoot, wall_ahead
 
 from edge.demo.boxworld import Box
+from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection, fuse_evidence
 from edge.mapping.mapper import Mapper
 
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
 CHAIR = Box(2.0, -0.25, 0.0, 2.5, 0.25, 0.9, id=7, label="chair")
+
+
+def _ev(mapper):
+    """Goal evidence over a 24 x 24 m window around the origin."""
+    return mapper.goals.evidence(GridSpec.from_config(mapper.cfg.map).bounds)
 
 
 def _scene():
@@ -32,10 +38,10 @@ def test_confident_detection_becomes_a_candidate_at_the_right_distance():
     assert [p.reason for p in report.projections] == ["accepted"]
     # Nearest candidate cell: the chair's front face at x = 2.0 (cell centre 2.025).
     assert report.projection_distance_m == pytest.approx(2.025, abs=0.03)
-    rows, cols = np.nonzero(mapper.goals.candidates())
-    xs, ys = mapper.grid.cell_to_world(rows, cols)
-    assert np.all((xs >= 2.0) & (xs <= 2.5) & (np.abs(ys) <= 0.3))
-    assert mapper.goals.evidence.max() == pytest.approx(0.8)
+    rows, cols = mapper.goals.candidate_cells()
+    xs, ys = mapper.grid.lattice_to_world(rows, cols)
+    assert rows.size and np.all((xs >= 2.0) & (xs <= 2.5) & (np.abs(ys) <= 0.3))
+    assert _ev(mapper).max() == pytest.approx(0.8)
 
 
 def test_low_confidence_is_ignored_and_threshold_is_inclusive():
@@ -43,7 +49,7 @@ def test_low_confidence_is_ignored_and_threshold_is_inclusive():
     mapper = Mapper(cfg)
     report, _, _ = _detect(mapper, cfg, 0.29)
     assert report.projections[0].reason == "low_confidence"
-    assert not mapper.goals.evidence.any() and report.projection_distance_m is None
+    assert not _ev(mapper).any() and report.projection_distance_m is None
     report, _, _ = _detect(mapper, cfg, 0.30)
     assert report.projections[0].reason == "accepted"
 
@@ -54,7 +60,7 @@ def test_noisy_or_accumulation_needs_two_weak_sightings():
     report, _, _ = _detect(mapper, cfg, 0.4)
     assert report.projection_distance_m is None  # 0.4 < map threshold 0.5
     report, _, _ = _detect(mapper, cfg, 0.4)
-    assert mapper.goals.evidence.max() == pytest.approx(1 - 0.6 * 0.6)  # 0.64
+    assert _ev(mapper).max() == pytest.approx(1 - 0.6 * 0.6)  # 0.64
     assert report.projection_distance_m is not None
 
 
@@ -65,7 +71,7 @@ def test_mask_spanning_object_and_background_is_rejected_for_depth_spread():
     leaky = (ids == CHAIR.id) | (ids == 1)  # the chair and the wall 2 m behind it
     report = mapper.update(depth, ORIGIN, None, [GoalDetection(leaky, 0.9)])
     assert report.projections[0].reason == "depth_spread"
-    assert not mapper.goals.evidence.any()
+    assert not _ev(mapper).any()
 
 
 def test_too_far_is_rejected():
@@ -97,8 +103,8 @@ def test_empty_mask_is_named():
 
 
 def test_points_outside_the_mapped_area_are_rejected():
-    # A 2 x 2 m map around the robot: the chair 2 m ahead projects off the grid.
-    cfg = level_cfg(**{"map.size_cells": 40, "map.origin_xy": [-1.0, -1.0]})
+    # A hard limit of 2 x 2 m around the origin: the chair 2 m ahead projects beyond it.
+    cfg = level_cfg(**{"map.max_extent_m": 2.0})
     mapper = Mapper(cfg)
     report, _, _ = _detect(mapper, cfg, 0.9)
     assert report.projections[0].reason == "outside_map"
@@ -108,52 +114,54 @@ def test_evidence_decays_where_expected_but_not_seen():
     cfg = level_cfg()
     mapper = Mapper(cfg)
     _, depth, _ = _detect(mapper, cfg, 0.8)
-    before = mapper.goals.evidence.copy()
+    before = _ev(mapper)
     # Detector did not run: nothing changes.
     mapper.update(depth, ORIGIN, None, None)
-    assert np.array_equal(mapper.goals.evidence, before)
+    assert np.array_equal(_ev(mapper), before)
     # Detector ran, chair in view, not detected: every evidence cell decays by 0.6.
     mapper.update(depth, ORIGIN, None, [])
-    np.testing.assert_allclose(mapper.goals.evidence, before * 0.6, rtol=1e-6)
-    assert mapper.goals.candidates().sum() == 0  # 0.48 < 0.5
+    np.testing.assert_allclose(_ev(mapper), before * 0.6, rtol=1e-6)
+    assert mapper.goals.candidate_cells()[0].size == 0  # 0.48 < 0.5
 
 
 def test_evidence_out_of_view_does_not_decay():
     cfg = level_cfg()
     mapper = Mapper(cfg)
     _detect(mapper, cfg, 0.8)
-    before = mapper.goals.evidence.copy()
+    before = _ev(mapper)
     looking_away = Pose2D(0.0, 0.0, np.pi)
     depth, _ = shoot(cfg, [*_scene(), Box(-3.0, -6.0, 0.0, -2.9, 6.0, 2.5)], looking_away)
     mapper.update(depth, looking_away, None, [])
-    assert np.array_equal(mapper.goals.evidence, before)
+    assert np.array_equal(_ev(mapper), before)
 
 
 def test_goal_switch_resets_evidence_only():
     cfg = level_cfg()
     mapper = Mapper(cfg)
     _detect(mapper, cfg, 0.8)
-    occ = mapper.occupancy.logodds.copy()
+    grid = GridSpec.from_config(cfg.map)
+    occ = mapper.occupancy.dense(grid).logodds
     mapper.start_goal()
-    assert not mapper.goals.evidence.any()
-    assert np.array_equal(mapper.occupancy.logodds, occ)
+    assert not _ev(mapper).any() and not mapper.goals.store.tiles
+    assert np.array_equal(mapper.occupancy.dense(grid).logodds, occ)
 
 
 def test_accepted_detection_raises_the_value_map_within_the_update_radius():
     cfg = level_cfg()
     mapper = Mapper(cfg)
     report, _, _ = _detect(mapper, cfg, 0.9)
-    g = mapper.grid
+    g = GridSpec.from_config(cfg.map)
+    mu, _ = mapper.value_map.dense(g)
     p = report.projections[0]
-    r, c = int(p.rows[0]), int(p.cols[0])
-    assert mapper.value_map.mu[r, c] > 0.7
+    r, c = (int(v) for v in g.to_local(p.rows[0], p.cols[0]))
+    assert mu[r, c] > 0.7
     # The seen surface ends at x = 2.15; the radius is 10 px = 0.5 m. Cells behind the chair are out
     # of view, so only the goal observation can touch them.
-    assert float(g.cell_to_world(p.rows, p.cols)[0].max()) < 2.2
+    assert float(g.lattice_to_world(p.rows, p.cols)[0].max()) < 2.2
     far_r, far_c = (int(v) for v in g.world_to_cell(2.8, 0.0))
-    assert mapper.value_map.mu[far_r, far_c] == np.float32(0.5)
+    assert mu[far_r, far_c] == np.float32(0.5)
     near_r, near_c = (int(v) for v in g.world_to_cell(2.45, 0.0))
-    assert mapper.value_map.mu[near_r, near_c] > 0.5
+    assert mu[near_r, near_c] > 0.5
 
 
 def test_several_detections_in_one_frame_are_judged_separately():

@@ -17,6 +17,7 @@ from helpers import level_cfg, make_cfg, scripted_poses, shoot, wall_ahead
 from edge.cli import main
 from edge.demo.boxworld import render
 from edge.demo.flat_demo import GOAL_ID, flat_scene
+from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
@@ -42,13 +43,10 @@ def test_same_inputs_same_maps():
     cfg = make_cfg("go1")
     a, ra = _run_sequence(cfg)
     b, rb = _run_sequence(cfg)
-    for x, y in [
-        (a.occupancy.logodds, b.occupancy.logodds),
-        (a.value_map.mu, b.value_map.mu),
-        (a.value_map.var, b.value_map.var),
-        (a.goals.evidence, b.goals.evidence),
-    ]:
-        assert np.array_equal(x, y)
+    (ma, xa), (mb, xb) = a.export_state(), b.export_state()
+    assert ma == mb and set(xa) == set(xb)
+    for name in xa:
+        assert np.array_equal(xa[name], xb[name]), name
     assert [r.projection_distance_m for r in ra] == [r.projection_distance_m for r in rb]
 
 
@@ -58,7 +56,8 @@ def test_mappers_share_no_state():
     a, b = Mapper(cfg), Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     a.update(depth, Pose2D(0.0, 0.0, 0.0), 0.9)
-    assert not b.occupancy.explored.any() and np.all(b.value_map.var == np.float32(0.5))
+    assert a.bounds is not None and a.n_tiles > 0
+    assert b.bounds is None and b.n_tiles == 0
 
 
 def test_sim_profile_portrait_camera_maps_a_wall():
@@ -67,10 +66,12 @@ def test_sim_profile_portrait_camera_maps_a_wall():
     depth, _ = shoot(cfg, [wall_ahead(3.02)])
     assert depth.shape == (640, 360)
     mapper.update(depth, Pose2D(0.0, 0.0, 0.0))
-    r, c = (int(v) for v in mapper.grid.world_to_cell(3.03, 0.0))
-    assert mapper.occupancy.obstacle_mask()[r, c]
-    r, c = (int(v) for v in mapper.grid.world_to_cell(2.5, 0.0))
-    assert mapper.occupancy.free_mask()[r, c]
+    grid = GridSpec.from_config(cfg.map)
+    occ = mapper.occupancy.dense(grid)
+    r, c = (int(v) for v in grid.world_to_cell(3.03, 0.0))
+    assert occ.obstacle_mask()[r, c]
+    r, c = (int(v) for v in grid.world_to_cell(2.5, 0.0))
+    assert occ.free_mask()[r, c]
 
 
 def test_pitched_camera_still_maps_the_wall_in_place():
@@ -78,8 +79,9 @@ def test_pitched_camera_still_maps_the_wall_in_place():
     mapper = Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     mapper.update(depth, Pose2D(0.0, 0.0, 0.0))
-    rows, cols = np.nonzero(mapper.occupancy.obstacle_mask())
-    xs, _ = mapper.grid.cell_to_world(rows, cols)
+    grid = GridSpec.from_config(cfg.map)
+    rows, cols = np.nonzero(mapper.occupancy.dense(grid).obstacle_mask())
+    xs, _ = grid.cell_to_world(rows, cols)
     assert rows.size > 50 and np.all((xs > 2.0) & (xs < 2.1))
 
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from edge.demo.boxworld import Box
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
-from edge.mapping.frame import FrameProjector
+from edge.mapping.frame import FrameProjector, MapGeometry
 from edge.mapping.occupancy import OccupancyGrid, fuse_occupancy
 
 L_OCC, L_FREE = np.float32(0.7), np.float32(-0.2)
@@ -21,8 +21,8 @@ L_OCC, L_FREE = np.float32(0.7), np.float32(-0.2)
 
 def _setup(cfg=None):
     cfg = cfg or level_cfg()
-    grid = GridSpec.from_config(cfg.map)
-    return cfg, grid, FrameProjector(cfg, grid), OccupancyGrid(grid, cfg.occupancy)
+    grid = GridSpec.from_config(cfg.map)  # a 24 x 24 m window of the lattice around the origin
+    return cfg, grid, FrameProjector(cfg), OccupancyGrid(MapGeometry.from_config(cfg.map), cfg.occupancy)
 
 
 def _cell(grid, x, y):
@@ -34,17 +34,18 @@ def test_wall_ahead_one_update():
     cfg, grid, proj, occ = _setup()
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     occ.integrate(proj.project(depth, Pose2D(0.0, 0.0, 0.0)))
-    L = occ.logodds
+    d = occ.dense(grid)
+    L = d.logodds
     for x in (0.3, 1.0, 1.9):
         assert L[_cell(grid, x, 0.0)] == L_FREE, x
     assert L[_cell(grid, 2.03, 0.0)] == L_OCC
     assert L[_cell(grid, 1.0, 0.8)] == L_FREE  # 39 deg left, inside the 87 deg HFOV
-    assert not occ.explored[_cell(grid, 1.0, 1.0)]  # 45 deg: just outside
+    assert not d.explored[_cell(grid, 1.0, 1.0)]  # 45 deg: just outside
     behind, side, outside_fov = _cell(grid, 2.5, 0.0), _cell(grid, 0.0, 1.5), _cell(grid, 1.5, 1.6)
     for cell in (behind, side, outside_fov):
-        assert L[cell] == 0.0 and not occ.explored[cell]
+        assert L[cell] == 0.0 and not d.explored[cell]
     # The wall is the only obstacle and sits on its surface column.
-    rows, cols = np.nonzero(occ.obstacle_mask())
+    rows, cols = np.nonzero(d.obstacle_mask())
     xs, _ = grid.cell_to_world(rows, cols)
     assert np.all((xs > 2.0) & (xs < 2.1))
 
@@ -55,33 +56,49 @@ def test_repeated_updates_clip():
     frame = proj.project(depth, Pose2D(0.0, 0.0, 0.0))
     for _ in range(3):
         occ.integrate(frame)
-    assert occ.logodds[_cell(grid, 1.0, 0.0)] == pytest.approx(-0.6, abs=1e-6)
-    assert occ.logodds[_cell(grid, 2.03, 0.0)] == pytest.approx(2.1, abs=1e-6)
+    assert occ.dense(grid).logodds[_cell(grid, 1.0, 0.0)] == pytest.approx(-0.6, abs=1e-6)
+    assert occ.dense(grid).logodds[_cell(grid, 2.03, 0.0)] == pytest.approx(2.1, abs=1e-6)
     for _ in range(20):
         occ.integrate(frame)
-    assert occ.logodds[_cell(grid, 1.0, 0.0)] == pytest.approx(-3.0)
-    assert occ.logodds[_cell(grid, 2.03, 0.0)] == pytest.approx(3.5)
+    assert occ.dense(grid).logodds[_cell(grid, 1.0, 0.0)] == pytest.approx(-3.0)
+    assert occ.dense(grid).logodds[_cell(grid, 2.03, 0.0)] == pytest.approx(3.5)
+
+
+def _ros_at(ros, res, x, y):
+    """The published value of the cell containing world (x, y), read back through MapMetaData."""
+    col = int(np.floor((x - ros.origin_x) / res + 1e-9))
+    row = int(np.floor((y - ros.origin_y) / res + 1e-9))
+    assert 0 <= row < ros.height and 0 <= col < ros.width
+    return int(ros.data[row * ros.width + col])
 
 
 def test_exports():
     cfg, grid, proj, occ = _setup()
+    assert occ.to_ros_occupancy() is None  # nothing mapped yet: nothing to publish
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     frame = proj.project(depth, Pose2D(0.0, 0.0, 0.0))
     occ.integrate(frame)
     free, wall, unknown = _cell(grid, 1.0, 0.0), _cell(grid, 2.03, 0.0), _cell(grid, -1.0, 0.0)
-    tri = occ.trinary()
+    tri = occ.dense(grid).trinary()
     assert (tri[free], tri[wall], tri[unknown]) == (0, 1, -1)
     ros = occ.to_ros_occupancy()
-    assert ros.dtype == np.int8
+    assert ros.data.dtype == np.int8 and ros.data.shape == (ros.width * ros.height,)
+    assert ros.resolution == 0.05
+    # The export covers exactly the explored bounding box: x from the camera to the wall's cells.
+    assert 0.0 <= ros.origin_x <= 0.1 and ros.origin_x + ros.width * 0.05 == pytest.approx(2.05)
+    assert ros.origin_y < -1.5 and ros.origin_y + ros.height * 0.05 > 1.5  # the 87 deg cone at 2 m
     # One hit: sigmoid(0.7) = 66.8 % (below the 1.5 publish threshold); one free: sigmoid(-0.2) = 45.0 %.
-    assert (ros[free], ros[wall], ros[unknown]) == (45, 67, -1)
+    res = 0.05
+    assert (_ros_at(ros, res, 1.0, 0.0), _ros_at(ros, res, 2.03, 0.0)) == (45, 67)
+    assert _ros_at(ros, res, 1.0, 1.5) == -1  # inside the box, outside the cone
     occ.integrate(frame)
     occ.integrate(frame)  # 2.1 >= 1.5: published as certain
     ros = occ.to_ros_occupancy()
-    assert ros[wall] == 100 and ros[free] == 35  # sigmoid(-0.6) = 35.4 %
-    assert set(np.unique(ros)) <= set(range(-1, 101))
-    assert np.array_equal(occ.unknown_mask(), ~occ.explored)
-    assert not np.any(occ.free_mask() & occ.obstacle_mask())
+    assert _ros_at(ros, res, 2.03, 0.0) == 100 and _ros_at(ros, res, 1.0, 0.0) == 35  # sigmoid(-0.6)
+    assert set(np.unique(ros.data)) <= set(range(-1, 101))
+    d = occ.dense(grid)
+    assert np.array_equal(d.unknown_mask(), ~d.explored)
+    assert not np.any(d.free_mask() & d.obstacle_mask())
 
 
 def test_obstacle_band_ignores_low_and_hanging_boxes():
@@ -90,18 +107,18 @@ def test_obstacle_band_ignores_low_and_hanging_boxes():
     hanging = Box(1.5, 0.8, 1.6, 2.0, 1.2, 2.0)  # above the 1.5 m band top: passes over the robot
     depth, _ = shoot(cfg, [wall_ahead(4.02), low, hanging])
     occ.integrate(proj.project(depth, Pose2D(0.0, 0.0, 0.0)))
-    assert occ.logodds[_cell(grid, 2.75, 0.0)] == L_FREE
-    assert not occ.obstacle_mask()[_cell(grid, 1.75, 1.0)]
-    assert occ.logodds[_cell(grid, 4.03, 0.0)] == L_OCC
+    assert occ.dense(grid).logodds[_cell(grid, 2.75, 0.0)] == L_FREE
+    assert not occ.dense(grid).obstacle_mask()[_cell(grid, 1.75, 1.0)]
+    assert occ.dense(grid).logodds[_cell(grid, 4.03, 0.0)] == L_OCC
 
 
 def test_no_return_rays_are_free_to_max_range_but_never_obstacles():
     cfg, grid, proj, occ = _setup()
     depth = np.full((cfg.camera.height, cfg.camera.width), 50.0, dtype=np.float32)  # beyond max_depth
     occ.integrate(proj.project(depth, Pose2D(0.0, 0.0, 0.0)))
-    assert occ.logodds[_cell(grid, 4.8, 0.0)] == L_FREE
-    assert not occ.explored[_cell(grid, 5.3, 0.0)]
-    assert not occ.obstacle_mask().any()
+    assert occ.dense(grid).logodds[_cell(grid, 4.8, 0.0)] == L_FREE
+    assert not occ.dense(grid).explored[_cell(grid, 5.3, 0.0)]
+    assert not occ.dense(grid).obstacle_mask().any()
 
 
 @pytest.mark.parametrize("bad", [0.0, np.nan, -1.0])
@@ -110,8 +127,8 @@ def test_invalid_depth_is_never_projected(bad):
     depth = np.full((cfg.camera.height, cfg.camera.width), bad, dtype=np.float32)
     frame = proj.project(depth, Pose2D(0.0, 0.0, 0.0))
     occ.integrate(frame)
-    assert frame.points.shape == (0, 3)
-    assert not occ.explored.any() and not occ.logodds.any()
+    assert frame.n_projected == 0
+    assert occ.bounds is None and not occ.store.tiles  # nothing observed: nothing stored
 
 
 def test_holes_in_depth_leave_their_columns_unknown():
@@ -119,8 +136,8 @@ def test_holes_in_depth_leave_their_columns_unknown():
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     depth[:, : cfg.camera.width // 2] = 0.0  # left half of the image (the robot's left) has no returns
     occ.integrate(proj.project(depth, Pose2D(0.0, 0.0, 0.0)))
-    assert not occ.explored[_cell(grid, 1.5, 0.8)]
-    assert occ.logodds[_cell(grid, 1.5, -0.8)] == L_FREE
+    assert not occ.dense(grid).explored[_cell(grid, 1.5, 0.8)]
+    assert occ.dense(grid).logodds[_cell(grid, 1.5, -0.8)] == L_FREE
 
 
 def test_rotated_pose_maps_in_the_map_frame():
@@ -128,8 +145,8 @@ def test_rotated_pose_maps_in_the_map_frame():
     wall_north = Box(-6.0, 2.02, 0.0, 6.0, 2.12, 2.5)
     depth, _ = shoot(cfg, [wall_north], Pose2D(0.0, 0.0, math.pi / 2))
     occ.integrate(proj.project(depth, Pose2D(0.0, 0.0, math.pi / 2)))
-    assert occ.logodds[_cell(grid, 0.0, 1.0)] == L_FREE
-    assert occ.logodds[_cell(grid, 0.0, 2.03)] == L_OCC
+    assert occ.dense(grid).logodds[_cell(grid, 0.0, 1.0)] == L_FREE
+    assert occ.dense(grid).logodds[_cell(grid, 0.0, 2.03)] == L_OCC
 
 
 def test_camera_offset_moves_the_view_origin():
@@ -138,35 +155,37 @@ def test_camera_offset_moves_the_view_origin():
     frame = proj.project(depth, Pose2D(0.0, 0.0, 0.0))
     assert frame.camera_xy == (0.5, 0.0)
     occ.integrate(frame)
-    assert occ.logodds[_cell(grid, 2.03, 0.0)] == L_OCC
+    assert occ.dense(grid).logodds[_cell(grid, 2.03, 0.0)] == L_OCC
 
 
 def test_visited_marks_the_footprint_disk():
     _, grid, _, occ = _setup()
     occ.mark_visited(Pose2D(0.0, 0.0, 0.0), 0.32)
-    n = int(occ.visited.sum())
+    visited = occ.dense(grid).visited
+    n = int(visited.sum())
     assert abs(n - math.pi * 0.32**2 / 0.05**2) < 15
-    assert occ.visited[_cell(grid, 0.0, 0.0)] and occ.visited[_cell(grid, 0.3, 0.0)]
-    assert not occ.visited[_cell(grid, 0.4, 0.0)]
+    assert visited[_cell(grid, 0.0, 0.0)] and visited[_cell(grid, 0.3, 0.0)]
+    assert not visited[_cell(grid, 0.4, 0.0)]
 
 
 def test_fusion_is_max_over_observed_cells_and_commutative():
     cfg, grid, proj, a = _setup()
-    b = OccupancyGrid(grid, cfg.occupancy)
+    b = OccupancyGrid(MapGeometry.from_config(cfg.map), cfg.occupancy)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     a.integrate(proj.project(depth, Pose2D(0.0, 0.0, 0.0)))
     depth_b, _ = shoot(cfg, [wall_ahead(1.02)])
     b.integrate(proj.project(depth_b, Pose2D(0.0, 0.0, 0.0)))
-    ab, ba = fuse_occupancy(a, b), fuse_occupancy(b, a)
+    ab, ba = fuse_occupancy(a, b, grid.bounds), fuse_occupancy(b, a, grid.bounds)
     assert np.array_equal(ab.logodds, ba.logodds) and np.array_equal(ab.explored, ba.explored)
     assert ab.logodds[_cell(grid, 1.03, 0.0)] == L_OCC  # b's obstacle beats a's free
     assert ab.logodds[_cell(grid, 1.5, 0.0)] == L_FREE  # only a saw it: a's evidence, not 0
-    assert np.array_equal(ab.explored, a.explored | b.explored)
+    assert np.array_equal(ab.explored, a.dense(grid).explored | b.dense(grid).explored)
 
 
 def test_fusion_rejects_mismatched_grids():
     cfg, _, _, a = _setup()
-    other = OccupancyGrid(GridSpec(10, 10, 0.05, 0.0, 0.0), cfg.occupancy)
+    geo = MapGeometry.from_config(cfg.map)
+    other = OccupancyGrid(MapGeometry(GridSpec.lattice(0.1), geo.tile, geo.limit), cfg.occupancy)
     with pytest.raises(ValueError, match="different geometry"):
         fuse_occupancy(a, other)
 
@@ -186,7 +205,10 @@ def test_invariants_under_random_frames(seed, x, y, yaw, frames):
         depth = rng.uniform(-1.0, 8.0, size=(cfg.camera.height, cfg.camera.width)).astype(np.float32)
         depth[rng.random(depth.shape) < 0.1] = np.nan
         occ.integrate(proj.project(depth, Pose2D(x, y, yaw)))
-    L = occ.logodds
+    d = occ.window(occ.bounds) if occ.bounds else occ.dense(_setup()[1])
+    L = d.logodds
     assert L.min() >= -3.0 and L.max() <= 3.5
-    assert not np.any((L != 0) & ~occ.explored)  # evidence only where observed
-    assert not np.any(occ.obstacle_mask() & ~occ.explored)
+    assert not np.any((L != 0) & ~d.explored)  # evidence only where observed
+    assert not np.any(d.obstacle_mask() & ~d.explored)
+    for key, tile in occ.store.tiles.items():  # no tile without an observed cell
+        assert tile["explored"].any() or tile["visited"].any(), key

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
-from edge.mapping.frame import cone_confidence
+from edge.mapping.frame import MapGeometry, cone_confidence
 from edge.mapping.mapper import Mapper
 from edge.mapping.value_map import (
     ValueMap,
@@ -142,14 +142,15 @@ def test_fuse_posteriors_equals_eq1_on_both_observations(mu_a, var_a, mu_b, var_
 
 def test_observe_touches_only_masked_cells():
     cfg = level_cfg()
-    vm = ValueMap(GridSpec(4, 4, 0.05, 0.0, 0.0), cfg.bvm)
+    vm = ValueMap(MapGeometry.from_config(cfg.map), cfg.bvm)
     mask = np.array([[True, False], [False, True]])
     vm.observe((1, 3, 1, 3), mask, 1.0, np.array([[0.25, 0.5], [0.5, 1.0]], dtype=np.float32))
-    assert vm.mu[1, 1] == pytest.approx(5.0 / 6.0) and vm.var[1, 1] == pytest.approx(1.0 / 6.0)
-    assert vm.mu[2, 2] == pytest.approx((1.0 * 0.5 + 0.5 * 1.0) / 1.5)
+    mu, var = vm.window((0, 4, 0, 4))
+    assert mu[1, 1] == pytest.approx(5.0 / 6.0) and var[1, 1] == pytest.approx(1.0 / 6.0)
+    assert mu[2, 2] == pytest.approx((1.0 * 0.5 + 0.5 * 1.0) / 1.5)
     untouched = np.ones((4, 4), dtype=bool)
     untouched[1, 1] = untouched[2, 2] = False
-    assert np.all(vm.mu[untouched] == 0.5) and np.all(vm.var[untouched] == 0.5)
+    assert np.all(mu[untouched] == 0.5) and np.all(var[untouched] == 0.5)
 
 
 def test_view_update_is_limited_to_the_visible_cone():
@@ -157,16 +158,16 @@ def test_view_update_is_limited_to_the_visible_cone():
     mapper = Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     mapper.update(depth, Pose2D(0.0, 0.0, 0.0), relevance=1.0)
-    g = mapper.grid
+    g = GridSpec.from_config(cfg.map)
     on_axis = tuple(int(v) for v in g.world_to_cell(1.0, 0.0))
     near_edge = tuple(int(v) for v in g.world_to_cell(1.0, 0.85))  # ~40 deg of 43.5
     behind_wall = tuple(int(v) for v in g.world_to_cell(3.0, 0.0))
-    vm = mapper.value_map
-    assert vm.var[on_axis] == pytest.approx(1.0 / 6.0, abs=1e-3)  # var_obs at the 0.25 floor
-    assert vm.mu[on_axis] == pytest.approx(5.0 / 6.0, abs=1e-3)
-    assert 1.0 / 6.0 < vm.var[near_edge] < 0.5  # weak update near the FOV edge
-    assert vm.mu[near_edge] < vm.mu[on_axis]
-    assert (vm.mu[behind_wall], vm.var[behind_wall]) == (0.5, 0.5)
+    mu, var = mapper.value_map.dense(g)
+    assert var[on_axis] == pytest.approx(1.0 / 6.0, abs=1e-3)  # var_obs at the 0.25 floor
+    assert mu[on_axis] == pytest.approx(5.0 / 6.0, abs=1e-3)
+    assert 1.0 / 6.0 < var[near_edge] < 0.5  # weak update near the FOV edge
+    assert mu[near_edge] < mu[on_axis]
+    assert (mu[behind_wall], var[behind_wall]) == (0.5, 0.5)
 
 
 def test_no_relevance_records_coverage_but_keeps_the_mean():
@@ -174,9 +175,9 @@ def test_no_relevance_records_coverage_but_keeps_the_mean():
     mapper = Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     mapper.update(depth, Pose2D(0.0, 0.0, 0.0), relevance=None)
-    vis = mapper.value_map.var < 0.5
-    assert vis.sum() > 500
-    assert np.all(mapper.value_map.mu == np.float32(0.5))
+    mu, var = mapper.value_map.dense(GridSpec.from_config(cfg.map))
+    assert (var < 0.5).sum() > 500
+    assert np.all(mu == np.float32(0.5))
 
 
 def test_value_map_survives_goal_switch():
@@ -184,9 +185,11 @@ def test_value_map_survives_goal_switch():
     mapper = Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     mapper.update(depth, Pose2D(0.0, 0.0, 0.0), relevance=0.9)
-    mu, var = mapper.value_map.mu.copy(), mapper.value_map.var.copy()
+    g = GridSpec.from_config(cfg.map)
+    mu, var = mapper.value_map.dense(g)
     mapper.start_goal()
-    assert np.array_equal(mapper.value_map.mu, mu) and np.array_equal(mapper.value_map.var, var)
+    mu2, var2 = mapper.value_map.dense(g)
+    assert np.array_equal(mu2, mu) and np.array_equal(var2, var)
 
 
 def test_fuse_value_maps_of_two_agents():
@@ -194,8 +197,12 @@ def test_fuse_value_maps_of_two_agents():
     a, b = Mapper(cfg), Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(2.02)])
     a.update(depth, Pose2D(0.0, 0.0, 0.0), relevance=0.9)
-    fused = fuse_value_maps([a.value_map, b.value_map])
-    np.testing.assert_allclose(fused.mu, a.value_map.mu, atol=1e-6)
-    np.testing.assert_allclose(fused.var, a.value_map.var, rtol=1e-5)
+    rect = GridSpec.from_config(cfg.map).bounds
+    fused_mu, fused_var = fuse_value_maps([a.value_map, b.value_map], rect)
+    mu, var = a.value_map.window(rect)
+    np.testing.assert_allclose(fused_mu, mu, atol=1e-6)
+    np.testing.assert_allclose(fused_var, var, rtol=1e-5)
+    geo = MapGeometry.from_config(cfg.map)
+    coarse = ValueMap(MapGeometry(GridSpec.lattice(0.1), geo.tile, geo.limit), cfg.bvm)
     with pytest.raises(ValueError, match="different geometry"):
-        fuse_value_maps([a.value_map, ValueMap(GridSpec(8, 8, 0.05, 0.0, 0.0), cfg.bvm)])
+        fuse_value_maps([a.value_map, coarse], rect)

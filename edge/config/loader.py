@@ -55,6 +55,28 @@ def _suggest(key: str) -> str:
     return f"; did you mean '{close[0]}'?" if close else ""
 
 
+# Keys that were removed or renamed, and what replaces each: a profile or field file written for an
+# older version fails with this sentence instead of a bare "unknown key".
+RENAMED_KEYS = {
+    "map.size_cells": (
+        "the map grows with the explored area and has no fixed window; set map.max_extent_m"
+        " (the hard limit, metres) and map.tile_cells (the allocation unit) instead"
+    ),
+    "map.origin_xy": (
+        "cells are indexed from the map-frame origin, which never moves; the hard limit"
+        " map.max_extent_m is a square centred on it"
+    ),
+}
+
+
+def renamed_key_error(key: str, source: str | None = None) -> ConfigError | None:
+    """The error for a removed key (``section.name``), or None if ``key`` was never removed."""
+    why = RENAMED_KEYS.get(key)
+    if why is None:
+        return None
+    return ConfigError(f"config error: {key}{_where(source)} was removed: {why}")
+
+
 def _describe_allowed(meta: Mapping[str, Any], kind: str) -> str:
     if meta.get("choices"):
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
@@ -140,6 +162,9 @@ def apply_overrides(base: EdgeConfig, overrides: Mapping[str, Any], source: str 
         for key, value in sec_values.items():
             full = f"{sec_name}.{key}"
             if key not in fields:
+                removed = renamed_key_error(full, source)
+                if removed is not None:
+                    raise removed
                 raise ConfigError(f"config error: unknown key '{full}'{_where(source)}{_suggest(full)}")
             changes[key] = _coerce(full, value, hints[key], fields[key].metadata, source)
         new_sections[sec_name] = dataclasses.replace(getattr(base, sec_name), **changes)

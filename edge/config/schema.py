@@ -39,10 +39,22 @@ def param(
 
 @dataclass(frozen=True)
 class MapConfig:
-    size_cells: int = param(480, "grid side in cells (square map)", lo=16, hi=4096)
+    """The map has no fixed window: it grows in tiles with the explored area (see edge/mapping/tiles.py).
+    ``size_cells`` and ``origin_xy`` were removed; the loader's error says what replaces them."""
+
     resolution_m: float = param(0.05, "cell side in metres", lo=0.005, hi=1.0)
-    origin_xy: tuple[float, float] = param(
-        (-12.0, -12.0), "world (map frame) x, y of the corner of cell (0, 0), metres", length=2
+    tile_cells: int = param(
+        64,
+        "side of one map tile in cells: the unit of allocation, checkpoints and team deltas",
+        lo=8,
+        hi=1024,
+    )
+    max_extent_m: float = param(
+        200.0,
+        "hard limit: the map covers the square of this side centred on the map-frame origin; nothing"
+        " beyond it is mapped, and a goal or target there is unreachable",
+        lo=1.0,
+        hi=100000.0,
     )
     update_hz: float = param(2.0, "mapping update rate on the robot", lo=0.1, hi=60.0)
 
@@ -134,6 +146,15 @@ class NavConfig:
     collision_threshold_m: float = param(
         0.20, "a FORWARD that moved less than this hit something: mark it ahead", lo=0, hi=2
     )
+    stuck_window_steps: int = param(
+        20, "stuck detector: no progress over this many steps while motion is wanted", lo=2, hi=10000
+    )
+    stuck_min_progress_m: float = param(
+        0.3, "stuck detector: moving less than this over the window is no progress", lo=0, hi=10
+    )
+    recovery_turn_deg: float = param(
+        360.0, "recovery from being stuck: rotate in place this far to re-map, then re-plan", lo=0, hi=720
+    )
 
 
 @dataclass(frozen=True)
@@ -166,6 +187,13 @@ class FMMConfig:
         lo=0,
         hi=50,
     )
+    crop_margin_m: float = param(
+        5.0,
+        "the planner works on the box around the agent and its goal grown by this (plus the explored"
+        " area's bounds); a goal unreachable in it is retried on the whole explored area",
+        lo=0.5,
+        hi=1000,
+    )
 
 
 @dataclass(frozen=True)
@@ -176,6 +204,13 @@ class DecisionConfig:
         choices=("anygoal", "nearest_frontier"),
     )
     frontier_stat_radius_px: int = param(10, "BVM mean over this disk around a frontier anchor", lo=0, hi=200)
+    frontier_window_m: float = param(
+        32.0,
+        "frontiers are searched in this square around the agent (bounded cost on a large map); the"
+        " whole explored area when it holds none",
+        lo=1.0,
+        hi=100000,
+    )
     trace: bool = param(True, "emit a decision trace record per step")
     revisit: bool = param(
         True, "when nothing is unknown, tour free space unseen since the goal began (false: the paper)"

@@ -10,38 +10,51 @@ Per step: map the frame; then on the shared map
 3. else explore: every Delta steps (or when the target is reached, vanished or unreachable)
    extract frontiers, score them (UCB ⊕ judge), allocate with the peers' targets, and follow the
    FMM plan to the chosen anchor.
+
+Every cell the agent keeps (targets, blacklist, what this goal has seen, collision marks) is a
+lattice cell, so it stays valid however far the map grows. The maps are never read whole: the
+planner works on the box around the agent and its goal (``fmm.crop_margin_m``), frontiers are
+searched in a window around the agent (``decision.frontier_window_m``), both within the explored
+bounding box and retried on the whole explored area when they find nothing.
+
+The agent never pushes against a wall: a FORWARD whose landing would put the footprint into a
+known obstacle (mapped, or where an earlier FORWARD was blocked) is replaced by a turn; a blocked
+FORWARD marks the cells ahead and drops the cached distance field; and a stuck detector (no
+progress over ``nav.stuck_window_steps`` while motion is wanted) rotates in place to re-map, then
+re-plans without the target it was stuck on. The trace records each of these.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from edge.config.schema import EdgeConfig
-from edge.decision.actions import Action, action_towards
+from edge.decision.actions import Action, action_towards, wrap_angle
 from edge.decision.allocator import allocate, reidentify
 from edge.decision.frontiers import Frontier, extract_frontiers, frontier_mask
 from edge.decision.goals import Goal, GoalSession
 from edge.decision.judge import FrontierJudge, JudgeRequest, NoJudge
 from edge.decision.memory import MemoryEntry, ObjectMemory
-from edge.decision.planner import (
-    FMMPlanner,
-    PlanResult,
-    dilation_radius_cells,
-)
+from edge.decision.planner import FMMPlanner, PlanResult, dilation_radius_cells
 from edge.decision.scoring import score_frontiers
-from edge.decision.shared_map import SharedMap
+from edge.decision.shared_map import MapCrop, SharedMap
 from edge.decision.stop_gate import check_stop
+from edge.geometry.grid import dilate_disk
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
 from edge.mapping.mapper import Mapper, MappingReport
 from edge.mapping.occupancy import cells_ahead
+from edge.mapping.tiles import Layer, Rect, TileStore, grow, intersect, union
+
+Cell = tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -63,14 +76,14 @@ class StepResult:
 
     action: Action | None
     status: str  # "running", "stopped", "budget_exhausted:<why>"
-    target: tuple[int, int] | None  # announced to peers (allocation)
+    target: tuple[int, int] | None  # lattice cell, announced to peers (allocation)
     trace: dict[str, Any] | None = None
 
 
 @dataclass
 class _Target:
-    cell: tuple[int, int]
-    kind: str  # "frontier", "goal", "memory"
+    cell: Cell  # lattice cell
+    kind: str  # "frontier", "revisit", "goal", "memory"
     score: float = 0.0
 
 
@@ -79,13 +92,21 @@ class _State:
     """Everything that changes between steps; replaced wholesale on a goal switch."""
 
     session: GoalSession
+    seen: TileStore  # lattice cells in view since this goal started (for re-visiting)
     target: _Target | None = None
     last_eval: int | None = None
     force_eval: str | None = None
-    blacklist: list[tuple[int, int]] = field(default_factory=list)
+    blacklist: list[Cell] = dataclasses.field(default_factory=list)
     memory_target: MemoryEntry | None = None
     goal_index: int = 0
-    seen: np.ndarray | None = None  # cells in view since this goal started (for re-visiting)
+
+
+def _point(cell: Cell) -> Rect:
+    return (cell[0], cell[0] + 1, cell[1], cell[1] + 1)
+
+
+def _cells_rect(rows: np.ndarray, cols: np.ndarray) -> Rect:
+    return (int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1)
 
 
 class Agent:
@@ -101,12 +122,17 @@ class Agent:
         self.judge = judge or NoJudge()
         self._intrinsics = intrinsics or intrinsics_from_config(cfg)
         self.mapper = Mapper(cfg, self._intrinsics)
-        self.grid = self.mapper.grid
+        self.grid = self.mapper.grid  # the lattice: every cell the agent keeps is a lattice cell
+        self.geometry = self.mapper.geometry
         res = cfg.map.resolution_m
         k = cfg.fmm.dilation_kernel_cells
         dil = (k - 1) // 2 if k is not None else dilation_radius_cells(cfg.nav.robot_radius_m, res)
         self.planner = FMMPlanner(
-            cfg.fmm.step_size_cells, cfg.fmm.stop_threshold_cells, dil, cfg.fmm.min_dilation_cells
+            cfg.fmm.step_size_cells,
+            cfg.fmm.stop_threshold_cells,
+            dil,
+            cfg.fmm.min_dilation_cells,
+            footprint_cells=cfg.nav.robot_radius_m / res,
         )
         self.memory = ObjectMemory(cfg.memory) if cfg.memory.enabled else None
         self.state: _State | None = None
@@ -117,17 +143,24 @@ class Agent:
         self._goals_started = 0
         # Where FORWARD was blocked though the camera saw nothing: this agent's own obstacles, kept
         # out of the shared map and forgotten around it when they box the agent in.
-        self._collisions = np.zeros(self.grid.shape, dtype=bool)
+        self._collisions = self._bool_store()
         self._last_pose: Pose2D | None = None
         # The planner calls a goal set reached within its stop threshold, and cells are coarse: grow
         # the candidates by less than the stop distance so that "reached" means within it.
         stop_cells = max(
             1, math.floor(cfg.nav.stop_distance_m / res + 1e-9) - cfg.fmm.stop_threshold_cells - 1
         )
-        self._stop_kernel = cv2.getStructuringElement(
-            cv2.MORPH_ELLIPSE, (2 * stop_cells + 1, 2 * stop_cells + 1)
-        )
+        self._stop_cells = stop_cells
         self._turn = math.radians(cfg.nav.turn_deg)
+        self._crop_margin = max(1, round(cfg.fmm.crop_margin_m / res))
+        self._frontier_half = max(1, round(cfg.decision.frontier_window_m / 2 / res))
+        # Stuck detector: poses while motion was wanted; turns left in a recovery rotation.
+        self._progress: deque[tuple[float, float]] = deque(maxlen=cfg.nav.stuck_window_steps)
+        self._recovery_left = 0
+        self._recoveries = 0
+
+    def _bool_store(self) -> TileStore:
+        return TileStore(self.geometry.tile, {"on": Layer(np.bool_, False)}, self.geometry.limit)
 
     # --- goal stream -----------------------------------------------------------------------
 
@@ -142,12 +175,12 @@ class Agent:
             nav.max_steps if max_steps is None else max_steps,
             nav.max_wall_s if max_wall_s is None else max_wall_s,
         )
-        self.state = _State(
-            session, goal_index=self._goals_started, seen=np.zeros(self.grid.shape, dtype=bool)
-        )
+        self.state = _State(session, seen=self._bool_store(), goal_index=self._goals_started)
         self._goals_started += 1
         self.mapper.start_goal()
         self.planner.reset()
+        self._progress.clear()
+        self._recovery_left = 0
 
     # --- the step --------------------------------------------------------------------------
 
@@ -157,13 +190,12 @@ class Agent:
         return self.decide(obs, SharedMap.from_mappers([self.mapper]), list(peer_targets))
 
     def observe(self, obs: Observation) -> MappingReport:
+        self._blocked = False
         if self._last_action == Action.FORWARD and self._last_pose is not None:
             moved = math.hypot(obs.pose.x - self._last_pose.x, obs.pose.y - self._last_pose.y)
             self._blocked = moved < self.cfg.nav.collision_threshold_m
             if self._blocked:
-                r = self.cfg.nav.robot_radius_m
-                rows, cols = cells_ahead(self.grid, obs.pose, r, 2 * self.cfg.map.resolution_m, r)
-                self._collisions[rows, cols] = True
+                self._mark_collision(obs.pose)
         detections = None if obs.goal_detections is None else list(obs.goal_detections)
         report = self.mapper.update(obs.depth, obs.pose, obs.relevance, detections, obs.object_detections)
         if self.memory is not None and self.state is not None:
@@ -173,7 +205,7 @@ class Agent:
                 pairs += list(zip(detections, report.projections, strict=True))
             for det, proj in pairs:
                 if proj.accepted and det.label:
-                    x, y = self.grid.cell_to_world(proj.rows, proj.cols)
+                    x, y = self.grid.lattice_to_world(proj.rows, proj.cols)
                     self.memory.remember(
                         det.label, float(x.mean()), float(y.mean()), det.confidence, step, det.embedding
                     )
@@ -196,45 +228,57 @@ class Agent:
         if why is not None:
             trace["status"] = f"budget_exhausted:{why}"
             return self._finish(None, f"budget_exhausted:{why}", trace)
-        start = tuple(int(v) for v in self.grid.world_to_cell(pose.x, pose.y))
-        if not self.grid.in_bounds(*start):
-            raise ValueError(
-                f"agent {self.id} at ({pose.x:.2f}, {pose.y:.2f}) is outside the map {self.grid}"
-            )
+        start = tuple(int(v) for v in self.grid.world_to_lattice(pose.x, pose.y))
         near = shared.nearest_candidate(pose.x, pose.y)
         trace["proj_dist"] = None if near is None else near[2]
         if self._last_report is not None and self._last_report.projections:
             trace["detections"] = [p.reason for p in self._last_report.projections]
+        if self._blocked:
+            trace["blocked"] = True
 
-        action = None
-        if shared.goal_candidates.any():
-            action = self._drive_to_goal(start, pose, shared, trace)
-        if action is None and self.memory is not None:
-            action = self._drive_to_memory(start, pose, shared, trace)
-        if action is None:
-            action = self._explore(start, obs, shared, peer_targets, trace)
+        if self._recovery_left > 0:
+            return self._finish(self._recovery_turn(trace), "running", trace)
+        if not bool(self.geometry.inside(*start)):
+            action = self._return_inside(pose, shared, trace)
+        else:
+            action = None
+            if shared.has_goal_candidates():
+                action = self._drive_to_goal(start, pose, shared, trace)
+            if action is None and self.memory is not None:
+                action = self._drive_to_memory(start, pose, shared, trace)
+            if action is None:
+                action = self._explore(start, obs, shared, peer_targets, trace)
+        action = self._check_progress(action, pose, trace)
         status = "stopped" if action == Action.STOP else "running"
         return self._finish(action, status, trace)
 
     # --- modes -----------------------------------------------------------------------------
 
     def _drive_to_goal(self, start, pose, shared: SharedMap, trace) -> Action | None:
-        goal = cv2.dilate(shared.goal_candidates.astype(np.uint8), self._stop_kernel).astype(bool)
-        plan = self._plan(start, goal, shared, trace)
+        rows, cols = shared.goal_candidate_cells()
+        goal_rect = grow(_cells_rect(rows, cols), self._stop_cells)
+
+        def goal_mask(crop: MapCrop) -> np.ndarray:
+            return dilate_disk(crop.goal_candidates, self._stop_cells)
+
+        key = b"goal" + np.stack([rows, cols]).tobytes()
+        plan = self._plan(start, goal_rect, goal_mask, key, shared, trace)
         if not plan.reachable:
             trace["goal_unreachable"] = True
             return None
         near = shared.nearest_candidate(pose.x, pose.y)
-        self.state.target = _Target(tuple(int(v) for v in self.grid.world_to_cell(near[0], near[1])), "goal")
+        self.state.target = _Target(
+            tuple(int(v) for v in self.grid.world_to_lattice(near[0], near[1])), "goal"
+        )
         trace["mode"] = "goal"
         if plan.reached and near is not None and near[2] <= self.cfg.nav.stop_distance_m:
             return self._propose_stop(trace, trace["proj_dist"])
+        bearing = math.atan2(near[1] - pose.y, near[0] - pose.x)
         if plan.stg is None or plan.stg == start:
             # At the planner's goal but not yet within the stop distance: face the goal and close in
-            # (and when that push was blocked, turn away and let the marked obstacle reroute us).
-            towards = action_towards(pose.yaw, math.atan2(near[1] - pose.y, near[0] - pose.x), self._turn)
-            return Action.TURN_LEFT if towards == Action.FORWARD and self._blocked else towards
-        return self._move(pose, plan, trace)
+            # (the forward guard turns away when that push is blocked).
+            return self._guard(action_towards(pose.yaw, bearing, self._turn), pose, bearing, shared, trace)
+        return self._move(pose, plan, shared, trace)
 
     def _drive_to_memory(self, start, pose, shared: SharedMap, trace) -> Action | None:
         st = self.state
@@ -243,16 +287,23 @@ class Agent:
             if st.memory_target is None:
                 return None
         m = st.memory_target
-        cell = tuple(int(v) for v in self.grid.world_to_cell(m.x, m.y))
-        if not self.grid.in_bounds(*cell):
+        cell = tuple(int(v) for v in self.grid.world_to_lattice(m.x, m.y))
+        trace["memory"] = {"label": m.label, "xy": [m.x, m.y], "confidence": m.confidence}
+        if not bool(self.geometry.inside(*cell)):
+            trace["memory"]["dropped"] = "beyond the map's hard limit (map.max_extent_m): unreachable"
             self.memory.forget(m)
             st.memory_target = None
             return None
-        goal = np.zeros(self.grid.shape, dtype=np.uint8)
-        goal[cell] = 1
-        goal = cv2.dilate(goal, self._stop_kernel).astype(bool)
-        plan = self._plan(start, goal, shared, trace)
-        trace["memory"] = {"label": m.label, "xy": [m.x, m.y], "confidence": m.confidence}
+        k = self._stop_cells
+
+        def goal_mask(crop: MapCrop) -> np.ndarray:
+            g = np.zeros(crop.grid.shape, dtype=bool)
+            g[crop.local(cell)] = True
+            return dilate_disk(g, self._stop_cells)
+
+        plan = self._plan(
+            start, grow(_point(cell), k), goal_mask, b"memory" + bytes(str(cell), "ascii"), shared, trace
+        )
         if plan.reached or not plan.reachable or plan.stg is None:
             # Arrived (or cannot) and the goal was not confirmed by depth: the memory was wrong.
             trace["memory"]["dropped"] = "reached, not confirmed" if plan.reached else "unreachable"
@@ -261,7 +312,7 @@ class Agent:
             return None
         st.target = _Target(cell, "memory")
         trace["mode"] = "memory"
-        return self._move(pose, plan, trace)
+        return self._move(pose, plan, shared, trace)
 
     def _explore(self, start, obs: Observation, shared: SharedMap, peer_targets, trace) -> Action:
         st = self.state
@@ -273,18 +324,37 @@ class Agent:
             if st.target is None:
                 trace["nothing_to_explore"] = True
                 return self._propose_stop(trace, trace["proj_dist"])
-            goal = np.zeros(self.grid.shape, dtype=bool)
-            goal[st.target.cell] = True
-            plan = self._plan(start, goal, shared, trace)
+            cell = st.target.cell
+
+            def goal_mask(crop: MapCrop, cell=cell) -> np.ndarray:
+                g = np.zeros(crop.grid.shape, dtype=bool)
+                g[crop.local(cell)] = True
+                return g
+
+            plan = self._plan(
+                start, _point(cell), goal_mask, b"target" + bytes(str(cell), "ascii"), shared, trace
+            )
             if plan.reached:
                 st.force_eval = "target reached"
             elif not plan.reachable or plan.stg is None:
                 st.blacklist.append(st.target.cell)
                 st.force_eval = "target unreachable"
             else:
-                return self._move(obs.pose, plan, trace)
+                return self._move(obs.pose, plan, shared, trace)
             st.target = None
         return Action.TURN_LEFT  # two targets failed in one step: look around, decide next step
+
+    def _return_inside(self, pose: Pose2D, shared: SharedMap, trace) -> Action:
+        """Beyond the hard limit nothing is mapped: head back towards the mapped square."""
+        r0, r1, c0, c1 = self.geometry.limit
+        g = self.grid
+        x0, y0 = g.lattice_to_world(r0, c0)
+        x1, y1 = g.lattice_to_world(r1 - 1, c1 - 1)
+        tx, ty = min(max(pose.x, float(x0)), float(x1)), min(max(pose.y, float(y0)), float(y1))
+        trace["mode"] = "map_limit"
+        trace["map_limit"] = "the agent is beyond the map's hard limit (map.max_extent_m): heading back"
+        bearing = math.atan2(ty - pose.y, tx - pose.x)
+        return self._guard(action_towards(pose.yaw, bearing, self._turn), pose, bearing, shared, trace)
 
     # --- pieces ----------------------------------------------------------------------------
 
@@ -300,39 +370,36 @@ class Agent:
         ):
             return "interval"
         r = self.cfg.allocator.reidentify_radius_px
-        r0, c0 = st.target.cell
-        win = (slice(max(0, r0 - r), r0 + r + 1), slice(max(0, c0 - r), c0 + r + 1))
+        win = grow(_point(st.target.cell), r)
+        crop = shared.crop(win)
         if st.target.kind == "revisit":
-            free, unknown = shared.free[win] & st.seen[win], shared.free[win] & ~st.seen[win]
+            seen = st.seen.read(win)["on"]
+            free, unknown = crop.free & seen, crop.free & ~seen
         else:
-            free, unknown = shared.free[win], shared.unknown[win]
+            free, unknown = crop.free, crop.unknown
         if not frontier_mask(free, unknown).any():
             return "target vanished"
         return None
+
+    def _region(self, shared: SharedMap, extra: Rect) -> Rect:
+        """The explored bounding box with ``extra`` (agent, goal), grown by the planner's margin:
+        where paths and frontiers are worth searching."""
+        return grow(union(shared.bounds, extra), self.planner.margin)
 
     def _evaluate(self, start, obs: Observation, shared: SharedMap, peer_targets, due: str, trace) -> None:
         st = self.state
         cfg = self.cfg
         st.force_eval = None
         st.last_eval = st.session.steps
-        reach = self.planner.reach_from(start, self._obstacles(shared), shared.explored, shared.visited)
-        if np.isfinite(reach).sum() < 100 and self._collisions.any():
-            self._forget_collisions_near(start, 1.0)
-            reach = self.planner.reach_from(start, self._obstacles(shared), shared.explored, shared.visited)
-            trace["unstuck"] = "collision marks around the agent forgotten"
-        kind = "frontier"
-        frontiers = self._frontiers(shared.free, shared.unknown, reach, shared)
-        if not frontiers and cfg.decision.revisit:
-            # Nothing unknown is left: the goal may still be somewhere not looked at since it was
-            # given (the maps persist, the goal evidence does not). Tour the free space this goal has
-            # not seen; when that is exhausted too, start a fresh tour from here.
-            kind = "revisit"
-            frontiers = self._frontiers(shared.free & st.seen, shared.free & ~st.seen, reach, shared)
-            if not frontiers:
-                st.seen[...] = False
-                self._mark_seen()
-                frontiers = self._frontiers(shared.free & st.seen, shared.free & ~st.seen, reach, shared)
+        region = self._region(shared, _point(start))
+        window = intersect(grow(_point(start), self._frontier_half), region)
+        crop, frontiers, kind = self._find_frontiers(start, shared, window, trace)
+        if not frontiers and window != region:
+            crop, frontiers, kind = self._find_frontiers(start, shared, region, trace)
+            window = region
         ev: dict[str, Any] = {"due": due, "n_frontiers": len(frontiers), "kind": kind}
+        if window != region:
+            ev["window"] = list(window)
         trace["eval"] = ev
         prev = st.target.cell if st.target is not None and st.target.kind == kind else None
         if not frontiers:
@@ -344,7 +411,7 @@ class Agent:
             ev.update(policy="nearest_frontier", frontiers=[_frontier_record(f) for f in frontiers], choice=k)
             st.target = _Target(frontiers[k].anchor, kind, -frontiers[k].distance_cells)
             return
-        answer, why = self._ask_judge(obs, frontiers, shared)
+        answer, why = self._ask_judge(obs, frontiers, crop)
         scores = score_frontiers(frontiers, answer, cfg.bvm, cfg.scoring, why)
         detail = getattr(self.judge, "last_detail", None) if why != "no_judge" else None
         if detail:
@@ -373,44 +440,101 @@ class Agent:
         )
         st.target = _Target(frontiers[alloc.index].anchor, kind, float(alloc.adjusted[alloc.index]))
 
+    def _find_frontiers(self, start, shared: SharedMap, rect: Rect, trace):
+        """Frontiers in ``rect`` (anchors in lattice cells): unknown ones, else (revisit) free
+        space this goal has not seen. Returns (crop, frontiers, kind)."""
+        st = self.state
+        crop = shared.crop(rect)
+        local = crop.local(start)
+        obstacles = self._obstacles(crop)
+        reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited)
+        if np.isfinite(reach).sum() < 100 and self._has_collisions():
+            self._forget_collisions_near(start, 1.0)
+            obstacles = self._obstacles(crop)
+            reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited)
+            trace["unstuck"] = "collision marks around the agent forgotten"
+        kind = "frontier"
+        frontiers = self._frontiers(crop.free, crop.unknown, reach, crop)
+        if not frontiers and self.cfg.decision.revisit:
+            # Nothing unknown is left: the goal may still be somewhere not looked at since it was
+            # given (the maps persist, the goal evidence does not). Tour the free space this goal has
+            # not seen; when that is exhausted too, start a fresh tour from here.
+            kind = "revisit"
+            seen = st.seen.read(rect)["on"]
+            frontiers = self._frontiers(crop.free & seen, crop.free & ~seen, reach, crop)
+            if not frontiers:
+                st.seen.clear()
+                self._mark_seen()
+                seen = st.seen.read(rect)["on"]
+                frontiers = self._frontiers(crop.free & seen, crop.free & ~seen, reach, crop)
+        return crop, frontiers, kind
+
     def _mark_seen(self) -> None:
         """Add the last frame's visible cells to what this goal has seen."""
         frame = self.mapper.last_frame
         if self.state is not None and frame is not None and frame.visible.size:
-            r0, r1, c0, c1 = frame.window
-            self.state.seen[r0:r1, c0:c1] |= frame.visible
+            seen = self.state.seen
+            w = seen.read(frame.window)
+            w["on"] |= frame.visible
+            seen.write(frame.window, w, frame.visible)
 
-    def _obstacles(self, shared: SharedMap) -> np.ndarray:
-        return shared.obstacle | self._collisions if self._collisions.any() else shared.obstacle
+    def _has_collisions(self) -> bool:
+        return bool(self._collisions.tiles)
 
-    def _forget_collisions_near(self, cell: tuple[int, int], radius_m: float) -> None:
+    def _obstacles(self, crop: MapCrop) -> np.ndarray:
+        """What this agent plans around: the shared obstacles, its own collision marks, and the
+        cells beyond the hard limit."""
+        out = crop.obstacle | crop.outside
+        if self._has_collisions():
+            out |= self._collisions.read(crop.grid.bounds)["on"]
+        return out
+
+    def _mark_collision(self, pose: Pose2D) -> None:
+        r = self.cfg.nav.robot_radius_m
+        rows, cols = cells_ahead(self.grid, pose, r, 2 * self.cfg.map.resolution_m, r)
+        rect = _cells_rect(rows, cols)
+        w = self._collisions.read(rect)
+        w["on"][rows - rect[0], cols - rect[2]] = True
+        self._collisions.write(rect, w, w["on"])
+        self.planner.reset()  # the agent's obstacles changed: a reused distance field is stale
+
+    def _forget_collisions_near(self, cell: Cell, radius_m: float) -> None:
         r = max(1, round(radius_m / self.cfg.map.resolution_m))
-        r0, c0 = cell
-        self._collisions[max(0, r0 - r) : r0 + r + 1, max(0, c0 - r) : c0 + r + 1] = False
+        rect = grow(_point(cell), r)
+        w = self._collisions.read(rect)
+        if w["on"].any():
+            was = w["on"].copy()
+            w["on"][...] = False
+            self._collisions.write(rect, w, was)
+            self.planner.reset()
 
-    def _frontiers(self, free: np.ndarray, unknown: np.ndarray, reach: np.ndarray, shared: SharedMap):
+    def _frontiers(self, free: np.ndarray, unknown: np.ndarray, reach: np.ndarray, crop: MapCrop):
         cfg = self.cfg
         found = extract_frontiers(
             free,
             unknown,
             reach,
-            shared.mu,
-            shared.var,
+            crop.mu,
+            crop.var,
             cfg.nav.min_frontier_cells,
             cfg.nav.frontier_spacing_m / cfg.map.resolution_m,
             cfg.decision.frontier_stat_radius_px,
         )
+        r0, c0 = crop.grid.row0, crop.grid.col0
+        found = [dataclasses.replace(f, anchor=(f.anchor[0] + r0, f.anchor[1] + c0)) for f in found]
         black = np.array(self.state.blacklist).reshape(-1, 2)
         return [f for f in found if reidentify(black, f.anchor, cfg.allocator.reidentify_radius_px) is None]
 
-    def _ask_judge(self, obs: Observation, frontiers: list[Frontier], shared: SharedMap):
+    def _ask_judge(self, obs: Observation, frontiers: list[Frontier], crop: MapCrop):
         """(answer or None, why there is none). The judge returns within its own budget."""
         if isinstance(self.judge, NoJudge):
             return None, "no_judge"
         self.decisions += 1
         st = self.state
-        xs, ys = self.grid.cell_to_world([f.anchor[0] for f in frontiers], [f.anchor[1] for f in frontiers])
-        occupancy = np.where(self._obstacles(shared), 1, np.where(shared.explored, 0, -1)).astype(np.int8)
+        xs, ys = self.grid.lattice_to_world(
+            [f.anchor[0] for f in frontiers], [f.anchor[1] for f in frontiers]
+        )
+        occupancy = np.where(self._obstacles(crop), 1, np.where(crop.explored, 0, -1)).astype(np.int8)
         labels = (
             ()
             if self._last_report is None
@@ -428,7 +552,7 @@ class Agent:
             goal_index=st.goal_index,
             steps_left=st.session.max_steps - st.session.steps,
             occupancy=occupancy,
-            grid=self.grid,
+            grid=crop.grid,
             camera=(self._intrinsics, CameraMount.from_config(self.cfg.camera)),
             detections=labels,
         )
@@ -439,20 +563,134 @@ class Agent:
             return None, "stale"  # an answer to an earlier decision is never applied to this one
         return answer, ""
 
-    def _plan(self, start, goal: np.ndarray, shared: SharedMap, trace) -> PlanResult:
-        plan = self.planner.plan(start, goal, self._obstacles(shared), shared.explored, True, shared.visited)
+    def _plan(
+        self, start: Cell, goal_rect: Rect, goal_mask, key: bytes, shared: SharedMap, trace
+    ) -> PlanResult:
+        """Plan on the crop around the agent and its goal; if the goal is unreachable there, once
+        more on the whole explored area. ``goal_mask(crop)`` rasterises the goal set on a crop."""
+        region = self._region(shared, union(_point(start), goal_rect))
+        rect = intersect(grow(union(_point(start), goal_rect), self._crop_margin), region)
+        plan = self._plan_on(start, rect, goal_mask, key, shared)
+        if not plan.reachable and rect != region:
+            plan = self._plan_on(start, region, goal_mask, key, shared)
+            rect = region
         trace["plan"] = {
             "dist": plan.distance_cells if math.isfinite(plan.distance_cells) else None,
             "stg": None if plan.stg is None else list(plan.stg),
             "reached": plan.reached,
             "reused": plan.reused,
             "dilation": plan.dilation_cells,
+            "crop": [rect[1] - rect[0], rect[3] - rect[2]],
         }
         return plan
 
-    def _move(self, pose: Pose2D, plan: PlanResult, trace) -> Action:
-        x, y = self.grid.cell_to_world(*plan.stg)
-        return action_towards(pose.yaw, math.atan2(float(y) - pose.y, float(x) - pose.x), self._turn)
+    def _plan_on(self, start: Cell, rect: Rect, goal_mask, key: bytes, shared: SharedMap) -> PlanResult:
+        crop = shared.crop(rect)
+        plan = self.planner.plan(
+            crop.local(start),
+            goal_mask(crop),
+            self._obstacles(crop),
+            crop.explored,
+            True,
+            crop.visited,
+            origin=(rect[0], rect[2]),
+            goal_key=key,
+        )
+        if plan.stg is None:
+            return plan
+        return dataclasses.replace(plan, stg=(plan.stg[0] + rect[0], plan.stg[1] + rect[2]))
+
+    def _move(self, pose: Pose2D, plan: PlanResult, shared: SharedMap, trace) -> Action:
+        x, y = self.grid.lattice_to_world(*plan.stg)
+        bearing = math.atan2(float(y) - pose.y, float(x) - pose.x)
+        return self._guard(action_towards(pose.yaw, bearing, self._turn), pose, bearing, shared, trace)
+
+    # --- never push against a wall -----------------------------------------------------------
+
+    def _guard(self, action: Action, pose: Pose2D, bearing: float, shared: SharedMap, trace) -> Action:
+        """A FORWARD into a known obstacle (or repeating the one just blocked) becomes a turn."""
+        if action != Action.FORWARD:
+            return action
+        clearance = self._forward_clearance(pose, pose.yaw, shared)
+        limit = self.cfg.nav.robot_radius_m - self.cfg.map.resolution_m * math.sqrt(0.5)
+        if self._blocked:
+            why = "the last FORWARD from here was blocked"
+        elif clearance < limit:
+            radius = self.cfg.nav.robot_radius_m
+            why = f"an obstacle {clearance:.2f} m from the footprint's path (radius {radius:g} m)"
+        else:
+            return action
+        err = wrap_angle(bearing - pose.yaw)
+        if abs(err) > 1e-6:
+            turn = Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
+        else:
+            left = self._forward_clearance(pose, pose.yaw + self._turn, shared)
+            right = self._forward_clearance(pose, pose.yaw - self._turn, shared)
+            turn = Action.TURN_RIGHT if right > left else Action.TURN_LEFT
+        trace["forward_vetoed"] = why
+        return turn
+
+    def _forward_clearance(self, pose: Pose2D, yaw: float, shared: SharedMap) -> float:
+        """Distance from the midpoint and the end of one FORWARD along ``yaw`` to the nearest known
+        obstacle cell centre (mapped, collision mark or beyond the limit), capped at the radius."""
+        nav, g = self.cfg.nav, self.grid
+        reach = nav.forward_m + nav.robot_radius_m
+        cell = tuple(int(v) for v in g.world_to_lattice(pose.x, pose.y))
+        crop = shared.crop(grow(_point(cell), math.ceil(reach / g.resolution) + 1))
+        rows, cols = np.nonzero(self._obstacles(crop))
+        if rows.size == 0:
+            return nav.robot_radius_m
+        x, y = g.lattice_to_world(rows + crop.grid.row0, cols + crop.grid.col0)
+        c, s = math.cos(yaw), math.sin(yaw)
+        best = nav.robot_radius_m
+        for d in (0.5 * nav.forward_m, nav.forward_m):
+            px, py = pose.x + c * d, pose.y + s * d
+            best = min(best, float(np.min(np.hypot(x - px, y - py))))
+        return best
+
+    def _check_progress(self, action: Action, pose: Pose2D, trace) -> Action:
+        """The stuck detector: motion wanted but no progress over the window -> recovery."""
+        nav = self.cfg.nav
+        if action == Action.STOP or trace.get("nothing_to_explore"):
+            self._progress.clear()
+            return action
+        self._progress.append((pose.x, pose.y))
+        if len(self._progress) < self._progress.maxlen:
+            return action
+        moved = max(math.hypot(x - pose.x, y - pose.y) for x, y in self._progress)
+        if moved >= nav.stuck_min_progress_m:
+            return action
+        self._progress.clear()
+        self._recoveries += 1
+        st = self.state
+        dropped = None
+        if st.target is not None and st.target.kind in ("frontier", "revisit"):
+            st.blacklist.append(st.target.cell)
+            dropped = list(st.target.cell)
+        st.target = None
+        st.memory_target = None
+        self._recovery_left = round(nav.recovery_turn_deg / nav.turn_deg)
+        trace["recovery"] = {
+            "reason": f"no progress ({moved:.2f} m) in {nav.stuck_window_steps} steps while moving",
+            "turns": self._recovery_left,
+            "dropped_target": dropped,
+            "count": self._recoveries,
+        }
+        if self._recovery_left == 0:
+            st.force_eval = "stuck recovery"
+            self.planner.reset()
+            return action
+        return self._recovery_turn(trace)
+
+    def _recovery_turn(self, trace) -> Action:
+        """One turn of the recovery rotation; the last one re-plans from scratch."""
+        self._recovery_left -= 1
+        trace.setdefault("recovery", {})["turns_left"] = self._recovery_left
+        trace["mode"] = "recovery"
+        if self._recovery_left == 0:
+            self.state.force_eval = "stuck recovery"
+            self.planner.reset()
+        return Action.TURN_LEFT
 
     def _propose_stop(self, trace, proj_dist: float | None) -> Action:
         gate = check_stop(proj_dist, self.cfg.stop_gate)

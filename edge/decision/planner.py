@@ -82,16 +82,21 @@ def distance_field(traversible: np.ndarray, goal: np.ndarray, region: np.ndarray
 def planning_region(explored: np.ndarray, start: tuple[int, int], margin: int) -> np.ndarray:
     """The bounding box of the explored cells (plus the goal) and the agent, grown by ``margin``
     cells: where paths are worth searching."""
-    region = explored.copy()
-    region[start] = True
-    rows, cols = np.nonzero(region)
+    rows = np.flatnonzero(explored.any(axis=1))
+    cols = np.flatnonzero(explored.any(axis=0))
+    r0, r1 = (min(rows[0], start[0]), max(rows[-1], start[0])) if rows.size else (start[0], start[0])
+    c0, c1 = (min(cols[0], start[1]), max(cols[-1], start[1])) if cols.size else (start[1], start[1])
     h, w = explored.shape
     out = np.zeros_like(explored)
-    out[
-        max(0, rows.min() - margin) : min(h, rows.max() + margin + 1),
-        max(0, cols.min() - margin) : min(w, cols.max() + margin + 1),
-    ] = True
+    out[max(0, r0 - margin) : min(h, r1 + margin + 1), max(0, c0 - margin) : min(w, c1 + margin + 1)] = True
     return out
+
+
+def disk_kernel(radius_cells: float) -> np.ndarray:
+    """Cells whose centre lies within ``radius_cells`` of the centre cell (uint8, for cv2)."""
+    r = int(np.floor(radius_cells))
+    k = np.arange(-r, r + 1)
+    return ((k[:, None] ** 2 + k[None, :] ** 2) <= radius_cells**2).astype(np.uint8)
 
 
 def _connected_to(goal: np.ndarray, traversible: np.ndarray) -> np.ndarray:
@@ -114,7 +119,13 @@ class PlanResult:
 
 
 class FMMPlanner:
-    """Per-agent planner state: only the cached distance field (no class-level state)."""
+    """Per-agent planner state: only the cached distance field (no class-level state).
+
+    ``footprint_cells``: the robot's radius in cells. A short-term goal whose centre would be
+    closer than that to an obstacle the planner was given is not chosen while another candidate
+    that makes progress keeps the radius (inflation may have been relaxed to find a path at all,
+    so a path may pass closer than the footprint; its waypoints should not).
+    """
 
     def __init__(
         self,
@@ -123,20 +134,23 @@ class FMMPlanner:
         dilation_cells: int,
         min_dilation_cells: int,
         margin_cells: int = 10,
+        footprint_cells: float = 0.0,
     ):
         self.margin = margin_cells
         self.step = step_size_cells
         self.stop = stop_threshold_cells
         self.dilation = dilation_cells
         self.min_dilation = min(min_dilation_cells, dilation_cells)
-        self._cache: tuple[bytes, np.ndarray, np.ndarray, int] | None = (
-            None  # goal key, trav, field, dilation
-        )
+        self.footprint = float(footprint_cells)
+        self._foot_kernel = disk_kernel(self.footprint) if self.footprint > 0 else None
+        # goal key, crop origin, trav, field, dilation
+        self._cache: tuple[bytes, tuple[int, int], np.ndarray, np.ndarray, int] | None = None
         self.fmm_calls = 0
         r = np.arange(-self.step, self.step + 1)
         self._ring = (r[:, None] ** 2 + r[None, :] ** 2) <= self.step**2
 
     def reset(self) -> None:
+        """Forget the cached distance field (the agent's own obstacles changed, or a new goal)."""
         self._cache = None
 
     def plan(
@@ -147,38 +161,75 @@ class FMMPlanner:
         explored: np.ndarray,
         unknown_is_free: bool,
         keep_free: np.ndarray | None = None,
+        origin: tuple[int, int] = (0, 0),
+        goal_key: bytes | None = None,
     ) -> PlanResult:
-        """Plan from ``start`` to the goal set, relaxing the inflation until a path exists."""
+        """Plan from ``start`` to the goal set, relaxing the inflation until a path exists.
+
+        All arrays are one crop of the map whose lattice corner is ``origin``; ``goal_key``
+        identifies the goal set independently of the crop (default: the mask's bits), so a field
+        computed on one crop is reused on a moved or grown crop of the same goal.
+        """
         region = planning_region(explored | goal, start, self.margin)
+        key = (
+            goal_key
+            if goal_key is not None
+            else np.packbits(goal).tobytes() + bytes(str(goal.shape), "ascii")
+        )
         for dil in range(self.dilation, self.min_dilation - 1, -1):
             trav = traversible_map(obstacle, explored, dil, unknown_is_free, keep_free)
             trav[start] = True  # the robot's own cell
             trav &= region
-            field, reused = self._field(goal, trav, dil, start)
+            field, reused = self._field(goal, trav, dil, start, origin, key)
             d0 = field[start]
             if np.isfinite(d0):
-                return self._step_from(start, field, reused, dil)
+                return self._step_from(start, field, reused, dil, obstacle)
         return PlanResult(None, False, False, UNREACHABLE, False, self.min_dilation)
 
-    def _field(self, goal: np.ndarray, trav: np.ndarray, dil: int, start: tuple[int, int]):
-        key = np.packbits(goal).tobytes()
-        if self._cache is not None:
-            c_key, c_trav, c_field, c_dil = self._cache
-            if c_key == key and c_dil == dil and c_trav.shape == trav.shape:
-                d0 = c_field[start]
-                if np.isfinite(d0):
-                    changed = np.argwhere(c_trav != trav)
-                    if changed.size == 0:
-                        return c_field, True
-                    dist = np.hypot(changed[:, 0] - start[0], changed[:, 1] - start[1])
-                    if dist.min() > d0 + 2.0:
-                        return c_field, True
+    def _field(self, goal, trav, dil: int, start: tuple[int, int], origin: tuple[int, int], key: bytes):
+        reused = self._reuse(trav, dil, start, origin, key)
+        if reused is not None:
+            self._cache = (key, origin, trav, reused, dil)
+            return reused, True
         field = distance_field(trav, goal, trav)
         self.fmm_calls += 1
-        self._cache = (key, trav, field, dil)
+        self._cache = (key, origin, trav, field, dil)
         return field, False
 
-    def _step_from(self, start: tuple[int, int], field: np.ndarray, reused: bool, dil: int) -> PlanResult:
+    def _reuse(self, trav, dil: int, start, origin, key) -> np.ndarray | None:
+        """The cached field on this crop, if no traversibility change (including cells the crop
+        gained) lies within the agent's geodesic distance: only there can a shorter path pass."""
+        if self._cache is None:
+            return None
+        c_key, c_origin, c_trav, c_field, c_dil = self._cache
+        if c_key != key or c_dil != dil:
+            return None
+        dr, dc = origin[0] - c_origin[0], origin[1] - c_origin[1]  # this crop's corner, cached coords
+        h, w = trav.shape
+        ch, cw = c_trav.shape
+        sr, sc = start[0] + dr, start[1] + dc
+        if not (0 <= sr < ch and 0 <= sc < cw):
+            return None
+        d0 = c_field[sr, sc]
+        if not np.isfinite(d0):
+            return None
+        r0, r1, c0, c1 = max(0, -dr), min(h, ch - dr), max(0, -dc), min(w, cw - dc)
+        if r0 >= r1 or c0 >= c1:
+            return None
+        changed = trav.copy()  # cells the crop gained count as changed where traversible
+        changed[r0:r1, c0:c1] = trav[r0:r1, c0:c1] != c_trav[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        pts = np.argwhere(changed)
+        if pts.size and np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]).min() <= d0 + 2.0:
+            return None
+        if dr == 0 and dc == 0 and (h, w) == (ch, cw):
+            return c_field
+        field = np.full(trav.shape, UNREACHABLE)
+        field[r0:r1, c0:c1] = c_field[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        return field
+
+    def _step_from(
+        self, start: tuple[int, int], field: np.ndarray, reused: bool, dil: int, obstacle: np.ndarray
+    ) -> PlanResult:
         d0 = float(field[start])
         if d0 <= self.stop:
             return PlanResult(start, True, True, d0, reused, dil)
@@ -189,11 +240,25 @@ class FMMPlanner:
         win = field[rr0:rr1, cc0:cc1]
         ring = self._ring[rr0 - (r0 - s) : rr1 - (r0 - s), cc0 - (c0 - s) : cc1 - (c0 - s)]
         cand = np.where(ring, win, UNREACHABLE)
+        if self._foot_kernel is not None:
+            clear = self._clear(obstacle, (rr0, rr1, cc0, cc1))
+            kept = np.where(clear, cand, UNREACHABLE)
+            if np.min(kept) < d0:  # some candidate keeps the footprint and makes progress
+                cand = kept
         k = int(np.argmin(cand))  # first minimum in raster order: deterministic
         kr, kc = divmod(k, cand.shape[1])
         if not cand[kr, kc] < d0:
             return PlanResult(None, False, True, d0, reused, dil)
         return PlanResult((rr0 + kr, cc0 + kc), False, True, d0, reused, dil)
+
+    def _clear(self, obstacle: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:
+        """Cells of ``rect`` whose centre is at least the footprint away from every obstacle."""
+        k = self._foot_kernel.shape[0] // 2
+        r0, r1, c0, c1 = rect
+        h, w = obstacle.shape
+        R0, R1, C0, C1 = max(0, r0 - k), min(h, r1 + k), max(0, c0 - k), min(w, c1 + k)
+        near = cv2.dilate(obstacle[R0:R1, C0:C1].astype(np.uint8), self._foot_kernel, borderValue=0)
+        return near[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0] == 0
 
     def reach_from(
         self, start: tuple[int, int], obstacle: np.ndarray, explored: np.ndarray, keep_free: np.ndarray | None

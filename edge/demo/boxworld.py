@@ -47,6 +47,13 @@ def render(
     d[:, 2] = dirs_base[:, 2]
     cx, cy, _ = camera_world_pose(pose, mount)
     origin = np.array([cx, cy, mount.height_m])
+    # A box whose footprint is farther than the range cannot be hit: skip it (the same image, and
+    # large worlds render in time proportional to what is near the camera).
+    boxes = [
+        b
+        for b in boxes
+        if max(b.xmin - cx, 0.0, cx - b.xmax) ** 2 + max(b.ymin - cy, 0.0, cy - b.ymax) ** 2 <= max_range**2
+    ]
 
     # t is along the z = 1 ray, so t itself is the optical depth. Slab test per axis; zero direction
     # components become tiny ones so every quotient is finite (no inf * 0 = NaN).

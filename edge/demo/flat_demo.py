@@ -83,7 +83,8 @@ def run(cfg: EdgeConfig, out_dir: Path, goals: tuple[str, ...] = ("chair", "sofa
         "perception": "oracle (instance masks), no VLM",
         "goals": per_goal,
         "success_rate": sum(g["success"] for g in per_goal) / len(per_goal),
-        "explored_m2": round(float(occ.explored.sum()) * cfg.map.resolution_m**2, 2),
+        "explored_m2": round(occ.explored_cells() * cfg.map.resolution_m**2, 2),
+        "map_tiles": agent.mapper.n_tiles,
         "step_ms_median": round(float(np.median(step_ms)), 3),
         "fmm_calls": agent.planner.fmm_calls,
     }

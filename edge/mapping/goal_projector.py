@@ -18,7 +18,8 @@ import numpy as np
 from edge.config.schema import ProjectorConfig
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
-from edge.mapping.frame import ProjectedFrame
+from edge.mapping.frame import MapGeometry, ProjectedFrame
+from edge.mapping.tiles import Clock, Layer, Rect, TileStore, intersect, union
 
 
 @dataclass(frozen=True)
@@ -67,98 +68,129 @@ def check_detection(
     explored: np.ndarray,
     grid: GridSpec,
 ) -> Projection:
-    """Pure: decide whether one detection is spatially consistent, and where it lands."""
+    """Pure: decide whether one detection is spatially consistent, and where it lands.
+
+    ``explored`` is the explored layer over the window ``grid`` (the frame's, after its own cells
+    were integrated); the verdict's cells are lattice cells.
+    """
     if confidence < cfg.confidence_threshold:
         return Projection("low_confidence", confidence)
-    mask_idx = np.flatnonzero(np.asarray(strided_mask, dtype=bool).ravel())
-    if mask_idx.size == 0:
+    mask = np.asarray(strided_mask, dtype=bool).ravel()
+    if not mask.any():
         return Projection("empty_mask", confidence)
-    # frame.pixel_index is sorted (flatnonzero), so membership is a binary search.
-    pos = np.searchsorted(frame.pixel_index, mask_idx)
-    pos = np.minimum(pos, frame.pixel_index.size - 1) if frame.pixel_index.size else pos
-    present = frame.pixel_index.size > 0
-    sel = pos[frame.pixel_index[pos] == mask_idx] if present else pos[:0]
-    sel = sel[frame.is_hit[sel]]
+    sel = np.flatnonzero(mask & frame.is_hit)
     if sel.size < cfg.min_valid_pixels:
         return Projection("no_depth", confidence)
-    depths = frame.depth.ravel()[frame.pixel_index[sel]]
-    p10, median, p90 = np.percentile(depths, [10, 50, 90])
+    depths = frame.depth.ravel()[sel]
+    p10, median, p90 = quantiles(depths, (0.1, 0.5, 0.9))
     if median > cfg.max_distance_m:
         return Projection("too_far", confidence, float(median))
     if p90 - p10 > cfg.max_depth_spread_m:
         return Projection("depth_spread", confidence, float(median))
-    rows, cols = frame.rows[sel], frame.cols[sel]
-    inside = grid.in_bounds(rows, cols)
+    rows, cols = frame.cells(sel)
+    lr, lc = grid.to_local(rows, cols)
+    inside = grid.in_bounds(lr, lc)
     inlier = np.zeros(sel.size, dtype=bool)
-    inlier[inside] = explored[rows[inside], cols[inside]]
+    inlier[inside] = explored[lr[inside], lc[inside]]
     if inlier.mean() < cfg.min_inlier_fraction:
         return Projection("outside_map", confidence, float(median))
-    flat = np.unique(rows[inlier] * grid.cols + cols[inlier])
-    return Projection("accepted", confidence, float(median), flat // grid.cols, flat % grid.cols)
+    hit = np.zeros(grid.rows * grid.cols, dtype=bool)
+    hit[lr[inlier] * grid.cols + lc[inlier]] = True
+    flat = np.flatnonzero(hit)  # each cell once, by row then column
+    r, c = grid.to_lattice(flat // grid.cols, flat % grid.cols)
+    return Projection("accepted", confidence, float(median), r, c)
+
+
+def quantiles(x: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """``np.percentile``'s default (linear) quantiles from one partial sort instead of a full one."""
+    n = x.size
+    pos = [q * (n - 1) for q in qs]
+    idx = sorted({int(np.floor(p)) for p in pos} | {min(n - 1, int(np.floor(p)) + 1) for p in pos})
+    part = np.partition(x, idx)
+    out = []
+    for p in pos:
+        lo = int(np.floor(p))
+        hi = min(n - 1, lo + 1)
+        out.append(float(part[lo] + (part[hi] - part[lo]) * (p - lo)))
+    return out
 
 
 class GoalProjector:
-    def __init__(self, grid: GridSpec, cfg: ProjectorConfig):
-        self.grid = grid
+    def __init__(self, geometry: MapGeometry, cfg: ProjectorConfig, clock: Clock | None = None):
+        self.geometry = geometry
+        self.grid = geometry.lattice
         self.cfg = cfg
-        self.evidence = np.zeros(grid.shape, dtype=np.float32)
+        self.store = TileStore(geometry.tile, {"evidence": Layer(np.float32, 0.0)}, geometry.limit, clock)
+        self.candidates = CandidateIndex(self.store, cfg.map_threshold)
 
     def reset(self) -> None:
-        self.evidence[...] = 0.0
+        """Goal evidence belongs to one goal: its tiles are dropped (the version clock moves on)."""
+        self.store.clear()
 
     def update(
         self,
         frame: ProjectedFrame,
         detections: list[tuple[np.ndarray, float]] | None,
-        explored: np.ndarray,
+        explored: tuple[Rect, np.ndarray] | None,
     ) -> list[Projection]:
         """``detections``: (strided mask, confidence) pairs; None when the detector did not run.
 
         An empty list means the detector ran and saw nothing, so evidence in view decays.
+        ``explored``: the frame's window and its explored layer (from the occupancy update).
         """
         if detections is None:
             return []
-        results = [check_detection(self.cfg, frame, m, c, explored, self.grid) for m, c in detections]
-        seen = np.zeros(self.grid.shape, dtype=bool)
-        for res in results:
-            if res.accepted:
-                seen[res.rows, res.cols] = True
-        self._decay_unseen(frame, seen)
-        for res in results:
-            if res.accepted:
-                e = self.evidence[res.rows, res.cols]
-                self.evidence[res.rows, res.cols] = 1.0 - (1.0 - e) * (1.0 - np.float32(res.confidence))
+        if explored is None:
+            grid, exp = self.geometry.window((0, 0, 0, 0)), np.zeros((0, 0), dtype=bool)
+        else:
+            grid, exp = self.geometry.window(explored[0]), explored[1]
+        results = [check_detection(self.cfg, frame, m, c, exp, grid) for m, c in detections]
+        accepted = [res for res in results if res.accepted]
+        view = frame.view  # accepted cells are explored cells of this view
+        if view is None:
+            return results
+        rect, in_view, obstacles = view
+        # Only where evidence exists (its tiles) or is added can anything change.
+        t = self.store.tile
+        work = None
+        for k in self._tiles_over(rect):
+            work = union(work, (k[0] * t, k[0] * t + t, k[1] * t, k[1] * t + t))
+        for res in accepted:
+            work = union(
+                work,
+                (int(res.rows.min()), int(res.rows.max()) + 1, int(res.cols.min()), int(res.cols.max()) + 1),
+            )
+        work = intersect(work, rect) if work is not None else None
+        if work is None:
+            return results  # nothing to add, and no evidence in view to decay
+        r0, c0 = work[0], work[2]
+        sl = (slice(r0 - rect[0], work[1] - rect[0]), slice(c0 - rect[2], work[3] - rect[2]))
+        win = self.store.read(work)["evidence"]
+        seen = np.zeros(win.shape, dtype=bool)
+        for res in accepted:
+            seen[res.rows - r0, res.cols - c0] = True
+        decayed = (in_view[sl] | obstacles[sl]) & ~seen & (win > 0)
+        win[decayed] *= np.float32(self.cfg.decay_rate)
+        for res in accepted:
+            rr, cc = res.rows - r0, res.cols - c0
+            win[rr, cc] = 1.0 - (1.0 - win[rr, cc]) * (1.0 - np.float32(res.confidence))
+        self.store.write(work, {"evidence": win}, seen | decayed)
         return results
 
-    def _decay_unseen(self, frame: ProjectedFrame, seen: np.ndarray) -> None:
-        """Decay evidence in view this frame (visible cells and obstacle surfaces) not re-seen."""
-        r0, r1, c0, c1 = frame.window
-        orow, ocol = frame.obstacle_cells
-        if orow.size:
-            r0, r1 = (
-                min(r0, int(orow.min())) if r1 > r0 else int(orow.min()),
-                max(r1, int(orow.max()) + 1),
-            )
-            c0, c1 = (
-                min(c0, int(ocol.min())) if c1 > c0 else int(ocol.min()),
-                max(c1, int(ocol.max()) + 1),
-            )
-        if r1 <= r0 or c1 <= c0:
-            return
-        view = np.zeros((r1 - r0, c1 - c0), dtype=bool)
-        wr0, wr1, wc0, wc1 = frame.window
-        if wr1 > wr0:
-            view[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] = frame.visible
-        view[orow - r0, ocol - c0] = True
-        win = self.evidence[r0:r1, c0:c1]
-        win[view & ~seen[r0:r1, c0:c1] & (win > 0)] *= np.float32(self.cfg.decay_rate)
+    def _tiles_over(self, rect: Rect):
+        tiles = self.store.tiles
+        return (k for k in self.store.keys_over(rect) if k in tiles)
 
-    def candidates(self) -> np.ndarray:
-        return self.evidence >= self.cfg.map_threshold
+    def candidate_cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lattice (rows, cols) of the goal candidates: evidence at or above the map threshold."""
+        return self.candidates.cells()
+
+    def evidence(self, rect: Rect) -> np.ndarray:
+        return self.store.read(rect)["evidence"]
 
     def nearest_candidate(self, pose: Pose2D) -> tuple[float, float, float] | None:
         """(x, y, distance) of the closest goal-candidate cell centre, or None."""
-        return nearest_cell(self.candidates(), self.grid, pose.x, pose.y)
+        return nearest_cell(self.candidate_cells(), self.grid, pose.x, pose.y)
 
     def projection_distance(self, pose: Pose2D) -> float | None:
         """Distance from the robot to the nearest goal candidate: what DistGate checks."""
@@ -166,12 +198,66 @@ class GoalProjector:
         return None if nearest is None else nearest[2]
 
 
-def nearest_cell(mask: np.ndarray, grid: GridSpec, x: float, y: float) -> tuple[float, float, float] | None:
-    """(x, y, distance) of the centre of the ``mask`` cell nearest to (x, y), or None if empty."""
-    rows, cols = np.nonzero(mask)
+class CandidateIndex:
+    """The goal-candidate cells of one evidence store, recomputed only for tiles whose version
+    changed (the stop gate asks every step; evidence changes only where a detection landed)."""
+
+    def __init__(self, store: TileStore, threshold: float):
+        self.store = store
+        self.threshold = threshold
+        self._tiles: dict = {}
+        self._version: int | None = None
+        self._cells = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+    def cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lattice (rows, cols) at or above the threshold, sorted by row, then column."""
+        store = self.store
+        if self._version == store.version:
+            return self._cells
+        t = store.tile
+        fresh = {}
+        for key, tile in store.tiles.items():
+            v = store.versions.get(key)
+            hit = self._tiles.get(key)
+            if hit is None or hit[0] != v:
+                flat = np.flatnonzero(tile["evidence"].ravel() >= self.threshold)
+                cells = np.empty((flat.size, 2), dtype=np.int64)
+                cells[:, 0] = flat // t + key[0] * t
+                cells[:, 1] = flat % t + key[1] * t
+                hit = (v, cells)
+            fresh[key] = hit
+        self._tiles = fresh
+        parts = [cells for _, cells in fresh.values() if cells.size]
+        self._cells = merge_cells(parts, disjoint=True)
+        self._version = store.version
+        return self._cells
+
+
+def merge_cells(parts: list[np.ndarray], disjoint: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Union of (n, 2) lattice cell arrays as (rows, cols), sorted by row, then column
+    (``disjoint``: the parts share no cell, e.g. different tiles of one store)."""
+    if not parts:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty.copy()
+    cells = np.concatenate(parts)
+    r, c = cells[:, 0], cells[:, 1]
+    c0, width = int(c.min()), int(c.max() - c.min()) + 1
+    key = (r - int(r.min())) * width + (c - c0)
+    if disjoint:
+        order = np.argsort(key, kind="stable")
+        return r[order], c[order]
+    key = np.unique(key)
+    return key // width + int(r.min()), key % width + c0
+
+
+def nearest_cell(
+    cells: tuple[np.ndarray, np.ndarray], grid: GridSpec, x: float, y: float
+) -> tuple[float, float, float] | None:
+    """(x, y, distance) of the centre of the lattice cell (of ``cells``) nearest to (x, y), or None."""
+    rows, cols = cells
     if rows.size == 0:
         return None
-    cx, cy = grid.cell_to_world(rows, cols)
+    cx, cy = grid.lattice_to_world(rows, cols)
     d = np.hypot(cx - x, cy - y)
     k = int(np.argmin(d))
     return float(cx[k]), float(cy[k]), float(d[k])

@@ -1,8 +1,8 @@
 # Unitree Go1 + Jetson AGX Orin + RealSense D455 (paper, "Real-World Heterogeneous Deployment").
 map:
-  size_cells: 240          # 12 x 12 m
   resolution_m: 0.05
-  origin_xy: [-6.0, -6.0]
+  tile_cells: 64           # 3.2 x 3.2 m tiles, allocated where the robot looks
+  max_extent_m: 100.0      # hard limit: 100 x 100 m around the start (at most ~980 tiles, ~75 MB)
   update_hz: 2.0
 camera:
   width: 424               # D455 depth stream 424x240 @ 15 fps

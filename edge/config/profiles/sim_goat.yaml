@@ -1,8 +1,8 @@
 # GOAT-Bench protocol on HM3D (Habitat, Stretch embodiment) or on the built-in scene bundles.
 map:
-  size_cells: 480          # 24 x 24 m
   resolution_m: 0.05
-  origin_xy: [-12.0, -12.0]
+  tile_cells: 64
+  max_extent_m: 200.0      # HM3D scene frames fit well inside 100 m of the origin
 camera:
   width: 360               # portrait RGB-D, 360 wide x 640 tall
   height: 640
