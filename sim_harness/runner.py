@@ -51,6 +51,7 @@ class EpisodeLog:
     paths: list[list[tuple[float, float]]]
     stops: list[tuple[float, float, bool, int]]  # x, y, success, subtask index
     outcomes: list[SubtaskOutcome]
+    maps: list = field(default_factory=list)  # the agents' mappers, for the picture of the explored area
 
 
 def goal_for(subtask: Subtask, backend: Backend) -> Goal:
@@ -209,6 +210,7 @@ def run_episode(
             if sim.apply(results):
                 break
         sim.end()
+    sim.log.maps = [a.mapper for a in team.agents]
     return sim.log
 
 

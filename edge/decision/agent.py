@@ -158,6 +158,7 @@ class Agent:
         self._progress: deque[tuple[float, float]] = deque(maxlen=cfg.nav.stuck_window_steps)
         self._recovery_left = 0
         self._recoveries = 0
+        self._veto: tuple[tuple[float, float], Action] | None = None  # (where, the turn taken instead)
 
     def _bool_store(self) -> TileStore:
         return TileStore(self.geometry.tile, {"on": Layer(np.bool_, False)}, self.geometry.limit)
@@ -608,17 +609,27 @@ class Agent:
     # --- never push against a wall -----------------------------------------------------------
 
     def _guard(self, action: Action, pose: Pose2D, bearing: float, shared: SharedMap, trace) -> Action:
-        """A FORWARD into a known obstacle (or repeating the one just blocked) becomes a turn."""
+        """A FORWARD into a known obstacle (or repeating the one just blocked) becomes a turn, and
+        the agent does not turn straight back to a heading it refused from the same spot (with
+        30 degree turns the plan's bearing often lies between a refused heading and the next)."""
+        here = (pose.x, pose.y)
+        if self._veto is not None and self._veto[0] != here:
+            self._veto = None  # moved on: the refusal was about another spot
+        if action in (Action.TURN_LEFT, Action.TURN_RIGHT) and self._veto is not None:
+            if action == self._veto[1]:
+                return action
+            if (
+                abs(wrap_angle(bearing - pose.yaw)) <= self._turn + 1e-9
+                and self._forward_refusal(pose, shared) is None
+            ):
+                trace["forward_vetoed"] = "turning back would face the refused heading: forward on this one"
+                return Action.FORWARD
+            trace["forward_vetoed"] = "turning back would face the refused heading: keep turning"
+            return self._veto[1]
         if action != Action.FORWARD:
             return action
-        clearance = self._forward_clearance(pose, pose.yaw, shared)
-        limit = self.cfg.nav.robot_radius_m - self.cfg.map.resolution_m * math.sqrt(0.5)
-        if self._blocked:
-            why = "the last FORWARD from here was blocked"
-        elif clearance < limit:
-            radius = self.cfg.nav.robot_radius_m
-            why = f"an obstacle {clearance:.2f} m from the footprint's path (radius {radius:g} m)"
-        else:
+        why = self._forward_refusal(pose, shared)
+        if why is None:
             return action
         err = wrap_angle(bearing - pose.yaw)
         if abs(err) > 1e-6:
@@ -627,8 +638,19 @@ class Agent:
             left = self._forward_clearance(pose, pose.yaw + self._turn, shared)
             right = self._forward_clearance(pose, pose.yaw - self._turn, shared)
             turn = Action.TURN_RIGHT if right > left else Action.TURN_LEFT
+        self._veto = (here, turn)
         trace["forward_vetoed"] = why
         return turn
+
+    def _forward_refusal(self, pose: Pose2D, shared: SharedMap) -> str | None:
+        """Why a FORWARD from ``pose`` must not be sent, or None."""
+        if self._blocked:
+            return "the last FORWARD from here was blocked"
+        radius = self.cfg.nav.robot_radius_m
+        clearance = self._forward_clearance(pose, pose.yaw, shared)
+        if clearance < radius - self.cfg.map.resolution_m * math.sqrt(0.5):
+            return f"an obstacle {clearance:.2f} m from the footprint's path (radius {radius:g} m)"
+        return None
 
     def _forward_clearance(self, pose: Pose2D, yaw: float, shared: SharedMap) -> float:
         """Distance from the midpoint and the end of one FORWARD along ``yaw`` to the nearest known

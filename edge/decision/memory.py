@@ -1,16 +1,20 @@
 """Object memory: every confident detection is remembered, so a later goal for something already
 seen is driven to directly instead of re-explored (beyond the paper; ``memory.enabled: false``
-reproduces it). A remembered place that turns out empty on arrival is forgotten."""
+reproduces it). A remembered place that turns out empty on arrival is forgotten. Entries are world
+coordinates of the map frame, which never moves, so they stay valid however far the map grows."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from edge.config.schema import MemoryConfig
 from edge.decision.goals import Goal
+
+MEMORY_FORMAT = "anygoal-object-memory/1"
 
 
 @dataclass
@@ -78,3 +82,61 @@ class ObjectMemory:
 
     def forget(self, entry: MemoryEntry) -> None:
         self.entries = [e for e in self.entries if e is not entry]
+
+    # --- checkpoints -------------------------------------------------------------------------
+
+    def export_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """(JSON-able metadata, named arrays): every entry; embeddings as one float64 array (rows
+        in entry order, ``embedding_row`` -1 where an entry has none). No pickle."""
+        rows = []
+        emb = []
+        for e in self.entries:
+            k = -1
+            if e.embedding is not None:
+                k = len(emb)
+                emb.append(np.asarray(e.embedding, dtype=np.float64).ravel())
+            rows.append(
+                {
+                    "label": e.label,
+                    "x": float(e.x),
+                    "y": float(e.y),
+                    "confidence": float(e.confidence),
+                    "step": int(e.step),
+                    "sightings": int(e.sightings),
+                    "embedding_row": k,
+                }
+            )
+        dims = {v.size for v in emb}
+        if len(dims) > 1:
+            raise ValueError(f"object memory: embeddings of different sizes {sorted(dims)} cannot be stored")
+        arrays = {
+            "embeddings": np.stack(emb) if emb else np.zeros((0, 0), dtype=np.float64),
+        }
+        return {"format": MEMORY_FORMAT, "entries": rows}, arrays
+
+    def import_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        """Replace the entries with a checkpoint's. Raises ValueError naming the bad field first."""
+        where = "object memory state"
+        if not isinstance(meta, dict) or meta.get("format") != MEMORY_FORMAT:
+            got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+            raise ValueError(f"{where}: format {got!r} is not {MEMORY_FORMAT!r}")
+        emb = np.asarray(arrays.get("embeddings", np.zeros((0, 0), np.float32)))
+        if emb.ndim != 2 or not np.issubdtype(emb.dtype, np.floating) or not np.isfinite(emb).all():
+            raise ValueError(
+                f"{where}: 'embeddings' must be a finite 2-D float array, got {emb.dtype} {emb.shape}"
+            )
+        entries = []
+        for i, row in enumerate(meta.get("entries", [])):
+            try:
+                label = str(row["label"])
+                x, y, conf = float(row["x"]), float(row["y"]), float(row["confidence"])
+                step, seen, k = int(row["step"]), int(row["sightings"]), int(row["embedding_row"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{where}: entry {i} is malformed ({exc!r})") from None
+            if not all(math.isfinite(v) for v in (x, y, conf)) or not 0.0 <= conf <= 1.0 or seen < 1:
+                raise ValueError(f"{where}: entry {i} ({label!r}) has an out-of-range value")
+            if not -1 <= k < emb.shape[0]:
+                raise ValueError(f"{where}: entry {i} ({label!r}) names embedding row {k} of {emb.shape[0]}")
+            vec = None if k < 0 else emb[k].astype(np.float64)
+            entries.append(MemoryEntry(label, x, y, conf, step, vec, seen))
+        self.entries = entries
