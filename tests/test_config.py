@@ -70,7 +70,7 @@ PAPER_DEFAULTS = [
 GO1 = [
     ("map.resolution_m", 0.05),
     ("map.tile_cells", 64),
-    ("map.max_extent_m", 100.0),
+    ("map.max_extent_m", 200.0),
     ("camera.width", 424),
     ("camera.height", 240),
     ("camera.depth_downsample", 2),
@@ -236,7 +236,7 @@ def test_extends_a_profile_then_overrides(tmp_path):
     path.write_text("extends: go1\nscoring:\n  gate_threshold: 0.7\n")
     cfg = load_file(path)
     assert cfg.scoring.gate_threshold == 0.7
-    assert cfg.map.max_extent_m == 100.0  # from go1
+    assert cfg.map.tile_cells == 64 and cfg.occupancy.obstacle_max_height_m == 0.70  # from go1
     assert cfg.occupancy.l_occ == 0.7  # from the defaults
 
 
@@ -260,7 +260,7 @@ def test_int_accepted_for_float_and_canonicalised():
 def test_cli_show_round_trips_through_check(tmp_path, capsys):
     assert main(["config", "show", "go1"]) == 0
     shown = capsys.readouterr().out
-    assert yaml.safe_load(shown)["map"]["max_extent_m"] == 100.0
+    assert yaml.safe_load(shown)["map"]["max_extent_m"] == 200.0
     path = tmp_path / "shown.yaml"
     path.write_text(shown)
     assert main(["config", "check", str(path)]) == 0

@@ -287,7 +287,9 @@ def _reference_fusion(mappers: list[Mapper], rect, cfg):
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     starts=st.lists(
-        st.tuples(st.floats(-15, 15), st.floats(-15, 15), st.floats(-math.pi, math.pi)), min_size=2, max_size=3
+        st.tuples(st.floats(-15, 15), st.floats(-15, 15), st.floats(-math.pi, math.pi)),
+        min_size=2,
+        max_size=3,
     ),
     frames=st.integers(1, 4),
     tile=st.sampled_from([16, 64]),
@@ -300,7 +302,10 @@ def test_fusion_across_extents_equals_fusion_on_one_large_grid(starts, frames, t
     boxes = [*room_walls(-18.0, -18.0, 18.0, 18.0), Box(-2.0, -2.0, 0.0, 2.0, 2.0, 1.0)]
     mappers = []
     for x, y, yaw in starts:
-        poses = [Pose2D(x + 0.4 * k * math.cos(yaw), y + 0.4 * k * math.sin(yaw), yaw + 0.7 * k) for k in range(frames)]
+        poses = [
+            Pose2D(x + 0.4 * k * math.cos(yaw), y + 0.4 * k * math.sin(yaw), yaw + 0.7 * k)
+            for k in range(frames)
+        ]
         mappers.append(_explore(cfg, poses, boxes))
     big = (-400, 400, -400, 400)  # 40 x 40 m
     explored, lo, mu, var, ev = _reference_fusion(mappers, big, cfg)

@@ -33,9 +33,7 @@ SCENARIOS = {
 def _blocked_forwards(results, poses):
     """Indices of FORWARDs the world refused (the pose did not change)."""
     return [
-        i
-        for i in range(len(results) - 1)
-        if results[i].action == Action.FORWARD and poses[i + 1] == poses[i]
+        i for i in range(len(results) - 1) if results[i].action == Action.FORWARD and poses[i + 1] == poses[i]
     ]
 
 
@@ -56,13 +54,17 @@ def test_the_agent_moves_freely_and_never_repeats_a_blocked_forward(profile, sce
         key = (round(poses[i].x, 3), round(poses[i].y, 3), round(poses[i].yaw % (2 * math.pi), 3))
         attempts[key] = attempts.get(key, 0) + 1
     assert max(attempts.values(), default=0) <= 2, attempts
-    assert not any(b - a == 1 and c - b == 1 for a, b, c in zip(blocked, blocked[1:], blocked[2:], strict=False))
+    assert not any(
+        b - a == 1 and c - b == 1 for a, b, c in zip(blocked, blocked[1:], blocked[2:], strict=False)
+    )
     # Within two steps of a blocked FORWARD the agent does something else (here: the very next step).
     for i in blocked:
         assert results[i + 1].action != Action.FORWARD or poses[i + 2] != poses[i + 1], i
         assert results[i + 1].trace["blocked"] is True
     # It gets moving within a few steps, and away from where it started.
-    moved = [i for i in range(len(results) - 1) if poses[i + 1] != poses[i] and results[i].action == Action.FORWARD]
+    moved = [
+        i for i in range(len(results) - 1) if poses[i + 1] != poses[i] and results[i].action == Action.FORWARD
+    ]
     assert moved and moved[0] <= 12, moved
     assert max(math.hypot(p.x - start.x, p.y - start.y) for p in poses) >= 0.5
 

@@ -336,6 +336,9 @@ class Agent:
                 start, _point(cell), goal_mask, b"target" + bytes(str(cell), "ascii"), shared, trace
             )
             if plan.reached:
+                # Still a frontier once the agent stands on it: what lies behind cannot be seen
+                # from here (occluded), so it is not chosen again for this goal.
+                st.blacklist.append(st.target.cell)
                 st.force_eval = "target reached"
             elif not plan.reachable or plan.stg is None:
                 st.blacklist.append(st.target.cell)
@@ -482,10 +485,10 @@ class Agent:
     def _has_collisions(self) -> bool:
         return bool(self._collisions.tiles)
 
-    def _obstacles(self, crop: MapCrop) -> np.ndarray:
-        """What this agent plans around: the shared obstacles, its own collision marks, and the
-        cells beyond the hard limit."""
-        out = crop.obstacle | crop.outside
+    def _obstacles(self, crop: MapCrop, limit: bool = True) -> np.ndarray:
+        """What this agent plans around: the shared obstacles, its own collision marks, and (with
+        ``limit``) the cells beyond the hard limit."""
+        out = crop.obstacle | crop.outside if limit else crop.obstacle.copy()
         if self._has_collisions():
             out |= self._collisions.read(crop.grid.bounds)["on"]
         return out
@@ -654,12 +657,13 @@ class Agent:
 
     def _forward_clearance(self, pose: Pose2D, yaw: float, shared: SharedMap) -> float:
         """Distance from the midpoint and the end of one FORWARD along ``yaw`` to the nearest known
-        obstacle cell centre (mapped, collision mark or beyond the limit), capped at the radius."""
+        obstacle cell centre (mapped or a collision mark; the hard limit is not a physical obstacle
+        and the planner keeps to it), capped at the radius."""
         nav, g = self.cfg.nav, self.grid
         reach = nav.forward_m + nav.robot_radius_m
         cell = tuple(int(v) for v in g.world_to_lattice(pose.x, pose.y))
         crop = shared.crop(grow(_point(cell), math.ceil(reach / g.resolution) + 1))
-        rows, cols = np.nonzero(self._obstacles(crop))
+        rows, cols = np.nonzero(self._obstacles(crop, limit=False))
         if rows.size == 0:
             return nav.robot_radius_m
         x, y = g.lattice_to_world(rows + crop.grid.row0, cols + crop.grid.col0)
@@ -673,9 +677,11 @@ class Agent:
     def _check_progress(self, action: Action, pose: Pose2D, trace) -> Action:
         """The stuck detector: motion wanted but no progress over the window -> recovery."""
         nav = self.cfg.nav
-        if action == Action.STOP or trace.get("nothing_to_explore"):
+        if action == Action.STOP:
             self._progress.clear()
             return action
+        if trace.get("nothing_to_explore"):
+            return action  # no motion wanted this step (but an alternation with one is no progress)
         self._progress.append((pose.x, pose.y))
         if len(self._progress) < self._progress.maxlen:
             return action

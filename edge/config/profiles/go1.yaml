@@ -2,7 +2,7 @@
 map:
   resolution_m: 0.05
   tile_cells: 64           # 3.2 x 3.2 m tiles, allocated where the robot looks
-  max_extent_m: 100.0      # hard limit: 100 x 100 m around the start (at most ~980 tiles, ~75 MB)
+  max_extent_m: 200.0      # hard limit: 200 x 200 m around the start; memory follows what is explored (~7 kB/m2)
   update_hz: 2.0
 camera:
   width: 424               # D455 depth stream 424x240 @ 15 fps
