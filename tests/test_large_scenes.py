@@ -83,10 +83,8 @@ def corridor_run(tmp_path_factory):
     )
     top = write_split(root / "episodes", "long", {"corridor": content})
     out = root / "out"
-    code = main(
-        ["run", "--episodes", str(top), "--scenes", str(root / "scenes"), "--profile", "go1"]
-        + ["--max-steps", "420", "--out", str(out)]
-    )
+    args = ["--episodes", str(top), "--scenes", str(root / "scenes"), "--profile", "go1"]
+    code = main(["run", *args, "--max-steps", "420", "--out", str(out)])
     assert code == 0
     return out
 
@@ -188,7 +186,7 @@ def _replay(cfg, observations: list[Observation]) -> list[str]:
 def test_same_observations_same_decisions_whether_the_map_started_large_or_grew(flat_observations, tile):
     """1024-cell tiles: the first frame allocates one 51 x 51 m grid (a large map from the start);
     8-cell tiles: the map grows 40 cm at a time. Every decision and trace is identical."""
-    cfg64, observations, traces64 = flat_observations
+    _, observations, traces64 = flat_observations
     cfg = make_cfg("go1", **{"map.tile_cells": tile})
     assert _replay(cfg, observations) == traces64
 

@@ -145,10 +145,30 @@ def test_distance_field_is_reused_until_the_map_near_the_path_changes():
     far = obstacle.copy()
     far[50, 70] = True  # 60+ cells away; the agent's geodesic distance is about 25
     assert planner.plan((10, 15), goal, far, explored, False).reused
+    # Half the corridor closed between agent and goal: the field is kept only if the path it now
+    # leads along goes around the new obstacle; following it reaches the goal through free cells.
     near = far.copy()
-    near[5:10, 30] = True  # half the corridor closed between agent and goal: the path changes
-    detour = planner.plan((10, 15), goal, near, explored, False)
-    assert detour.reachable and not detour.reused and planner.fmm_calls == 2
+    near[5:10, 30] = True
+    blocked = inflate(near, 1)
+    pos, plan = (10, 15), None
+    for _ in range(20):
+        plan = planner.plan(pos, goal, near, explored, False)
+        if plan.reached:
+            break
+        assert not blocked[plan.stg], plan.stg
+        pos = plan.stg
+    assert plan.reached
+    # The corridor closed across its whole width: no path, whatever was cached.
+    closed = near.copy()
+    closed[5:15, 35] = True
+    assert not planner.plan((10, 15), goal, closed, explored, False).reachable
+    # A wall cell that opens near the agent may give a shortcut: recomputed.
+    calls = planner.fmm_calls
+    planner.plan((10, 15), goal, far, explored, False)
+    opened = far.copy()
+    opened[2:5, 14:19] = False  # a niche: its lowest row becomes traversible
+    assert not planner.plan((10, 15), goal, opened, explored, False).reused
+    assert planner.fmm_calls > calls
     new_goal = goal.copy()
     new_goal[10, 50] = True
     assert not planner.plan((10, 15), new_goal, obstacle, explored, False).reused

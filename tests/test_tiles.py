@@ -44,7 +44,10 @@ def test_write_then_read_is_exact_and_allocates_only_changed_tiles(rect, tile, s
     for key, t in store.tiles.items():
         assert t["b"].any(), key
     rows, cols = np.nonzero(changed)
-    expect = {((r + rect[0]) // tile, (c + rect[2]) // tile) for r, c in zip(rows.tolist(), cols.tolist())}
+    expect = {
+        ((r + rect[0]) // tile, (c + rect[2]) // tile)
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True)
+    }
     assert set(store.tiles) == expect
     # Around the rect nothing was written: the prior.
     ring = store.read((rect[0] - 5, rect[1] + 5, rect[2] - 5, rect[3] + 5))
@@ -100,8 +103,7 @@ def test_mapper_beyond_the_limit_maps_nothing_and_says_so():
     m = Mapper(cfg)
     depth, _ = shoot(cfg, [wall_ahead(3.02)])
     report = m.update(depth, Pose2D(0.0, 0.0, 0.0))
-    r0, r1, c0, c1 = m.bounds
-    assert c1 * 0.05 <= 2.0 + 1e-9 and report.visible_cells > 0  # cut at the limit, no crash
+    assert m.bounds[3] * 0.05 <= 2.0 + 1e-9 and report.visible_cells > 0  # cut at the limit, no crash
     far = Mapper(cfg)
     far.update(depth, Pose2D(10.0, 10.0, 0.0))  # standing beyond the limit: nothing is stored
     assert far.n_tiles == 0 and far.bounds is None

@@ -69,14 +69,29 @@ def test_the_agent_moves_freely_and_never_repeats_a_blocked_forward(profile, sce
     assert max(math.hypot(p.x - start.x, p.y - start.y) for p in poses) >= 0.5
 
 
-def test_a_forward_into_a_mapped_wall_is_vetoed_in_the_trace():
+def test_a_forward_into_a_mapped_wall_is_vetoed_and_not_turned_back_to():
+    """The plan says FORWARD, the wall 0.3 m ahead is in the map: a turn instead, recorded; and
+    at the same spot the agent does not turn straight back to the refused heading."""
+    from helpers import shoot
+
+    from edge.decision.shared_map import SharedMap
+
     cfg = make_cfg("sim_goat")
-    boxes, start = SCENARIOS["corner"]
+    boxes, pose = SCENARIOS["wall"]
     agent = Agent(cfg)
     agent.start_goal(UNICORN, 0.0)
-    results, _ = closed_loop(agent, cfg, boxes, start, 999, max_steps=12)
-    vetoes = [r.trace["forward_vetoed"] for r in results if "forward_vetoed" in r.trace]
-    assert vetoes and any("from the footprint's path" in v for v in vetoes)
+    depth, _ = shoot(cfg, boxes, pose)
+    agent.observe(Observation(depth, pose, 0.0))
+    shared = SharedMap.from_mappers([agent.mapper])
+    trace: dict = {}
+    turned = agent._guard(Action.FORWARD, pose, pose.yaw + 0.1, shared, trace)
+    assert turned == Action.TURN_LEFT  # towards the side the plan's bearing lies on
+    assert "from the footprint's path" in trace["forward_vetoed"]
+    back: dict = {}
+    assert agent._guard(Action.TURN_RIGHT, pose, pose.yaw + 0.1, shared, back) == Action.TURN_LEFT
+    assert back["forward_vetoed"].startswith("turning back would face the refused heading")
+    clear = Pose2D(0.0, 0.0, math.pi)  # elsewhere, facing open space: FORWARD goes through
+    assert agent._guard(Action.FORWARD, clear, clear.yaw, shared, {}) == Action.FORWARD
 
 
 def test_collision_marks_drop_the_reused_distance_field():

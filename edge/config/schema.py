@@ -187,6 +187,18 @@ class FMMConfig:
         lo=0,
         hi=50,
     )
+    local_window_m: float = param(
+        24.0,
+        "plans and frontier searches that fit in a square of this side run at full resolution; beyond"
+        " it the planner follows a coarse field over the explored area through a local window of this"
+        " side, so a step costs the same in any size of building",
+        lo=2.0,
+        hi=1000,
+    )
+    coarse_factor: int = param(4, "cells per side of one block of the coarse field", lo=2, hi=16)
+    global_replan_steps: int = param(
+        10, "the coarse field to a far goal is recomputed at least this often", lo=1, hi=10000
+    )
     crop_margin_m: float = param(
         5.0,
         "the planner works on the box around the agent and its goal grown by this (plus the explored"

@@ -37,6 +37,7 @@ import numpy as np
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action, action_towards, wrap_angle
 from edge.decision.allocator import allocate, reidentify
+from edge.decision.coarse import CoarseField, CoarseTiles
 from edge.decision.frontiers import Frontier, extract_frontiers, frontier_mask
 from edge.decision.goals import Goal, GoalSession
 from edge.decision.judge import FrontierJudge, JudgeRequest, NoJudge
@@ -96,7 +97,8 @@ class _State:
     target: _Target | None = None
     last_eval: int | None = None
     force_eval: str | None = None
-    blacklist: list[Cell] = dataclasses.field(default_factory=list)
+    blacklist: list[Cell] = dataclasses.field(default_factory=list)  # targets that proved unreachable
+    exhausted: list[Cell] = dataclasses.field(default_factory=list)  # frontiers that stayed, reached
     memory_target: MemoryEntry | None = None
     goal_index: int = 0
 
@@ -153,6 +155,10 @@ class Agent:
         self._stop_cells = stop_cells
         self._turn = math.radians(cfg.nav.turn_deg)
         self._crop_margin = max(1, round(cfg.fmm.crop_margin_m / res))
+        self._local_cells = max(16, round(cfg.fmm.local_window_m / res))
+        self._window: Rect | None = None  # the local full-resolution window for far goals
+        self._guide: CoarseField | None = None
+        self._coarse = CoarseTiles(cfg.map.tile_cells, cfg.fmm.coarse_factor, self.planner.min_dilation)
         self._frontier_half = max(1, round(cfg.decision.frontier_window_m / 2 / res))
         # Stuck detector: poses while motion was wanted; turns left in a recovery rotation.
         self._progress: deque[tuple[float, float]] = deque(maxlen=cfg.nav.stuck_window_steps)
@@ -180,6 +186,8 @@ class Agent:
         self._goals_started += 1
         self.mapper.start_goal()
         self.planner.reset()
+        self._guide = None
+        self._window = None
         self._progress.clear()
         self._recovery_left = 0
 
@@ -336,9 +344,10 @@ class Agent:
                 start, _point(cell), goal_mask, b"target" + bytes(str(cell), "ascii"), shared, trace
             )
             if plan.reached:
-                # Still a frontier once the agent stands on it: what lies behind cannot be seen
-                # from here (occluded), so it is not chosen again for this goal.
-                st.blacklist.append(st.target.cell)
+                if st.target.kind == "frontier":
+                    # Still a frontier once the agent stands on it: what lies behind cannot be
+                    # seen from here (occluded), so it is not chosen again for this goal.
+                    st.exhausted.append(st.target.cell)
                 st.force_eval = "target reached"
             elif not plan.reachable or plan.stg is None:
                 st.blacklist.append(st.target.cell)
@@ -451,26 +460,27 @@ class Agent:
         crop = shared.crop(rect)
         local = crop.local(start)
         obstacles = self._obstacles(crop)
-        reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited)
+        f = 1 if self._fits(rect) else self.cfg.fmm.coarse_factor  # a large window: coarse reach
+        reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited, f)
         if np.isfinite(reach).sum() < 100 and self._has_collisions():
             self._forget_collisions_near(start, 1.0)
             obstacles = self._obstacles(crop)
-            reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited)
+            reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited, f)
             trace["unstuck"] = "collision marks around the agent forgotten"
         kind = "frontier"
-        frontiers = self._frontiers(crop.free, crop.unknown, reach, crop)
+        frontiers = self._frontiers(crop.free, crop.unknown, reach, crop, "frontier")
         if not frontiers and self.cfg.decision.revisit:
             # Nothing unknown is left: the goal may still be somewhere not looked at since it was
             # given (the maps persist, the goal evidence does not). Tour the free space this goal has
             # not seen; when that is exhausted too, start a fresh tour from here.
             kind = "revisit"
             seen = st.seen.read(rect)["on"]
-            frontiers = self._frontiers(crop.free & seen, crop.free & ~seen, reach, crop)
+            frontiers = self._frontiers(crop.free & seen, crop.free & ~seen, reach, crop, kind)
             if not frontiers:
                 st.seen.clear()
                 self._mark_seen()
                 seen = st.seen.read(rect)["on"]
-                frontiers = self._frontiers(crop.free & seen, crop.free & ~seen, reach, crop)
+                frontiers = self._frontiers(crop.free & seen, crop.free & ~seen, reach, crop, kind)
         return crop, frontiers, kind
 
     def _mark_seen(self) -> None:
@@ -512,7 +522,7 @@ class Agent:
             self._collisions.write(rect, w, was)
             self.planner.reset()
 
-    def _frontiers(self, free: np.ndarray, unknown: np.ndarray, reach: np.ndarray, crop: MapCrop):
+    def _frontiers(self, free: np.ndarray, unknown: np.ndarray, reach: np.ndarray, crop: MapCrop, kind: str):
         cfg = self.cfg
         found = extract_frontiers(
             free,
@@ -526,7 +536,8 @@ class Agent:
         )
         r0, c0 = crop.grid.row0, crop.grid.col0
         found = [dataclasses.replace(f, anchor=(f.anchor[0] + r0, f.anchor[1] + c0)) for f in found]
-        black = np.array(self.state.blacklist).reshape(-1, 2)
+        skip = self.state.blacklist + (self.state.exhausted if kind == "frontier" else [])
+        black = np.array(skip).reshape(-1, 2)
         return [f for f in found if reidentify(black, f.anchor, cfg.allocator.reidentify_radius_px) is None]
 
     def _ask_judge(self, obs: Observation, frontiers: list[Frontier], crop: MapCrop):
@@ -571,13 +582,24 @@ class Agent:
         self, start: Cell, goal_rect: Rect, goal_mask, key: bytes, shared: SharedMap, trace
     ) -> PlanResult:
         """Plan on the crop around the agent and its goal; if the goal is unreachable there, once
-        more on the whole explored area. ``goal_mask(crop)`` rasterises the goal set on a crop."""
+        more on the whole explored area. Crops larger than the local window are not marched at
+        full resolution: the plan follows the coarse field instead (``_guided``).
+        ``goal_mask(crop)`` rasterises the goal set on a crop."""
         region = self._region(shared, union(_point(start), goal_rect))
         rect = intersect(grow(union(_point(start), goal_rect), self._crop_margin), region)
-        plan = self._plan_on(start, rect, goal_mask, key, shared)
-        if not plan.reachable and rect != region:
-            plan = self._plan_on(start, region, goal_mask, key, shared)
-            rect = region
+        guided = False
+        if self._fits(rect):
+            plan = self._plan_on(start, rect, goal_mask, key, shared)
+            if not plan.reachable and rect != region:
+                if self._fits(region):
+                    plan, rect = self._plan_on(start, region, goal_mask, key, shared), region
+                else:
+                    (plan, rect), guided = (
+                        self._guided(start, goal_rect, goal_mask, key, shared, region),
+                        True,
+                    )
+        else:
+            (plan, rect), guided = self._guided(start, goal_rect, goal_mask, key, shared, region), True
         trace["plan"] = {
             "dist": plan.distance_cells if math.isfinite(plan.distance_cells) else None,
             "stg": None if plan.stg is None else list(plan.stg),
@@ -586,7 +608,71 @@ class Agent:
             "dilation": plan.dilation_cells,
             "crop": [rect[1] - rect[0], rect[3] - rect[2]],
         }
+        if guided:
+            trace["plan"]["guided"] = True
         return plan
+
+    def _fits(self, rect: Rect) -> bool:
+        return rect[1] - rect[0] <= self._local_cells and rect[3] - rect[2] <= self._local_cells
+
+    def _guided(self, start: Cell, goal_rect: Rect, goal_mask, key: bytes, shared: SharedMap, region: Rect):
+        """A far goal: full resolution only in a local window around the agent, towards the cells
+        on its border that the coarse field over the explored area says are nearest the goal.
+        Returns (plan, the rect planned on)."""
+        window = self._local_window(start, region)
+        if intersect(goal_rect, window) is not None:
+            plan = self._plan_on(start, window, goal_mask, key, shared)
+            if plan.reachable:
+                return plan, window
+        guide = self._coarse_guide(key, region, goal_rect, goal_mask, shared)
+        for _ in range(2):
+            crop = shared.crop(window)
+            cost = guide.sample(window)
+            inner = cost[2:-2, 2:-2]
+            inner[...] = np.inf  # exits are the two outer rows and columns of the window
+            ekey = key + b"exit" + np.array(window, dtype=np.int64).tobytes()
+            plan, best = self.planner.plan_towards(
+                crop.local(start),
+                cost,
+                1.5 * self.cfg.fmm.coarse_factor,
+                self._obstacles(crop),
+                crop.explored,
+                crop.visited,
+                (window[0], window[2]),
+                ekey,
+            )
+            if plan.reachable and not plan.reached:
+                stg = None if plan.stg is None else (plan.stg[0] + window[0], plan.stg[1] + window[2])
+                return dataclasses.replace(plan, stg=stg, distance_cells=plan.distance_cells + best), window
+            self._window = None  # at the border already (or cut off): re-centre and try once more
+            window = self._local_window(start, region)
+        return self._plan_on(start, region, goal_mask, key, shared), region  # rare: full resolution
+
+    def _local_window(self, start: Cell, region: Rect) -> Rect:
+        """The full-resolution window around the agent; kept (so its distance field can be reused)
+        until the agent is within a quarter of a side of its border."""
+        w, q = self._window, self._local_cells // 4
+        if w is not None and w[0] + q <= start[0] < w[1] - q and w[2] + q <= start[1] < w[3] - q:
+            return w
+        h = self._local_cells // 2
+        self._window = intersect((start[0] - h, start[0] + h, start[1] - h, start[1] + h), region)
+        return self._window
+
+    def _coarse_guide(
+        self, key: bytes, region: Rect, goal_rect: Rect, goal_mask, shared: SharedMap
+    ) -> CoarseField:
+        """Distances to the goal over the explored area on blocks of ``fmm.coarse_factor`` cells,
+        recomputed for a new goal or every ``fmm.global_replan_steps`` steps (and then only for
+        the tiles that changed)."""
+        g, step = self._guide, self.state.session.steps
+        if g is not None and g.key == key and step - g.made_at < self.cfg.fmm.global_replan_steps:
+            return g
+        crop = shared.crop(goal_rect)
+        rows, cols = np.nonzero(goal_mask(crop))
+        goal = (rows + goal_rect[0], cols + goal_rect[2])
+        self._guide = self._coarse.field(shared, region, self._obstacles, [self._collisions], goal, key, step)
+        self.planner.fmm_calls += 1
+        return self._guide
 
     def _plan_on(self, start: Cell, rect: Rect, goal_mask, key: bytes, shared: SharedMap) -> PlanResult:
         crop = shared.crop(rect)

@@ -75,9 +75,12 @@ def extract_frontiers(
         return []
     order = sorted(range(1, n), key=lambda i: (-stats[i, cv2.CC_STAT_AREA], i))
     anchors: list[tuple[int, int, int]] = []
-    flat_labels = labels.ravel()
-    by_label = np.argsort(flat_labels, kind="stable")
-    bounds = np.searchsorted(flat_labels[by_label], np.arange(n + 1))
+    # Only frontier cells are grouped: sorting them (not the whole crop) by label keeps each
+    # group's cells in raster order at a cost that follows the frontier, not the map.
+    cells = np.flatnonzero(fmask.ravel())
+    cell_labels = labels.ravel()[cells]
+    by_label = cells[np.argsort(cell_labels, kind="stable")]
+    bounds = np.searchsorted(np.sort(cell_labels, kind="stable"), np.arange(n + 1))
     for i in order:
         area = stats[i, cv2.CC_STAT_AREA]
         if area < min_cells:

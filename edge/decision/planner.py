@@ -186,6 +186,41 @@ class FMMPlanner:
                 return self._step_from(start, field, reused, dil, obstacle)
         return PlanResult(None, False, False, UNREACHABLE, False, self.min_dilation)
 
+    def plan_towards(
+        self,
+        start: tuple[int, int],
+        cost: np.ndarray,
+        tolerance: float,
+        obstacle: np.ndarray,
+        explored: np.ndarray,
+        keep_free: np.ndarray | None,
+        origin: tuple[int, int],
+        goal_key: bytes,
+    ) -> tuple[PlanResult, float]:
+        """Plan to the best of several exits: the cells with finite ``cost`` (a coarse distance
+        beyond them) that the agent can reach in this crop, within ``tolerance`` of the lowest
+        such cost. Returns (plan, that lowest cost); unreachable when no exit is connected."""
+        region = planning_region(explored | np.isfinite(cost), start, self.margin)
+        for dil in range(self.dilation, self.min_dilation - 1, -1):
+            trav = traversible_map(obstacle, explored, dil, True, keep_free)
+            trav[start] = True
+            trav &= region
+            _, labels = cv2.connectedComponents(trav.astype(np.uint8), connectivity=8)
+            mine = labels == labels[start]
+            exits = mine & np.isfinite(cost)
+            if not exits.any():
+                continue
+            best = float(cost[exits].min())
+            goal = exits & (cost <= best + tolerance)
+            # The exit set moves a little with every change to the map along the window's border;
+            # it is the same goal while its extent (to 8 cells) is.
+            rows, cols = np.nonzero(goal)
+            extent = np.array([rows.min(), rows.max(), cols.min(), cols.max()]) // 8
+            field, reused = self._field(goal, trav, dil, start, origin, goal_key + extent.tobytes())
+            if np.isfinite(field[start]):
+                return self._step_from(start, field, reused, dil, obstacle), best
+        return PlanResult(None, False, False, UNREACHABLE, False, self.min_dilation), UNREACHABLE
+
     def _field(self, goal, trav, dil: int, start: tuple[int, int], origin: tuple[int, int], key: bytes):
         reused = self._reuse(trav, dil, start, origin, key)
         if reused is not None:
@@ -197,8 +232,14 @@ class FMMPlanner:
         return field, False
 
     def _reuse(self, trav, dil: int, start, origin, key) -> np.ndarray | None:
-        """The cached field on this crop, if no traversibility change (including cells the crop
-        gained) lies within the agent's geodesic distance: only there can a shorter path pass."""
+        """The cached field on this crop, if it still gives the shortest path from the agent.
+
+        Only cells within the agent's geodesic distance d0 matter (a shorter path or any shortcut
+        stays inside that disk). Among those, a cell that became traversible (or that the crop
+        gained) may open a shortcut: recompute. A cell that became blocked matters only if the
+        path the field leads along now crosses it: otherwise the path is as short as it was, and
+        the blocked cells are removed from the field so that it never leads through them.
+        """
         if self._cache is None:
             return None
         c_key, c_origin, c_trav, c_field, c_dil = self._cache
@@ -219,13 +260,56 @@ class FMMPlanner:
         changed = trav.copy()  # cells the crop gained count as changed where traversible
         changed[r0:r1, c0:c1] = trav[r0:r1, c0:c1] != c_trav[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
         pts = np.argwhere(changed)
-        if pts.size and np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]).min() <= d0 + 2.0:
-            return None
+        if pts.size:
+            dist = np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1])
+            keep = dist <= d0 + 2.0
+            pts, dist = pts[keep], dist[keep]
+            opened = trav[pts[:, 0], pts[:, 1]]
+            # The footprint the robot stands on is always traversible (visited): that it opens
+            # as the robot moves cannot shorten the way from where the robot already is.
+            if (opened & (dist > self.footprint + 1.5)).any():
+                return None  # something opened near the agent: a shorter path may exist
+            pts = pts[~opened]
         if dr == 0 and dc == 0 and (h, w) == (ch, cw):
-            return c_field
-        field = np.full(trav.shape, UNREACHABLE)
-        field[r0:r1, c0:c1] = c_field[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+            field = c_field.copy() if pts.size else c_field
+        else:
+            field = np.full(trav.shape, UNREACHABLE)
+            field[r0:r1, c0:c1] = c_field[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        if pts.size:
+            field[pts[:, 0], pts[:, 1]] = UNREACHABLE
+            if not self._path_clear(field, start, float(d0), pts):
+                return None
         return field
+
+    def _path_clear(self, field: np.ndarray, start: tuple[int, int], d0: float, blocked: np.ndarray) -> bool:
+        """Does the path the field leads along (its short-term goals, joined) avoid ``blocked``?"""
+        mask = np.zeros(field.shape, dtype=bool)
+        mask[blocked[:, 0], blocked[:, 1]] = True
+        pos, d = start, d0
+        for _ in range(int(d0 / max(self.step, 1)) * 2 + 8):
+            if d <= self.stop:
+                return True
+            nxt = self._best_in_ring(field, pos)
+            if nxt is None or not field[nxt] < d:
+                return False  # the field no longer leads anywhere from here
+            n = max(abs(nxt[0] - pos[0]), abs(nxt[1] - pos[1])) + 1
+            rr = np.rint(np.linspace(pos[0], nxt[0], n)).astype(np.int64)
+            cc = np.rint(np.linspace(pos[1], nxt[1], n)).astype(np.int64)
+            if mask[rr, cc].any():
+                return False
+            pos, d = nxt, float(field[nxt])
+        return True
+
+    def _best_in_ring(self, field: np.ndarray, pos: tuple[int, int]) -> tuple[int, int] | None:
+        r0, c0 = pos
+        s = self.step
+        h, w = field.shape
+        rr0, rr1, cc0, cc1 = max(0, r0 - s), min(h, r0 + s + 1), max(0, c0 - s), min(w, c0 + s + 1)
+        ring = self._ring[rr0 - (r0 - s) : rr1 - (r0 - s), cc0 - (c0 - s) : cc1 - (c0 - s)]
+        cand = np.where(ring, field[rr0:rr1, cc0:cc1], UNREACHABLE)
+        k = int(np.argmin(cand))
+        kr, kc = divmod(k, cand.shape[1])
+        return None if not np.isfinite(cand[kr, kc]) else (rr0 + kr, cc0 + kc)
 
     def _step_from(
         self, start: tuple[int, int], field: np.ndarray, reused: bool, dil: int, obstacle: np.ndarray
@@ -261,13 +345,20 @@ class FMMPlanner:
         return near[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0] == 0
 
     def reach_from(
-        self, start: tuple[int, int], obstacle: np.ndarray, explored: np.ndarray, keep_free: np.ndarray | None
+        self,
+        start: tuple[int, int],
+        obstacle: np.ndarray,
+        explored: np.ndarray,
+        keep_free: np.ndarray | None,
+        coarse_factor: int = 1,
     ) -> np.ndarray:
         """Geodesic distance from the agent (unknown as free).
 
         Inflation is relaxed while it boxes the agent in: the largest inflation is used whose
         connected space around the agent is at least half of what the smallest one allows (an
         agent beside furniture must not conclude that the whole flat is out of reach).
+        ``coarse_factor`` > 1 marches on blocks of that many cells a side (a large area at the
+        cost of a small one), then gives every traversible cell its block's distance.
         """
         me = np.zeros(obstacle.shape, dtype=bool)
         me[start] = True
@@ -282,4 +373,31 @@ class FMMPlanner:
         most = max(size for _, size in levels)
         trav = next(t for t, size in levels if size >= 0.5 * most)
         self.fmm_calls += 1
-        return distance_field(trav, me, trav)
+        if coarse_factor <= 1:
+            return distance_field(trav, me, trav)
+        f = coarse_factor
+        coarse = block_any(trav, f)
+        goal = np.zeros_like(coarse)
+        goal[start[0] // f, start[1] // f] = True
+        field = upsample(distance_field(coarse, goal, coarse) * f, f, trav.shape)
+        field[~trav] = UNREACHABLE
+        return field
+
+
+def block_any(mask: np.ndarray, factor: int) -> np.ndarray:
+    """Blocks of ``factor`` x ``factor`` cells that hold a true cell (the last ones padded).
+
+    For traversibility this is the optimistic reading: inflation already makes every wall a
+    band at least two blocks thick, so nothing leaks through, and a door that leaves one free
+    cell across stays open."""
+    f = factor
+    h, w = mask.shape
+    H, W = -(-h // f), -(-w // f)
+    padded = np.zeros((H * f, W * f), dtype=bool)
+    padded[:h, :w] = mask
+    return padded.reshape(H, f, W, f).any(axis=(1, 3))
+
+
+def upsample(coarse: np.ndarray, factor: int, shape: tuple[int, int]) -> np.ndarray:
+    """Each block's value on its cells, cropped to ``shape``."""
+    return np.repeat(np.repeat(coarse, factor, axis=0), factor, axis=1)[: shape[0], : shape[1]]

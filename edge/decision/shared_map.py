@@ -21,7 +21,7 @@ from edge.geometry.grid import GridSpec
 from edge.mapping.goal_projector import merge_cells, nearest_cell
 from edge.mapping.mapper import Mapper, MapWindow, TiledLayers, union_bounds
 from edge.mapping.occupancy import OccupancyWindow, fuse_occupancy_windows
-from edge.mapping.tiles import Rect
+from edge.mapping.tiles import Rect, intersect
 from edge.mapping.value_map import fuse_posteriors
 
 
@@ -105,9 +105,12 @@ class SharedMap:
             return hit
         w = self.window(rect)
         grid = w.grid
-        rows = np.arange(rect[0], rect[1])[:, None]
-        cols = np.arange(rect[2], rect[3])[None, :]
-        outside = ~self.geometry.inside(rows, cols)
+        if intersect(rect, self.geometry.limit) == rect:
+            outside = np.zeros((1, 1), dtype=bool)
+        else:
+            rows = np.arange(rect[0], rect[1])[:, None]
+            cols = np.arange(rect[2], rect[3])[None, :]
+            outside = ~self.geometry.inside(rows, cols)
         occ_t = self.cfg.occupancy.occupied_threshold
         crop = MapCrop(
             grid,

@@ -22,6 +22,8 @@ occupancy:
   publish_threshold: 1.5
   obstacle_min_height_m: 0.10
   obstacle_max_height_m: 0.70   # Go1 body plus margin
+fmm:
+  local_window_m: 12.0     # full-resolution planning in 240 x 240 cells, like the old fixed map
 scoring:
   gate_threshold: 0.60     # higher than sim: fewer false stops on the onboard detector
 nav:
