@@ -9,13 +9,14 @@ import math
 import numpy as np
 import pytest
 from helpers import level_cfg, make_cfg, shoot, wall_ahead
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from edge.decision.memory import ObjectMemory
 from edge.decision.shared_map import SharedMap
 from edge.demo.boxworld import Box, room_walls
 from edge.geometry.transforms import Pose2D
+from edge.mapping.goal_projector import GoalDetection
 from edge.mapping.mapper import SHARED_LAYERS, Mapper
 from edge.mapping.peer import PeerMap
 from edge.mapping.tiles import Layer, TileStore
@@ -109,11 +110,13 @@ def test_mapper_beyond_the_limit_maps_nothing_and_says_so():
     assert far.n_tiles == 0 and far.bounds is None
 
 
-def _explore(cfg, poses, boxes):
+def _explore(cfg, poses, boxes, goal_id: int | None = None):
+    """A mapper fed frames at ``poses``; with ``goal_id`` the oracle detects that box (confidence 0.7)."""
     m = Mapper(cfg)
     for p in poses:
-        depth, _ = shoot(cfg, boxes, p)
-        m.update(depth, p, 0.8)
+        depth, ids = shoot(cfg, boxes, p)
+        dets = None if goal_id is None else [GoalDetection(ids == goal_id, 0.7)]
+        m.update(depth, p, 0.8, dets)
     return m
 
 
@@ -217,9 +220,9 @@ def test_ros_export_covers_the_explored_bounding_box():
 # --- team deltas and fusion -------------------------------------------------------------------
 
 
-def _delta_round_trip(m: Mapper, peer: PeerMap, since: int) -> int:
-    keys = m.changed_tiles(since)
-    karr, layers = m.export_tiles(keys)
+def _delta_round_trip(m: Mapper, peer: PeerMap, since: int, evidence: bool = False) -> int:
+    keys = m.changed_tiles(since, evidence)
+    karr, layers = m.export_tiles(keys, evidence)
     peer.apply_tiles(karr, layers)
     return m.version
 
@@ -296,25 +299,26 @@ def _reference_fusion(mappers: list[Mapper], rect, cfg):
     frames=st.integers(1, 4),
     tile=st.sampled_from([16, 64]),
 )
+@example(starts=[(-5.0, 0.5, 0.0), (5.0, -0.5, math.pi), (0.0, -12.0, 1.2)], frames=2, tile=16)
 def test_fusion_across_extents_equals_fusion_on_one_large_grid(starts, frames, tile):
     """Agents that explored different, partly overlapping areas (different tiles and extents),
     fused through their mappers and through tiles received from them, equal the merge computed on
     one 40 x 40 m fixed grid."""
     cfg = level_cfg(**{"map.tile_cells": tile})
-    boxes = [*room_walls(-18.0, -18.0, 18.0, 18.0), Box(-2.0, -2.0, 0.0, 2.0, 2.0, 1.0)]
+    boxes = [*room_walls(-18.0, -18.0, 18.0, 18.0), Box(-2.0, -2.0, 0.0, 2.0, 2.0, 1.0, id=7)]
     mappers = []
     for x, y, yaw in starts:
         poses = [
             Pose2D(x + 0.4 * k * math.cos(yaw), y + 0.4 * k * math.sin(yaw), yaw + 0.7 * k)
             for k in range(frames)
         ]
-        mappers.append(_explore(cfg, poses, boxes))
+        mappers.append(_explore(cfg, poses, boxes, goal_id=7))
     big = (-400, 400, -400, 400)  # 40 x 40 m
     explored, lo, mu, var, ev = _reference_fusion(mappers, big, cfg)
     peers = []
     for i, m in enumerate(mappers[1:]):
         p = PeerMap(cfg, f"robot{i + 1}")
-        _delta_round_trip(m, p, 0)
+        _delta_round_trip(m, p, 0, evidence=True)
         peers.append(p)
     for shared in (SharedMap.from_mappers(mappers), SharedMap([mappers[0], *peers], cfg)):
         w = shared.window(big)
@@ -324,7 +328,12 @@ def test_fusion_across_extents_equals_fusion_on_one_large_grid(starts, frames, t
         np.testing.assert_allclose(w.var, var, rtol=1e-6, atol=1e-7)
         crop = shared.crop(big)
         assert np.array_equal(crop.obstacle, explored & (lo >= cfg.occupancy.occupied_threshold))
-    assert np.array_equal(SharedMap.from_mappers(mappers).window(big).evidence, ev)
+        assert np.array_equal(w.evidence, ev)
+        if starts[0] == (-5.0, 0.5, 0.0):
+            assert ev.max() > 0.5  # the worked example: two agents see the goal box
+        cand = shared.goal_candidate_cells()
+        rows, cols = np.nonzero(ev >= cfg.projector.map_threshold)
+        assert np.array_equal(cand[0], rows + big[0]) and np.array_equal(cand[1], cols + big[2])
 
 
 def test_memory_grows_with_the_explored_area_not_the_trajectory_box():

@@ -106,23 +106,31 @@ class TiledLayers:
     def version(self) -> int:
         return max(s.version for s in self.stores.values())
 
-    def changed_tiles(self, since: int) -> list[Key]:
-        """Tiles whose occupancy or value map changed after version ``since`` (sorted)."""
+    def changed_tiles(self, since: int, evidence: bool = False) -> list[Key]:
+        """Tiles whose occupancy or value map (and, with ``evidence``, goal evidence) changed
+        after version ``since`` (sorted). ``version`` after a publication is the next ``since``."""
         keys = set(self.stores["occupancy"].changed_since(since))
         keys |= set(self.stores["value_map"].changed_since(since))
+        if evidence:
+            keys |= set(self.stores["goals"].changed_since(since))
         return sorted(keys)
 
-    def export_tiles(self, keys: list[Key]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def export_tiles(
+        self, keys: list[Key], evidence: bool = False
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(keys (n, 2), {layer: (n, tile, tile)}) of the shared layers of ``keys``: log-odds,
-        explored, visited, mu, var; a tile one store lacks carries that store's prior."""
+        explored, visited, mu, var (and, with ``evidence``, the goal evidence, which the
+        in-process team also shares); a tile one store lacks carries that store's prior."""
         t = self.geometry.tile
-        out: dict[str, list[np.ndarray]] = {n: [] for n in SHARED_LAYERS}
+        names = (*SHARED_LAYERS, "evidence") if evidence else SHARED_LAYERS
+        out: dict[str, list[np.ndarray]] = {n: [] for n in names}
         for key in keys:
             rect = (key[0] * t, key[0] * t + t, key[1] * t, key[1] * t + t)
-            occ = self.stores["occupancy"].read(rect)
-            val = self.stores["value_map"].read(rect)
-            for n in SHARED_LAYERS:
-                out[n].append(occ[n] if n in occ else val[n])
+            got = {**self.stores["occupancy"].read(rect), **self.stores["value_map"].read(rect)}
+            if evidence:
+                got.update(self.stores["goals"].read(rect))
+            for n in names:
+                out[n].append(got[n])
         karr = np.array(keys, dtype=np.int64).reshape(-1, 2)
         layers = {
             n: np.stack(v) if v else np.zeros((0, t, t), dtype=_dtype_of(self, n)) for n, v in out.items()

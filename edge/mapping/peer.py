@@ -44,8 +44,9 @@ class PeerMap(TiledLayers):
         (wrong layers, shapes, dtypes, NaN, a variance that is not positive, a tile beyond the
         hard limit) without changing the map."""
         where = f"tiles from {self.peer}"
-        if set(layers) != set(SHARED_LAYERS):
-            raise ValueError(f"{where}: layers {sorted(layers)} are not {sorted(SHARED_LAYERS)}")
+        if set(layers) - {"evidence"} != set(SHARED_LAYERS):
+            wanted = sorted(SHARED_LAYERS)
+            raise ValueError(f"{where}: layers {sorted(layers)} are not {wanted} (and optionally evidence)")
         var = np.asarray(layers["var"])
         if var.size and np.issubdtype(var.dtype, np.floating) and not (var[np.isfinite(var)] > 0).all():
             raise ValueError(f"{where}: layer 'var' holds a variance that is not positive")
@@ -53,6 +54,11 @@ class PeerMap(TiledLayers):
             "occupancy": {n: np.asarray(layers[n]) for n in OCCUPANCY_LAYERS},
             "value_map": {n: np.asarray(layers[n]) for n in ("mu", "var")},
         }
+        if "evidence" in layers:
+            ev = np.asarray(layers["evidence"])
+            if ev.size and np.issubdtype(ev.dtype, np.floating) and not ((ev >= 0) & (ev <= 1)).all():
+                raise ValueError(f"{where}: layer 'evidence' holds values outside [0, 1]")
+            split["goals"] = {"evidence": ev}
         for name, arrays in split.items():
             s = self.stores[name]
             TileStore(s.tile, s.layers, s.limit).import_tiles(keys, arrays, where)
