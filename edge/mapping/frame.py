@@ -84,8 +84,24 @@ class ProjectedFrame:
         return int(np.count_nonzero(self.used))
 
     def cells(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Lattice (row, col) of the map-frame points of the given flat pixel indices."""
-        return self._projector.pixel_cells(pixels, self.z[pixels], self.pose)
+        """Lattice (row, col) of the map-frame points of the given flat pixel indices (obstacle
+        pixels' cells were computed already: a detection's pixels mostly are)."""
+        slot = self._obstacle_slot[pixels]
+        known = slot >= 0
+        rows = np.empty(pixels.size, dtype=np.int64)
+        cols = np.empty(pixels.size, dtype=np.int64)
+        rows[known] = self.obstacle_rows[slot[known]]
+        cols[known] = self.obstacle_cols[slot[known]]
+        rest = pixels[~known]
+        if rest.size:
+            rows[~known], cols[~known] = self._projector.pixel_cells(rest, self.z[rest], self.pose)
+        return rows, cols
+
+    @cached_property
+    def _obstacle_slot(self) -> np.ndarray:
+        slot = np.full(self.z.size, -1, dtype=np.int64)
+        slot[np.flatnonzero(self.is_obstacle)] = np.arange(self.obstacle_rows.size)
+        return slot
 
     @cached_property
     def view(self) -> tuple[Rect, np.ndarray, np.ndarray] | None:
