@@ -206,7 +206,7 @@ def test_an_agent_beyond_the_hard_limit_heads_back_without_crashing():
     cfg = make_cfg("go1", **{"map.max_extent_m": 8.0})  # +-4 m; the flat reaches x = 5
     agent = Agent(cfg)
     agent.start_goal(Goal("object", "unicorn"), 0.0)
-    results, poses = closed_loop(agent, cfg, flat_scene(), Pose2D(4.5, 1.0, 0.0), 999, max_steps=12)
+    results, poses = closed_loop(agent, cfg, flat_scene(), Pose2D(4.5, -0.5, 0.0), 999, max_steps=12)
     assert results[0].trace["mode"] == "map_limit" and "heading back" in results[0].trace["map_limit"]
     assert any(abs(p.x) < 4.0 for p in poses)  # it came back inside
     assert all(r.action is not None for r in results)

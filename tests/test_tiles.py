@@ -351,3 +351,22 @@ def test_memory_grows_with_the_explored_area_not_the_trajectory_box():
     r0, r1, c0, c1 = two.bounds
     box_cells = (r1 - r0) * (c1 - c0)
     assert two.resident_bytes < 0.1 * box_cells * 18  # the dense box would hold ~18 bytes per cell
+
+
+def test_a_mappers_cells_read_back_unchanged_after_the_map_extends_far_away():
+    """Map a room, then keep mapping 30 m away (new tiles, a much larger extent): every layer over
+    the first room reads back exactly as before; nothing shifted."""
+    cfg = level_cfg()
+    m = _explore(cfg, [Pose2D(0.0, 0.0, 0.0), Pose2D(1.0, 0.5, 1.2)], ROOM, goal_id=7)
+    rect = m.bounds
+    before = m.window(rect)
+    tiles_before = m.n_tiles
+    far = [*room_walls(26.0, 26.0, 36.0, 34.0)]
+    for k in range(4):
+        p = Pose2D(30.0 + k, 30.0, 0.8 * k)
+        depth, _ = shoot(cfg, far, p)
+        m.update(depth, p, 0.2, [])  # the detector ran there and saw nothing
+    after = m.window(rect)
+    assert m.n_tiles > tiles_before and m.bounds != rect
+    for name in ("logodds", "explored", "visited", "mu", "var", "evidence"):
+        assert np.array_equal(getattr(before, name), getattr(after, name)), name

@@ -70,8 +70,9 @@ def test_the_agent_moves_freely_and_never_repeats_a_blocked_forward(profile, sce
 
 
 def test_a_forward_into_a_mapped_wall_is_vetoed_and_not_turned_back_to():
-    """The plan says FORWARD, the wall 0.3 m ahead is in the map: a turn instead, recorded; and
-    at the same spot the agent does not turn straight back to the refused heading."""
+    """The plan says FORWARD, the wall 0.3 m ahead is in the map: the agent turns to the nearest
+    heading whose FORWARD is clear (recorded), does not turn straight back while on that spot,
+    and goes forward once it faces that heading."""
     from helpers import shoot
 
     from edge.decision.shared_map import SharedMap
@@ -87,9 +88,13 @@ def test_a_forward_into_a_mapped_wall_is_vetoed_and_not_turned_back_to():
     turned = agent._guard(Action.FORWARD, pose, pose.yaw + 0.1, shared, trace)
     assert turned == Action.TURN_LEFT  # towards the side the plan's bearing lies on
     assert "from the footprint's path" in trace["forward_vetoed"]
+    heading = agent._veto[1]
+    assert agent._forward_clearance(pose, heading, shared) >= cfg.nav.robot_radius_m  # a clear heading
     back: dict = {}
     assert agent._guard(Action.TURN_RIGHT, pose, pose.yaw + 0.1, shared, back) == Action.TURN_LEFT
-    assert back["forward_vetoed"].startswith("turning back would face the refused heading")
+    assert back["forward_vetoed"] == "turning to the heading chosen after a refusal here"
+    there = Pose2D(pose.x, pose.y, heading)
+    assert agent._guard(Action.TURN_RIGHT, there, pose.yaw + 0.1, shared, {}) == Action.FORWARD
     clear = Pose2D(0.0, 0.0, math.pi)  # elsewhere, facing open space: FORWARD goes through
     assert agent._guard(Action.FORWARD, clear, clear.yaw, shared, {}) == Action.FORWARD
 

@@ -147,10 +147,10 @@ class NavConfig:
         0.20, "a FORWARD that moved less than this hit something: mark it ahead", lo=0, hi=2
     )
     stuck_window_steps: int = param(
-        20, "stuck detector: no progress over this many steps while motion is wanted", lo=2, hi=10000
+        40, "stuck detector: no progress over this many steps while motion is wanted", lo=2, hi=10000
     )
     stuck_min_progress_m: float = param(
-        0.3, "stuck detector: moving less than this over the window is no progress", lo=0, hi=10
+        0.5, "stuck detector: moving less than this over the window is no progress", lo=0, hi=10
     )
     recovery_turn_deg: float = param(
         360.0, "recovery from being stuck: rotate in place this far to re-map, then re-plan", lo=0, hi=720

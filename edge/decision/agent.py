@@ -164,7 +164,8 @@ class Agent:
         self._progress: deque[tuple[float, float]] = deque(maxlen=cfg.nav.stuck_window_steps)
         self._recovery_left = 0
         self._recoveries = 0
-        self._veto: tuple[tuple[float, float], Action] | None = None  # (where, the turn taken instead)
+        self._veto: tuple[tuple[float, float], float] | None = None  # (where, the heading chosen instead)
+        self._stuck_on: Cell | None = None  # the target of the last recovery
 
     def _bool_store(self) -> TileStore:
         return TileStore(self.geometry.tile, {"on": Layer(np.bool_, False)}, self.geometry.limit)
@@ -190,6 +191,7 @@ class Agent:
         self._window = None
         self._progress.clear()
         self._recovery_left = 0
+        self._stuck_on = None
 
     # --- the step --------------------------------------------------------------------------
 
@@ -469,6 +471,16 @@ class Agent:
             trace["unstuck"] = "collision marks around the agent forgotten"
         kind = "frontier"
         frontiers = self._frontiers(crop.free, crop.unknown, reach, crop, "frontier")
+        if not frontiers and self._has_collisions() and "unstuck" not in trace:
+            # Collision marks are guesses (a blocked FORWARD marks the cells ahead, wherever the
+            # contact was): when they cut the agent off from every frontier, they go.
+            cut = self._frontiers(crop.free, crop.unknown, np.full_like(reach, 1e6), crop, "frontier")
+            if cut:
+                self._forget_collisions_near(start, 2.0)
+                obstacles = self._obstacles(crop)
+                reach = self.planner.reach_from(local, obstacles, crop.explored, crop.visited, f)
+                frontiers = self._frontiers(crop.free, crop.unknown, reach, crop, "frontier")
+                trace["unstuck"] = "collision marks cutting the agent off from every frontier forgotten"
         if not frontiers and self.cfg.decision.revisit:
             # Nothing unknown is left: the goal may still be somewhere not looked at since it was
             # given (the maps persist, the goal evidence does not). Tour the free space this goal has
@@ -538,7 +550,12 @@ class Agent:
         found = [dataclasses.replace(f, anchor=(f.anchor[0] + r0, f.anchor[1] + c0)) for f in found]
         skip = self.state.blacklist + (self.state.exhausted if kind == "frontier" else [])
         black = np.array(skip).reshape(-1, 2)
-        return [f for f in found if reidentify(black, f.anchor, cfg.allocator.reidentify_radius_px) is None]
+        return [
+            f
+            for f in found
+            if f.distance_cells > self.planner.stop  # one the agent stands on is reached at once
+            and reidentify(black, f.anchor, cfg.allocator.reidentify_radius_px) is None
+        ]
 
     def _ask_judge(self, obs: Observation, frontiers: list[Frontier], crop: MapCrop):
         """(answer or None, why there is none). The judge returns within its own budget."""
@@ -698,38 +715,44 @@ class Agent:
     # --- never push against a wall -----------------------------------------------------------
 
     def _guard(self, action: Action, pose: Pose2D, bearing: float, shared: SharedMap, trace) -> Action:
-        """A FORWARD into a known obstacle (or repeating the one just blocked) becomes a turn, and
-        the agent does not turn straight back to a heading it refused from the same spot (with
-        30 degree turns the plan's bearing often lies between a refused heading and the next)."""
+        """A FORWARD into a known obstacle (or repeating the one just blocked) is not sent: the
+        agent turns to the nearest heading (to the plan's bearing) whose FORWARD is clear, and
+        keeps to that heading while it stays on this spot (with 30 degree turns the plan's bearing
+        often lies between a refused heading and the next, and turning straight back would loop)."""
         here = (pose.x, pose.y)
         if self._veto is not None and self._veto[0] != here:
             self._veto = None  # moved on: the refusal was about another spot
-        if action in (Action.TURN_LEFT, Action.TURN_RIGHT) and self._veto is not None:
-            if action == self._veto[1]:
-                return action
-            if (
-                abs(wrap_angle(bearing - pose.yaw)) <= self._turn + 1e-9
-                and self._forward_refusal(pose, shared) is None
-            ):
-                trace["forward_vetoed"] = "turning back would face the refused heading: forward on this one"
+        if self._veto is not None and action != Action.STOP:
+            err = wrap_angle(self._veto[1] - pose.yaw)
+            if abs(err) > self._turn / 2:
+                trace["forward_vetoed"] = "turning to the heading chosen after a refusal here"
+                return Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
+            if self._forward_refusal(pose, shared) is None:
+                trace["forward_vetoed"] = "forward on the heading chosen after a refusal here"
                 return Action.FORWARD
-            trace["forward_vetoed"] = "turning back would face the refused heading: keep turning"
-            return self._veto[1]
+            action = Action.FORWARD  # that heading is refused now too: choose again
         if action != Action.FORWARD:
             return action
         why = self._forward_refusal(pose, shared)
         if why is None:
             return action
-        err = wrap_angle(bearing - pose.yaw)
-        if abs(err) > 1e-6:
-            turn = Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT
-        else:
-            left = self._forward_clearance(pose, pose.yaw + self._turn, shared)
-            right = self._forward_clearance(pose, pose.yaw - self._turn, shared)
-            turn = Action.TURN_RIGHT if right > left else Action.TURN_LEFT
-        self._veto = (here, turn)
+        heading = self._escape_heading(pose, bearing, shared)
+        self._veto = (here, heading)
         trace["forward_vetoed"] = why
-        return turn
+        return Action.TURN_LEFT if wrap_angle(heading - pose.yaw) > 0 else Action.TURN_RIGHT
+
+    def _escape_heading(self, pose: Pose2D, bearing: float, shared: SharedMap) -> float:
+        """Of the headings a whole number of turns away, the nearest to ``bearing`` whose FORWARD
+        keeps the footprint off every known obstacle (else one turn left)."""
+        n = max(2, round(2 * math.pi / self._turn))
+        ks = [k for k in range(-(n // 2), n // 2 + 1) if k != 0]
+        ks.sort(key=lambda k: (abs(wrap_angle(pose.yaw + k * self._turn - bearing)), -k))
+        radius = self.cfg.nav.robot_radius_m
+        for k in ks:
+            h = pose.yaw + k * self._turn
+            if self._forward_clearance(pose, h, shared) >= radius:
+                return h
+        return pose.yaw + self._turn
 
     def _forward_refusal(self, pose: Pose2D, shared: SharedMap) -> str | None:
         """Why a FORWARD from ``pose`` must not be sent, or None."""
@@ -737,7 +760,7 @@ class Agent:
             return "the last FORWARD from here was blocked"
         radius = self.cfg.nav.robot_radius_m
         clearance = self._forward_clearance(pose, pose.yaw, shared)
-        if clearance < radius - self.cfg.map.resolution_m * math.sqrt(0.5):
+        if clearance < radius:
             return f"an obstacle {clearance:.2f} m from the footprint's path (radius {radius:g} m)"
         return None
 
@@ -778,11 +801,17 @@ class Agent:
         self._recoveries += 1
         st = self.state
         dropped = None
-        if st.target is not None and st.target.kind in ("frontier", "revisit"):
+        # The first recovery keeps the target (a tight spot: re-map and re-plan); stuck again on
+        # the same one, it is dropped for this goal.
+        same = st.target is not None and self._stuck_on == st.target.cell
+        if same and st.target.kind in ("frontier", "revisit"):
             st.blacklist.append(st.target.cell)
             dropped = list(st.target.cell)
-        st.target = None
-        st.memory_target = None
+            st.target = None
+        if same and st.target is not None and st.target.kind == "memory" and st.memory_target is not None:
+            self.memory.forget(st.memory_target)
+            st.memory_target = None
+        self._stuck_on = None if st.target is None else st.target.cell
         self._recovery_left = round(nav.recovery_turn_deg / nav.turn_deg)
         trace["recovery"] = {
             "reason": f"no progress ({moved:.2f} m) in {nav.stuck_window_steps} steps while moving",
