@@ -747,10 +747,10 @@ class Agent:
         n = max(2, round(2 * math.pi / self._turn))
         ks = [k for k in range(-(n // 2), n // 2 + 1) if k != 0]
         ks.sort(key=lambda k: (abs(wrap_angle(pose.yaw + k * self._turn - bearing)), -k))
-        radius = self.cfg.nav.robot_radius_m
+        clear = self.cfg.nav.robot_radius_m - self.cfg.map.resolution_m * math.sqrt(0.5)
         for k in ks:
             h = pose.yaw + k * self._turn
-            if self._forward_clearance(pose, h, shared) >= radius:
+            if self._forward_clearance(pose, h, shared) >= clear:
                 return h
         return pose.yaw + self._turn
 
@@ -760,7 +760,9 @@ class Agent:
             return "the last FORWARD from here was blocked"
         radius = self.cfg.nav.robot_radius_m
         clearance = self._forward_clearance(pose, pose.yaw, shared)
-        if clearance < radius:
+        # A mapped obstacle cell's centre lies within half a cell diagonal of the surface that was
+        # seen: closer than the radius minus that, the footprint certainly touches it.
+        if clearance < radius - self.cfg.map.resolution_m * math.sqrt(0.5):
             return f"an obstacle {clearance:.2f} m from the footprint's path (radius {radius:g} m)"
         return None
 
