@@ -647,7 +647,7 @@ class Agent:
             cost = guide.sample(window)
             inner = cost[2:-2, 2:-2]
             inner[...] = np.inf  # exits are the two outer rows and columns of the window
-            ekey = key + b"exit" + np.array(window, dtype=np.int64).tobytes()
+            ekey = key + b"exit" + np.array([*window, guide.made_at], dtype=np.int64).tobytes()
             plan, best = self.planner.plan_towards(
                 crop.local(start),
                 cost,

@@ -146,6 +146,7 @@ class FMMPlanner:
         # goal key, crop origin, trav, field, dilation
         self._cache: tuple[bytes, tuple[int, int], np.ndarray, np.ndarray, int] | None = None
         self.fmm_calls = 0
+        self._towards_best = UNREACHABLE  # the exits' cost behind the cached field (plan_towards)
         r = np.arange(-self.step, self.step + 1)
         self._ring = (r[:, None] ** 2 + r[None, :] ** 2) <= self.step**2
 
@@ -201,6 +202,16 @@ class FMMPlanner:
         beyond them) that the agent can reach in this crop, within ``tolerance`` of the lowest
         such cost. Returns (plan, that lowest cost); unreachable when no exit is connected."""
         region = planning_region(explored | np.isfinite(cost), start, self.margin)
+        cache = self._cache
+        if cache is not None and cache[0].startswith(goal_key) and cache[1] == origin:
+            # The exits chosen last time, if their field still holds (no labelling needed).
+            trav = traversible_map(obstacle, explored, cache[4], True, keep_free)
+            trav[start] = True
+            trav &= region
+            field = self._reuse(trav, cache[4], start, origin, cache[0])
+            if field is not None and np.isfinite(field[start]):
+                self._cache = (cache[0], origin, trav, field, cache[4])
+                return self._step_from(start, field, True, cache[4], obstacle), self._towards_best
         for dil in range(self.dilation, self.min_dilation - 1, -1):
             trav = traversible_map(obstacle, explored, dil, True, keep_free)
             trav[start] = True
@@ -218,6 +229,7 @@ class FMMPlanner:
             extent = np.array([rows.min(), rows.max(), cols.min(), cols.max()]) // 8
             field, reused = self._field(goal, trav, dil, start, origin, goal_key + extent.tobytes())
             if np.isfinite(field[start]):
+                self._towards_best = best
                 return self._step_from(start, field, reused, dil, obstacle), best
         return PlanResult(None, False, False, UNREACHABLE, False, self.min_dilation), UNREACHABLE
 
@@ -292,10 +304,10 @@ class FMMPlanner:
             nxt = self._best_in_ring(field, pos)
             if nxt is None or not field[nxt] < d:
                 return False  # the field no longer leads anywhere from here
-            n = max(abs(nxt[0] - pos[0]), abs(nxt[1] - pos[1])) + 1
-            rr = np.rint(np.linspace(pos[0], nxt[0], n)).astype(np.int64)
-            cc = np.rint(np.linspace(pos[1], nxt[1], n)).astype(np.int64)
-            if mask[rr, cc].any():
+            # Hops are at most ``step`` cells and a blocked patch is a whole inflated obstacle
+            # (at least 2 * dilation + 1 cells across): its end and its midpoint suffice.
+            mid = ((pos[0] + nxt[0]) // 2, (pos[1] + nxt[1]) // 2)
+            if mask[nxt] or mask[mid]:
                 return False
             pos, d = nxt, float(field[nxt])
         return True
