@@ -41,7 +41,6 @@ from edge.runtime.sim import SimEpisodeIO
 from sim_harness.backend import BuiltinBackend
 from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import load_episodes
-from sim_harness.frames import hab_pose
 from sim_harness.runner import EpisodeSim, RunOptions
 
 
@@ -67,12 +66,9 @@ def _rss_mb() -> float:
 
 def run(seconds: float, warmup: float, episode_index: int) -> dict:
     ep = load_episodes(str(BUNDLED_EPISODES))[episode_index]
-    start = hab_pose(ep.start_position, ep.start_rotation)
     cfg = load_profile("go1")
-    half = cfg.map.size_cells * cfg.map.resolution_m / 2
-    cfg = dataclasses.replace(  # the go1 12 m map, centred on where the robot starts
+    cfg = dataclasses.replace(  # the go1 profile; its map grows with the explored area
         cfg,
-        map=dataclasses.replace(cfg.map, origin_xy=(start.x - half, start.y - half)),
         perception=dataclasses.replace(cfg.perception, backend="none"),
         vlm=dataclasses.replace(cfg.vlm, enabled=False),
         runtime=dataclasses.replace(cfg.runtime, checkpoints=False),

@@ -121,7 +121,7 @@ class Recording:
         meta = json.loads((path / "meta.json").read_text())
         self.cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(path / "meta.json"))
         self.n = int(meta["agents"])
-        self.grid = GridSpec.from_config(self.cfg.map)
+        self.grid = GridSpec.lattice(self.cfg.map.resolution_m)  # proj cells are lattice cells
 
     @classmethod
     def accepts(cls, path: Path) -> bool:

@@ -180,14 +180,18 @@ class RunLog:
         threshold = self.cfg.projector.confidence_threshold
         instances = () if self._subtask is None else self._subtask.instances
         backend = self._sim.backend
+        # The frame's view on the tiled map, as the mapper checked the detection against it.
+        rect = frame.view[0] if frame.view is not None else (0, 0, 0, 0)
+        explored = mapper.occupancy.window(rect).explored
+        window = mapper.geometry.window(rect)
         for det in obs.goal_detections:
             proj = check_detection(
                 self._projector,
                 frame,
                 mapper.projector.strided(np.asarray(det.mask, dtype=bool)),
                 det.confidence,
-                mapper.occupancy.explored,
-                agent.grid,
+                explored,
+                window,
             )
             xy = d_goal = None
             if proj.accepted:

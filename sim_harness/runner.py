@@ -52,6 +52,7 @@ class EpisodeLog:
     paths: list[list[tuple[float, float]]]
     stops: list[tuple[float, float, bool, int]]  # x, y, success, subtask index
     outcomes: list[SubtaskOutcome]
+    maps: list = field(default_factory=list)  # the agents' mappers, for the picture of the explored area
 
 
 def goal_for(subtask: Subtask, backend: Backend) -> Goal:
@@ -218,6 +219,7 @@ def run_episode(
                 break
         sim.end()
     team.close()
+    sim.log.maps = [a.mapper for a in team.agents]
     return sim.log
 
 

@@ -60,9 +60,14 @@ def test_map_and_memory_roundtrip_exactly(tmp_path):
     m2, mem2 = Mapper(cfg), ObjectMemory(cfg.memory)
     m2.import_state(*got.sections["map"])
     mem2.import_state(*got.sections["memory"])
-    for a, b in ((m.occupancy.logodds, m2.occupancy.logodds), (m.value_map.var, m2.value_map.var)):
-        assert np.array_equal(a, b) and a.dtype == b.dtype
-    assert m.occupancy.explored.sum() > 100 and np.array_equal(m.occupancy.explored, m2.occupancy.explored)
+    (meta1, a1), (meta2, a2) = m.export_state(), m2.export_state()
+    meta1.pop("version"), meta2.pop("version")  # the change clock only moves forward
+    assert meta1 == meta2 and a1.keys() == a2.keys()
+    for k in a1:
+        assert np.array_equal(a1[k], a2[k]) and a1[k].dtype == a2[k].dtype, k
+    assert (
+        m.occupancy.explored_cells() > 100 and m2.occupancy.explored_cells() == m.occupancy.explored_cells()
+    )
     assert [(e.label, e.x, e.sightings) for e in mem2.entries] == [("chair", 1.0, 1), ("bed", -1.0, 1)]
     assert np.array_equal(mem2.entries[0].embedding, [0.6, 0.8]) and mem2.entries[1].embedding is None
 
@@ -70,32 +75,20 @@ def test_map_and_memory_roundtrip_exactly(tmp_path):
 def test_incompatible_map_states_name_what_differs():
     cfg, m, _ = mapped()
     meta, arrays = m.export_state()
-    other = Mapper(make_cfg("go1", **{"map.size_cells": 200}))
-    with pytest.raises(ValueError, match="map state rows is 240, the configured map has 200"):
+    other = Mapper(make_cfg("go1", **{"map.tile_cells": 32}))
+    with pytest.raises(ValueError, match=r"written with map\.tile_cells = 64, this config has 32"):
         other.import_state(meta, arrays)
-    with pytest.raises(ValueError, match="map state kind 'tiled/1'"):
-        m.import_state({**meta, "kind": "tiled/1"}, arrays)
-    bad = dict(arrays, mu=arrays["mu"].astype(np.float64))
-    with pytest.raises(ValueError, match="array 'mu' is float64 \\(240, 240\\), expected float32"):
+    with pytest.raises(ValueError, match="format 'tiled/1' is not 'anygoal-map/1'"):
+        m.import_state({**meta, "format": "tiled/1"}, arrays)
+    bad = {k: v for k, v in arrays.items() if k != "value_map.mu"}
+    with pytest.raises(ValueError, match=r"array 'value_map\.mu' is missing"):
         m.import_state(meta, bad)
-    with pytest.raises(ValueError, match="object memory entry 0 \\('chair'\\) lacks its embedding"):
-        ObjectMemory(cfg.memory).import_state(
-            {
-                "kind": "object-memory/1",
-                "entries": [
-                    {
-                        "label": "chair",
-                        "x": 0,
-                        "y": 0,
-                        "confidence": 1,
-                        "step": 0,
-                        "sightings": 1,
-                        "embedding": True,
-                    }
-                ],
-            },
-            {},
-        )
+    mem_meta, mem_arrays = ObjectMemory(cfg.memory).export_state()
+    mem_meta["entries"] = [
+        {"label": "chair", "x": 0, "y": 0, "confidence": 1, "step": 0, "sightings": 1, "embedding_row": 0}
+    ]
+    with pytest.raises(ValueError, match="entry 0 \\('chair'\\) names embedding row 0 of 0"):
+        ObjectMemory(cfg.memory).import_state(mem_meta, mem_arrays)
 
 
 def _rezip(data: bytes, edit) -> bytes:
@@ -131,7 +124,7 @@ def test_damage_is_detected_with_a_reason(tmp_path):
         "truncated": (data[: len(data) // 2], CheckpointCorrupt, "unreadable"),
         "garbage": (b"hello", CheckpointCorrupt, "unreadable"),
         "array edited": (
-            _rezip(data, lambda k, a: a + 1 if k == "map/mu" else a),
+            _rezip(data, lambda k, a: a + 1 if k == "map/value_map.mu" else a),
             CheckpointCorrupt,
             "checksum mismatch",
         ),
@@ -217,7 +210,7 @@ def test_written_files_are_complete_zips_with_only_plain_arrays(tmp_path):
     with zipfile.ZipFile(tmp_path / CURRENT) as z:
         assert z.testzip() is None
         names = set(z.namelist())
-    assert {f"{HEADER_KEY}.npy", "map/logodds.npy", "memory/embedding_0.npy"} <= names
+    assert {f"{HEADER_KEY}.npy", "map/occupancy.logodds.npy", "memory/embeddings.npy"} <= names
 
 
 # --- the runtime restores at start ------------------------------------------------------------
@@ -261,7 +254,9 @@ async def test_runtime_checkpoints_periodically_and_restores_map_and_goals(tmp_p
     await _run_for(rt, clock, 3.2, goals)
     assert rt.checkpointer.saves == 4  # at 1, 2, 3 s and on shutdown
     spent = len(robot.commands)
-    explored = rt.agent.mapper.occupancy.explored.copy()
+    occ = rt.agent.mapper.occupancy
+    rect = occ.bounds
+    explored = occ.window(rect).explored
     assert explored.sum() > 100
     clock2 = ManualClock(50.0)
     rt2, _ = _runtime(cfg, tmp_path, clock2)
@@ -272,7 +267,7 @@ async def test_runtime_checkpoints_periodically_and_restores_map_and_goals(tmp_p
     steps_left, wall_left = rt2.goals.current.budget(cfg)
     assert steps_left == 100 - spent and wall_left == pytest.approx(600.0 - elapsed)
     await advance(clock2, rt2, 0.2)  # the first frame creates the agent with the restored map
-    assert (rt2.agent.mapper.occupancy.explored >= explored).all()
+    assert (rt2.agent.mapper.occupancy.window(rect).explored >= explored).all()
     rt2.request_stop("done")
     await asyncio.wait_for(task, 30)
     assert rt2.status()["checkpoint"]["restored"] == 4
@@ -280,19 +275,19 @@ async def test_runtime_checkpoints_periodically_and_restores_map_and_goals(tmp_p
 
 @async_test
 async def test_incompatible_checkpoint_is_moved_aside_and_the_run_starts_fresh(tmp_path, caplog):
-    small = make_cfg("go1", **{"map.size_cells": 200})
+    small = make_cfg("go1", **{"map.tile_cells": 32})
     _, m, mem = mapped()
     ck = Checkpointer(tmp_path)
     ck.prepare()
-    ck.save(sections(m, mem))  # a 240-cell map
+    ck.save(sections(m, mem))  # a map in 64-cell tiles
     ck.release()
     clock = ManualClock(0.0)
     rt, _ = _runtime(small, tmp_path, clock)
     await _run_for(rt, clock, 0.5)
     assert list(tmp_path.glob("lifelong.ckpt.incompatible-*"))
-    assert any("map state rows is 240, the configured map has 200" in r.message for r in caplog.records)
+    assert any("written with map.tile_cells = 64, this config has 32" in r.message for r in caplog.records)
     assert rt.status()["checkpoint"]["restored"] is None
-    assert Checkpointer(tmp_path).peek().sections["map"][0]["rows"] == 200  # its own, fresh
+    assert Checkpointer(tmp_path).peek().sections["map"][0]["tile_cells"] == 32  # its own, fresh
 
 
 @async_test

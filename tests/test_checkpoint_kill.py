@@ -89,7 +89,7 @@ def test_edge_run_killed_then_restarted_restores_its_map(tmp_path):
         proc.communicate(timeout=30)
     assert proc.returncode == -signal.SIGKILL
     before = Checkpointer(ep_dir).peek()
-    explored = int(before.sections["map"][1]["explored"].sum())
+    explored = int(before.sections["map"][1]["occupancy.explored"].sum())
     assert explored > 100
     again = _edge_run(args)
     try:
@@ -103,7 +103,7 @@ def test_edge_run_killed_then_restarted_restores_its_map(tmp_path):
     assert f"restored checkpoint lifelong.ckpt (seq {before.seq}" in err, err[-2000:]
     assert again.returncode == 0, err[-2000:]
     after = Checkpointer(ep_dir).peek()
-    assert int(after.sections["map"][1]["explored"].sum()) >= explored  # nothing thrown away
+    assert int(after.sections["map"][1]["occupancy.explored"].sum()) >= explored  # nothing thrown away
 
 
 def test_sigterm_ends_cleanly_with_stopping_and_a_final_checkpoint(tmp_path):

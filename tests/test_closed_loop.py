@@ -93,37 +93,35 @@ def test_a_blocked_forward_is_never_repeated_from_the_same_pose():
     assert len(set(blocked)) == len(blocked), f"blocked FORWARD repeated: {blocked}"
 
 
-# A corridor open at both ends; the two agents start back to back in its middle.
-CORRIDOR = [Box(-5.5, 1.0, 0.0, 5.5, 1.1, 2.5), Box(-5.5, -1.1, 0.0, 5.5, -1.0, 2.5)]
+# An open hall with six pillars; the two agents start back to back in its middle. (Frontiers closer
+# than separation_px (5 m) to each other are all penalised alike, so the scene must be wide enough
+# for frontiers that far apart, with more than two of them: min-max normalisation gives the worst 0.)
+PILLARS = [Box(x, y, 0.0, x + 0.3, y + 0.3, 2.5) for x in (-4.0, 0.0, 4.0) for y in (-4.0, 4.0)]
 
 
-def _team_in_corridor(penalty: float, steps: int = 20):
+def _team_in_hall(penalty: float, steps: int = 20):
     cfg = make_cfg("go1", **{"allocator.separation_penalty": penalty})
     team = Team(cfg, 2)
     team.start_goal(Goal("object", "unicorn"), 0.0, 100)
     poses = [Pose2D(0.0, 0.0, 0.0), Pose2D(0.0, 0.0, math.pi)]
     for t in range(steps):
-        obs = [Observation(shoot(cfg, CORRIDOR, p)[0], p, 0.5 * t) for p in poses]
+        obs = [Observation(shoot(cfg, PILLARS, p)[0], p, 0.5 * t) for p in poses]
         results = team.step(obs)
         poses = [
-            move(CORRIDOR, p, int(r.action), cfg.nav.forward_m, math.radians(cfg.nav.turn_deg), 0.32)
+            move(PILLARS, p, int(r.action), cfg.nav.forward_m, math.radians(cfg.nav.turn_deg), 0.32)
             for p, r in zip(poses, results, strict=True)
         ]
-    grid = team.agents[0].grid
-    targets = [grid.cell_to_world(*r.target) for r in results]
-    return cfg, poses, [(float(x), float(y)) for x, y in targets], [r.target for r in results]
+    return cfg, poses, [r.target for r in results]
 
 
 def test_team_spreads_over_distinct_frontiers():
-    cfg, poses, targets, cells = _team_in_corridor(0.6)
-    (ax, _), (bx, _) = targets
-    assert ax > 3.0 and bx < -3.0  # one end of the corridor each
-    assert math.dist(cells[0], cells[1]) >= cfg.allocator.separation_px
-    assert poses[0].x > 0.5 and poses[1].x < -3.0  # and they drive there
+    cfg, poses, cells = _team_in_hall(0.6)
+    assert math.dist(cells[0], cells[1]) >= cfg.allocator.separation_px  # targets 5 m or more apart
+    assert math.hypot(poses[0].x - poses[1].x, poses[0].y - poses[1].y) > 3.0  # and they drive there
 
 
 def test_without_the_separation_penalty_the_team_bunches():
     """The ablation that makes the test above mean something: the same scene, no penalty."""
-    _, poses, targets, _ = _team_in_corridor(1.0)
-    assert all(x > 3.0 for x, _ in targets)  # both chase the same end
-    assert all(p.x > 0.0 for p in poses)
+    cfg, poses, cells = _team_in_hall(1.0)
+    assert math.dist(cells[0], cells[1]) < cfg.allocator.separation_px  # both chase the same frontier
+    assert math.hypot(poses[0].x - poses[1].x, poses[0].y - poses[1].y) < 1.0

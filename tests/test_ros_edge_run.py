@@ -124,6 +124,5 @@ def test_edge_run_on_a_recording_over_ros_then_sigterm(tmp_path, recording):
     last = vel[-1][1]
     assert (last.linear.x, last.angular.z) == (0.0, 0.0)
     g = m.occupancy_from_msg(grid[-1][1])
-    assert (g.width, g.height) == (240, 240) and (
-        g.data >= 0
-    ).sum() > 100  # the wall and the floor were mapped
+    # The explored bounding box (the map has no fixed window): the wall and the floor were mapped.
+    assert 0 < g.width * g.height < 240 * 240 and (g.data >= 0).sum() > 100

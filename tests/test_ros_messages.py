@@ -104,18 +104,24 @@ def test_bad_occupancy_exports_are_named(export, error):
 
 
 def test_the_mapper_grid_exports_as_ros_occupancy():
+    """The explored bounding box, origin at its corner cell: lattice rows 10-11, column 20."""
     from edge.mapping.mapper import Mapper
 
     cfg = load("go1")
     mapper = Mapper(cfg)
-    mapper.occupancy.explored[10, 20] = True
-    mapper.occupancy.logodds[10, 20] = 3.0  # above the publish threshold 1.5: certain obstacle
-    mapper.occupancy.explored[11, 20] = True  # log-odds 0: 50 %
-    e = m.grid_export(mapper.occupancy)
-    msg = m.occupancy_grid_msg(RB, e, 0, "map")
-    assert (msg.info.width, msg.info.height) == (240, 240)
-    assert msg.data[10 * 240 + 20] == 100 and msg.data[11 * 240 + 20] == 50 and msg.data[0] == -1
-    assert (msg.info.origin.position.x, msg.info.origin.position.y) == (-6.0, -6.0)
+    assert mapper.to_ros_occupancy() is None  # nothing mapped yet
+    occ = mapper.occupancy
+    rect = (10, 12, 20, 21)
+    w = occ.store.read(rect)
+    w["explored"][...] = True
+    w["logodds"][0, 0] = 3.0  # above the publish threshold 1.5: certain obstacle; (11, 20) stays 0: 50 %
+    occ.store.write(rect, w)
+    occ.recompute_bounds()
+    msg = m.occupancy_grid_msg(RB, m.grid_export(mapper.to_ros_occupancy()), 0, "map")
+    assert (msg.info.width, msg.info.height) == (1, 2)
+    assert list(msg.data) == [100, 50]
+    res = cfg.map.resolution_m
+    assert (msg.info.origin.position.x, msg.info.origin.position.y) == pytest.approx((20 * res, 10 * res))
 
 
 @given(st.floats(-math.pi + 1e-9, math.pi - 1e-9))

@@ -250,13 +250,10 @@ def occupancy_from_msg(msg: Any) -> GridExport:
     return out
 
 
-def grid_export(occupancy) -> GridExport:
-    """The whole fixed-size grid of an ``edge.mapping.occupancy.OccupancyGrid`` as an export.
-
-    For maps that cannot export their explored bounding box themselves.
-    """
-    g = occupancy.grid
-    return GridExport(occupancy.to_ros_occupancy(), (g.origin_x, g.origin_y), g.resolution, g.cols, g.rows)
+def grid_export(ros) -> GridExport:
+    """An ``edge.mapping.occupancy.RosOccupancy`` (the explored bounding box) as an export."""
+    data = np.asarray(ros.data, dtype=np.int8).reshape(ros.height, ros.width)
+    return GridExport(data, (ros.origin_x, ros.origin_y), ros.resolution, ros.width, ros.height)
 
 
 # --- images and camera info ----------------------------------------------------------------

@@ -38,6 +38,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.decision.agent import Agent, Observation, StepResult
@@ -608,14 +610,18 @@ class Runtime:
             cells = [f["anchor"] for f in ev["frontiers"]]
             xs, ys = grid.cell_to_world([c[0] for c in cells], [c[1] for c in cells])
             frontiers = tuple(zip(map(float, xs), map(float, ys), strict=True))
-        cand = agent.mapper.goals.candidates()
-        rows, cols = cand.nonzero()
+        rows, cols = agent.mapper.candidate_cells()
         xs, ys = grid.cell_to_world(rows[:500], cols[:500])
+        ros = agent.mapper.to_ros_occupancy()  # the explored bounding box (None before any update)
+        if ros is None:
+            occupancy, origin = np.zeros((0, 0), np.int8), (grid.origin_x, grid.origin_y)
+        else:
+            occupancy, origin = ros.data.reshape(ros.height, ros.width), (ros.origin_x, ros.origin_y)
         return MapSnapshot(
             stamp=frame.stamp,
-            occupancy=agent.mapper.occupancy.to_ros_occupancy(),
+            occupancy=occupancy,
             resolution_m=grid.resolution,
-            origin_xy=(grid.origin_x, grid.origin_y),
+            origin_xy=origin,
             frontiers=frontiers,
             target=target,
             target_kind=kind,

@@ -239,4 +239,6 @@ def run_episode(
     summary = asyncio.run(rt.run())
     if on_end is not None:
         on_end(summary.reason)
+    if rt.agent is not None:
+        sim.log.maps = [rt.agent.mapper]  # the episode picture draws the explored map beneath
     return sim.log

@@ -1,8 +1,8 @@
 # Unitree Go1 + Jetson AGX Orin + RealSense D455 (paper, "Real-World Heterogeneous Deployment").
 map:
-  size_cells: 240          # 12 x 12 m
   resolution_m: 0.05
-  origin_xy: [-6.0, -6.0]
+  tile_cells: 64           # 3.2 x 3.2 m tiles, allocated where the robot looks
+  max_extent_m: 200.0      # hard limit: 200 x 200 m around the start; memory follows what is explored (~7 kB/m2)
   update_hz: 2.0
 camera:
   width: 424               # D455 depth stream 424x240 @ 15 fps
@@ -22,6 +22,8 @@ occupancy:
   publish_threshold: 1.5
   obstacle_min_height_m: 0.10
   obstacle_max_height_m: 0.70   # Go1 body plus margin
+fmm:
+  local_window_m: 12.0     # full-resolution planning in 240 x 240 cells, like the old fixed map
 scoring:
   gate_threshold: 0.60     # higher than sim: fewer false stops on the onboard detector
 nav:
