@@ -1,8 +1,9 @@
-"""Benchmark: simulation steps per second end to end (render + oracle perception + runtime), one agent.
+"""Benchmark: simulation steps per second end to end (render + simulated perception + runtime), one agent.
 
 Runs the first bundled episode with a fixed step cap and reports total agent steps over wall time.
-In the same process: the renderer alone (one 360x640 RGB-D + instance frame) as the baseline, so
-the share of the step that is simulation vs runtime is visible. Prints one JSON line.
+In the same process: the renderer alone (one 360x640 RGB-D + instance frame) as the baseline, and
+the simulated perception alone on those frames (a detector step, and a frame without the detector),
+so the share of the step that is simulation, perception and runtime is visible. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -21,35 +22,61 @@ from edge.config.loader import load_profile
 from sim_harness.backend import BuiltinBackend
 from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import load_episodes
-from sim_harness.runner import RunOptions, run_episode
+from sim_harness.perception_models import DEFAULT_PRESET, PRESETS
+from sim_harness.runner import RunOptions, build_perception, goal_for, run_episode
+from sim_harness.sim_perception import SimFrame
+
+
+def _median_ms(fn, n: int) -> float:
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return round(statistics.median(times), 3)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--max-steps", type=int, default=80, help="per subtask")
     parser.add_argument("--episode", type=int, default=0)
+    parser.add_argument("--perception-model", default=DEFAULT_PRESET, choices=tuple(PRESETS))
+    parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
     cv2.setNumThreads(1)
     cfg = load_profile("sim_goat")
+    preset = PRESETS[args.perception_model]
     episode = load_episodes(BUNDLED_EPISODES)[args.episode]
     backend = BuiltinBackend(cfg, str(BUNDLED_SCENES))
     backend.load(episode, 1)
-    render_ms = []
-    for _ in range(20):
-        t0 = time.perf_counter()
-        backend.render(0)
-        render_ms.append((time.perf_counter() - t0) * 1e3)
+    render_ms = _median_ms(lambda: backend.render(0), args.repeats)
+
+    fr, pose = backend.render(0), backend.pose(0)
+    perception = build_perception(preset, cfg, seed=0, objects=True)
+    sub = episode.subtasks[0]
+    perception.begin_subtask(sub, backend.scene)
+    goal = perception.prepare_goal(goal_for(sub, backend))
+    frame = SimFrame(fr.rgb, fr.depth, 0.0, fr.instance, pose=pose)
+    detect_ms = _median_ms(lambda: perception.perceive(frame, goal, True), args.repeats)
+    plain_ms = _median_ms(lambda: perception.perceive(frame, goal, False), args.repeats)
+
     t0 = time.perf_counter()
-    log = run_episode(episode, backend, cfg, RunOptions(agents=1, max_steps=args.max_steps))
+    log = run_episode(
+        episode, backend, cfg, RunOptions(agents=1, max_steps=args.max_steps, perception=preset)
+    )
     wall = time.perf_counter() - t0
     steps = sum(o.steps + 1 for o in log.outcomes)  # +1: the final STOP or budget step is rendered too
     print(
         json.dumps(
             {
+                "perception": preset.describe()["short"],
                 "steps_per_s": round(steps / wall, 2),
                 "steps": steps,
                 "wall_s": round(wall, 2),
-                "render_ms_median": round(statistics.median(render_ms), 3),
+                "render_ms_median": render_ms,
+                "perceive_detector_step_ms_median": detect_ms,
+                "perceive_other_step_ms_median": plain_ms,
+                "perceive_detector_step_to_render": round(detect_ms / render_ms, 3),
                 "frame": f"{cfg.camera.width}x{cfg.camera.height}",
             }
         )

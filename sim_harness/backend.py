@@ -39,12 +39,25 @@ class Embodiment:
 class Backend(Protocol):
     def load(self, episode: Episode, n_agents: int) -> list[Pose2D]: ...
     def render(self, agent: int) -> Frame: ...
-    def act(self, agent: int, action: Action) -> Pose2D: ...
+    def act(
+        self, agent: int, action: Action, forward_m: float | None = None, turn_rad: float | None = None
+    ) -> Pose2D: ...
     def pose(self, agent: int) -> Pose2D: ...
     def image_goal(self, params: ImageGoalParams) -> np.ndarray: ...
     def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float: ...
-    def goal_region_field(self, instances: tuple[GoalInstance, ...], rule: str, success_m: float): ...
+    def view_point_field(self, instances: tuple[GoalInstance, ...]): ...
     def geodesic(self, field, x: float, y: float) -> float: ...
+    def objects_near(self, x: float, y: float, radius_m: float) -> list[tuple[int, str]]: ...
+
+
+def footprint_distance(
+    xs: np.ndarray, ys: np.ndarray, cx: float, cy: float, hx: float, hy: float, yaw: float
+) -> np.ndarray:
+    """Euclidean distance from points to an oriented rectangle (0 inside): the paper rule's
+    "within 1 m of the goal instance", measured to the object's footprint, not its centre."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    lx, ly = c * (xs - cx) + s * (ys - cy), -s * (xs - cx) + c * (ys - cy)
+    return np.hypot(np.maximum(np.abs(lx) - hx, 0.0), np.maximum(np.abs(ly) - hy, 0.0))
 
 
 class BuiltinBackend:
@@ -95,17 +108,23 @@ class BuiltinBackend:
     def render(self, agent: int) -> Frame:
         return self.renderer.render(self.intr, self.mount, self._poses[agent])
 
-    def act(self, agent: int, action: Action) -> Pose2D:
+    def act(
+        self, agent: int, action: Action, forward_m: float | None = None, turn_rad: float | None = None
+    ) -> Pose2D:
+        """Execute one action; ``forward_m`` / ``turn_rad`` override the body's amounts (actuation
+        noise). A blocked FORWARD leaves the agent where it was (no sliding)."""
         p = self._poses[agent]
+        step = self.body.forward_m if forward_m is None else forward_m
+        turn = self.body.turn_rad if turn_rad is None else turn_rad
         if action == Action.FORWARD:
-            nxt = p.compose_forward(self.body.forward_m)
-            mid = p.compose_forward(self.body.forward_m / 2)
+            nxt = p.compose_forward(step)
+            mid = p.compose_forward(step / 2)
             if self._free(nxt.x, nxt.y) and self._free(mid.x, mid.y):
                 p = nxt  # otherwise blocked: no sliding, the agent stays put
         elif action == Action.TURN_LEFT:
-            p = Pose2D(p.x, p.y, p.yaw + self.body.turn_rad)
+            p = Pose2D(p.x, p.y, p.yaw + turn)
         elif action == Action.TURN_RIGHT:
-            p = Pose2D(p.x, p.y, p.yaw - self.body.turn_rad)
+            p = Pose2D(p.x, p.y, p.yaw - turn)
         self._poses[agent] = p
         return p
 
@@ -123,27 +142,37 @@ class BuiltinBackend:
         """Euclidean distance to the object's footprint (its box in the bundle), else its position."""
         return float(self._footprint_distance(np.array([x]), np.array([y]), inst)[0])
 
-    def goal_region_field(self, instances: tuple[GoalInstance, ...], rule: str, success_m: float):
-        """Geodesic field to where success is possible: navigable cells within the success radius
-        of an instance (``paper``) or the instances' view points (``goat_code``)."""
-        nav, x0, y0, res = self.scene.nav_grid(self.body.radius_m, self.body.height_m)
+    def view_point_field(self, instances: tuple[GoalInstance, ...]):
+        """Geodesic field to the instances' view points, as GOAT-Bench measures distance to goal
+        (``distance_to: VIEW_POINTS``) under either success rule. An episode without view points
+        gets them recomputed from the scene (the generator's construction); an instance the scene
+        does not know falls back to the navigable cells within 1 m of its position."""
         targets = []
-        if rule == "goat_code":
-            for inst in instances:
-                if inst.view_points:
-                    targets += [hab_to_map_xy(vp[0][0], vp[0][2]) for vp in inst.view_points]
-                elif inst.object_id in self.scene.by_id:  # the episode lacks them: recompute
-                    targets += view_points_for(
-                        self.scene, inst.object_id, self.body.radius_m, self.body.height_m
-                    )
-        if not targets:  # the paper rule: anywhere navigable within the success radius
-            rows, cols = np.nonzero(nav)
-            xs, ys = x0 + cols * res, y0 + rows * res
-            near = np.zeros(xs.shape, dtype=bool)
-            for inst in instances:
-                near |= self._footprint_distance(xs, ys, inst) <= success_m
-            targets = list(zip(xs[near].tolist(), ys[near].tolist(), strict=True))
+        for inst in instances:
+            if inst.view_points:
+                targets += [hab_to_map_xy(vp[0][0], vp[0][2]) for vp in inst.view_points]
+            elif inst.object_id in self.scene.by_id:
+                targets += view_points_for(self.scene, inst.object_id, self.body.radius_m, self.body.height_m)
+            else:
+                targets += self._near_position(inst, 1.0)
         return self.scene.geodesic_field(targets, self.body.radius_m, self.body.height_m)
+
+    def _near_position(self, inst: GoalInstance, within_m: float) -> list[tuple[float, float]]:
+        nav, x0, y0, res = self.scene.nav_grid(self.body.radius_m, self.body.height_m)
+        rows, cols = np.nonzero(nav)
+        xs, ys = x0 + cols * res, y0 + rows * res
+        near = self._footprint_distance(xs, ys, inst) <= within_m
+        return list(zip(xs[near].tolist(), ys[near].tolist(), strict=True))
+
+    def objects_near(self, x: float, y: float, radius_m: float) -> list[tuple[int, str]]:
+        """(id, category) of every object whose footprint is within ``radius_m`` of (x, y)."""
+        xs, ys = np.array([x]), np.array([y])
+        out = []
+        for o in self.scene.objects:
+            p = o.prism
+            if footprint_distance(xs, ys, p.cx, p.cy, p.hx, p.hy, p.yaw)[0] <= radius_m:
+                out.append((o.id, o.category))
+        return out
 
     def _footprint_distance(self, xs: np.ndarray, ys: np.ndarray, inst: GoalInstance) -> np.ndarray:
         obj = self.scene.by_id.get(inst.object_id)
@@ -151,9 +180,7 @@ class BuiltinBackend:
             gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])
             return np.hypot(xs - gx, ys - gy)
         p = obj.prism
-        c, s = math.cos(p.yaw), math.sin(p.yaw)
-        lx, ly = c * (xs - p.cx) + s * (ys - p.cy), -s * (xs - p.cx) + c * (ys - p.cy)
-        return np.hypot(np.maximum(np.abs(lx) - p.hx, 0.0), np.maximum(np.abs(ly) - p.hy, 0.0))
+        return footprint_distance(xs, ys, p.cx, p.cy, p.hx, p.hy, p.yaw)
 
     def geodesic(self, field, x: float, y: float) -> float:
         return self.scene.sample_field(field, x, y)
@@ -171,9 +198,7 @@ def view_points_for(
     ys = np.arange(p.cy - reach, p.cy + reach + 1e-9, res)
     gx, gy = np.meshgrid(xs, ys)
     gx, gy = gx.ravel(), gy.ravel()
-    c, s = math.cos(p.yaw), math.sin(p.yaw)
-    lx, ly = c * (gx - p.cx) + s * (gy - p.cy), -s * (gx - p.cx) + c * (gy - p.cy)
-    d = np.hypot(np.maximum(np.abs(lx) - p.hx, 0.0), np.maximum(np.abs(ly) - p.hy, 0.0))
+    d = footprint_distance(gx, gy, p.cx, p.cy, p.hx, p.hy, p.yaw)
     ok = (d <= within_m) & scene.navigable(gx, gy, radius, agent_height)
     out = []
     for x, y in zip(gx[ok], gy[ok], strict=True):

@@ -11,7 +11,8 @@ from pathlib import Path
 
 from edge.config.loader import ConfigError, load
 from sim_harness.episodes import EpisodeError, load_episodes, write_split
-from sim_harness.oracle import OracleConfig
+from sim_harness.metrics import json_safe
+from sim_harness.perception_models import DEFAULT_PRESET, PRESETS, RELEVANCE_MODES, make_preset
 from sim_harness.scene import SceneError
 
 DATA = Path(__file__).parent / "data"
@@ -22,10 +23,20 @@ BUNDLED_SCENES = DATA / "scenes"
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim_harness.runner import RunOptions, run
 
+    if args.resume:
+        if args.out is not None and Path(args.out) != Path(args.resume):
+            print(
+                f"sim_harness: --resume {args.resume} and --out {args.out} disagree; give one",
+                file=sys.stderr,
+            )
+            return 2
+        args.out = args.resume
+    out = Path(args.out or "out/sim")
     cfg = load(args.profile)
     cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
     if args.no_memory:
         cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
+    preset = _preset(args)
     episodes = load_episodes(args.episodes)
     if args.limit is not None:
         episodes = episodes[: args.limit]
@@ -34,18 +45,62 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 2
     backend = _backend(args, cfg)
     opts = RunOptions(
-        agents=args.agents,
-        rule=args.rule,
-        seed=args.seed,
-        max_steps=args.max_steps,
-        oracle=OracleConfig(miss_rate=args.miss_rate, false_positive_rate=args.false_positive_rate),
+        agents=args.agents, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=preset
     )
-    out = Path(args.out)
-    metrics = run(episodes, backend, cfg, opts, out, record_first=args.record)
-    keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
-    print(json.dumps({k: metrics[k] for k in keys}))
+    info = {
+        "episodes": str(args.episodes),
+        "scenes": str(args.scenes),
+        "profile": args.profile,
+        "backend": args.backend,
+    }
+    print(f"perception: {preset.describe()['summary']}", file=sys.stderr)
+    try:
+        metrics = run(
+            episodes, backend, cfg, opts, out, record_first=args.record, resume=bool(args.resume), info=info
+        )
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished results are in {out}; continue with --resume {out}", file=sys.stderr)
+        return 130
+    keys = (
+        "subtask_sr",
+        "spl",
+        "soft_spl",
+        "dtg_at_stop",
+        "dtg_at_end",
+        "episode_sr",
+        "false_stop_share",
+        "budget_exhausted_share",
+        "n_subtasks",
+        "n_measured",
+        "n_unreachable",
+        "n_episodes",
+        "n_errored_episodes",
+    )
+    line = {"perception": metrics["run"]["perception"]["short"], **{k: metrics.get(k) for k in keys}}
+    print(json.dumps(json_safe(line)))
     print(f"results: {out / 'metrics.json'}, {out / 'subtasks.csv'}, pictures in {out / 'episodes'}")
+    if metrics["errors"]:
+        print(
+            f"sim_harness: {len(metrics['errors'])} episode(s) failed with an error "
+            f"(see {out / 'errors.log'})",
+            file=sys.stderr,
+        )
+        return 1
     return 0
+
+
+def _preset(args):
+    overrides = list(args.perception_param or [])
+    for flag in ("miss_rate", "false_positive_rate"):
+        value = getattr(args, flag)
+        if value is not None:
+            if args.perception_model != "ideal":
+                raise ValueError(
+                    f"--{flag.replace('_', '-')} applies to --perception-model ideal; the simulated "
+                    "models set recall and false positives through --perception-param detector.KEY=VALUE"
+                )
+            overrides.append(f"{flag}={value}")
+    return make_preset(args.perception_model, overrides, args.relevance)
 
 
 def _backend(args, cfg):
@@ -79,7 +134,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     per_scene = {}
     for k in range(args.scenes):
         seed = args.seed + k
-        doc = generate_scene(seed)
+        doc = generate_scene(seed, style=args.style)
         (out / "scenes" / f"{doc['name']}.scene.json.gz").write_bytes(
             gzip.compress(json.dumps(doc, separators=(",", ":")).encode(), mtime=0)
         )
@@ -90,6 +145,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+STYLES = ("grid", "corridor")  # sim_harness.generator.STYLES, without importing the generator here
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim_harness", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -98,14 +156,32 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenes", default=str(BUNDLED_SCENES), help="directory of scene bundles")
     r.add_argument("--agents", type=int, default=1, choices=(1, 2, 3))
     r.add_argument("--profile", default="sim_goat")
-    r.add_argument("--out", default="out/sim")
+    r.add_argument("--out", default=None, help="results directory (default out/sim)")
+    r.add_argument(
+        "--resume", metavar="DIR", default=None, help="continue a run in DIR: skip finished episodes"
+    )
     r.add_argument("--limit", type=int, default=None, help="run only the first K episodes")
     r.add_argument("--policy", default="anygoal", choices=("anygoal", "nearest_frontier"))
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--rule", default="paper", choices=("paper", "goat_code"), help="success rule")
     r.add_argument("--max-steps", type=int, default=None, help="per subtask (default: the profile's)")
-    r.add_argument("--miss-rate", type=float, default=0.0, help="oracle perception: missed detections")
-    r.add_argument("--false-positive-rate", type=float, default=0.0, help="oracle: wrong-object detections")
+    r.add_argument(
+        "--perception-model",
+        default=DEFAULT_PRESET,
+        choices=tuple(PRESETS),
+        help=f"simulated perception preset (default {DEFAULT_PRESET}; ideal is the ground-truth ORACLE)",
+    )
+    r.add_argument(
+        "--perception-param",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="override one preset parameter, e.g. detector.recall_max=0.5 or noise.depth_sigma_k=0.01",
+    )
+    r.add_argument("--relevance", default=None, choices=RELEVANCE_MODES, help="value-map relevance source")
+    r.add_argument("--miss-rate", type=float, default=None, help="ideal (oracle) only: missed detections")
+    r.add_argument(
+        "--false-positive-rate", type=float, default=None, help="ideal only: wrong-object detections"
+    )
     r.add_argument("--no-memory", action="store_true", help="object memory off (the paper's behaviour)")
     r.add_argument("--record", action="store_true", help="record the first episode for parity replay")
     r.add_argument("--backend", default="builtin", choices=("builtin", "habitat"))
@@ -119,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--episodes-per-scene", type=int, default=3)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--split", default="bundled")
+    g.add_argument("--style", default="grid", choices=STYLES, help="grid (the bundled style) or corridor")
     g.set_defaults(func=_cmd_generate)
     return p
 
@@ -127,6 +204,6 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, EpisodeError, SceneError, ValueError) as exc:
+    except (ConfigError, EpisodeError, SceneError, ValueError, OSError) as exc:
         print(f"sim_harness: {exc}", file=sys.stderr)
         return 2

@@ -9,6 +9,7 @@ floor, and carry view points and rendered image-goal cameras.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -80,6 +81,80 @@ PRIORS: dict[str, list[Item]] = {
         Item("plant", (0.4, 0.4, 1.1), "wall", (0, 1)),
     ],
 }
+# The held-out style's furniture: other rooms, other habits (a desk in a bedroom, a plant in a
+# bathroom, an eat-in kitchen) and categories the bundled set does not have.
+PRIORS_CORRIDOR: dict[str, list[Item]] = {
+    "living room": [
+        Item("sofa", (2.2, 0.95, 0.85), "wall", (1, 1)),
+        Item("armchair", (0.9, 0.9, 0.95), "centre", (0, 1)),
+        Item("tv stand", (1.6, 0.45, 0.6), "wall", (1, 1)),
+        Item("coffee table", (1.1, 0.6, 0.45), "centre", (0, 1)),
+        Item("plant", (0.45, 0.45, 1.3), "wall", (1, 2)),
+        Item("cabinet", (1.0, 0.45, 1.0), "wall", (0, 1)),
+    ],
+    "kitchen": [
+        Item("refrigerator", (0.75, 0.7, 1.9), "wall", (1, 1)),
+        Item("stove", (0.6, 0.6, 0.9), "wall", (1, 1)),
+        Item("sink", (0.9, 0.6, 0.9), "wall", (1, 1)),
+        Item("kitchen cabinet", (1.0, 0.6, 0.9), "wall", (1, 3)),
+        Item("dining table", (1.2, 0.8, 0.75), "centre", (0, 1)),
+        Item("chair", (0.45, 0.45, 0.9), "centre", (1, 2)),
+    ],
+    "bedroom": [
+        Item("bed", (2.0, 1.4, 0.5), "wall", (1, 1)),
+        Item("nightstand", (0.45, 0.4, 0.6), "wall", (0, 2)),
+        Item("wardrobe", (1.0, 0.6, 2.1), "wall", (0, 1)),
+        Item("dresser", (1.1, 0.5, 0.9), "wall", (0, 1)),
+        Item("desk", (1.2, 0.6, 0.75), "wall", (0, 1)),
+        Item("chair", (0.5, 0.5, 0.9), "centre", (0, 1)),
+    ],
+    "bathroom": [
+        Item("toilet", (0.45, 0.7, 0.8), "wall", (1, 1)),
+        Item("washbasin", (0.6, 0.45, 0.85), "wall", (1, 1)),
+        Item("bathtub", (1.6, 0.75, 0.6), "wall", (0, 1)),
+        Item("plant", (0.35, 0.35, 0.9), "wall", (0, 1)),
+        Item("cabinet", (0.6, 0.35, 0.8), "wall", (0, 1)),
+    ],
+    "office": [
+        Item("desk", (1.6, 0.75, 0.75), "wall", (1, 1)),
+        Item("office chair", (0.6, 0.6, 1.05), "centre", (1, 1)),
+        Item("bookshelf", (0.9, 0.35, 2.0), "wall", (0, 2)),
+        Item("armchair", (0.8, 0.8, 0.9), "wall", (0, 1)),
+        Item("plant", (0.4, 0.4, 1.2), "wall", (0, 2)),
+    ],
+    "dining room": [
+        Item("dining table", (1.8, 1.0, 0.75), "centre", (1, 1)),
+        Item("chair", (0.5, 0.5, 0.9), "wall", (2, 4)),
+        Item("cabinet", (1.4, 0.45, 0.9), "wall", (0, 1)),
+        Item("plant", (0.4, 0.4, 1.2), "wall", (0, 1)),
+    ],
+    "laundry room": [
+        Item("washing machine", (0.6, 0.6, 0.85), "wall", (1, 1)),
+        Item("dryer", (0.6, 0.6, 0.85), "wall", (0, 1)),
+        Item("sink", (0.6, 0.5, 0.9), "wall", (0, 1)),
+        Item("shelf", (0.9, 0.4, 1.8), "wall", (0, 1)),
+    ],
+    "storage": [
+        Item("shelf", (1.0, 0.45, 1.9), "wall", (1, 2)),
+        Item("filing cabinet", (0.5, 0.6, 1.0), "wall", (0, 1)),
+        Item("bookshelf", (0.9, 0.35, 1.8), "wall", (0, 1)),
+    ],
+    "hallway": [
+        Item("shoe rack", (0.8, 0.35, 0.5), "wall", (0, 1)),
+        Item("coat rack", (0.45, 0.45, 1.7), "wall", (0, 1)),
+        Item("plant", (0.4, 0.4, 1.1), "wall", (0, 1)),
+    ],
+}
+CORRIDOR_ROOMS = [
+    "living room",
+    "kitchen",
+    "bedroom",
+    "bedroom",
+    "bathroom",
+    "office",
+    "laundry room",
+    "storage",
+]
 COLOURS = {
     "white": (235, 235, 230),
     "black": (35, 35, 38),
@@ -100,10 +175,32 @@ def _rect_overlap(a, b, margin=0.0) -> bool:
     )
 
 
-def generate_scene(seed: int, name: str | None = None) -> dict:
-    """A scene bundle document (Habitat coordinates, as the format specifies)."""
+STYLES = ("grid", "corridor")
+
+
+def generate_scene(seed: int, name: str | None = None, style: str = "grid") -> dict:
+    """A scene bundle document (Habitat coordinates, as the format specifies).
+
+    ``grid``: the bundled style, a 2x2 or 2x3 grid of rooms joined by a spanning tree of doors.
+    ``corridor``: a different style for held-out tests, rooms on both sides of a long hallway,
+    other furniture priors (``PRIORS_CORRIDOR``) and sizes varied by up to 25 %.
+    """
+    if style not in STYLES:
+        raise ValueError(f"scene style must be one of {', '.join(STYLES)}, got {style!r}")
     rng = np.random.default_rng(seed)
-    name = name or f"apt_{seed:04d}"
+    if style == "grid":
+        name = name or f"apt_{seed:04d}"
+        rooms, types, walls, door_zones = _grid_layout(rng)
+        objects = _furnish(rng, rooms, types, door_zones, PRIORS, size_jitter=0.0)
+    else:
+        name = name or f"cor_{seed:04d}"
+        rooms, types, walls, door_zones = _corridor_layout(rng)
+        objects = _furnish(rng, rooms, types, door_zones, PRIORS_CORRIDOR, size_jitter=0.25)
+    _describe(objects)
+    return _document(name, rooms, types, walls, objects)
+
+
+def _grid_layout(rng):
     n_rows, n_cols = (2, 2) if rng.random() < 0.5 else (2, 3)
     widths = rng.uniform(3.2, 4.6, n_cols)
     heights = rng.uniform(3.0, 4.2, n_rows)
@@ -173,12 +270,54 @@ def generate_scene(seed: int, name: str | None = None) -> dict:
                 add_wall(d[2] + DOOR_W / 2, y, hi, y)
             else:
                 add_wall(lo, y, hi, y)
+    return [rooms[k] for k in sorted(rooms)], types, walls, door_zones
 
+
+def _corridor_layout(rng):
+    """A hallway 1.4-1.9 m wide and 9-14 m long, rooms on both sides, one door each to the hall."""
+    length, hall = rng.uniform(9.0, 14.0), rng.uniform(1.4, 1.9)
+    X0, X1, yh0, yh1 = -length / 2, length / 2, -hall / 2, hall / 2
+    Y0, Y1 = yh0 - rng.uniform(3.0, 4.2), yh1 + rng.uniform(3.0, 4.2)
+
+    def cuts():
+        xs = [X0]
+        while X1 - xs[-1] > 5.4:
+            xs.append(xs[-1] + rng.uniform(2.7, 4.6))
+        return [*xs, X1]
+
+    top, bottom = cuts(), cuts()
+    n = len(top) + len(bottom) - 2
+    pool = [str(t) for t in rng.permutation(CORRIDOR_ROOMS)]
+    types = ["hallway"] + [pool[k % len(pool)] for k in range(n)]
+    rooms = [(X0, yh0, X1, yh1)]
+    rooms += [(a, yh1, b, Y1) for a, b in itertools.pairwise(top)]
+    rooms += [(a, Y0, b, yh0) for a, b in itertools.pairwise(bottom)]
+    walls, door_zones = [], []
+    for seg in (((X0, Y0), (X1, Y0)), ((X0, Y1), (X1, Y1)), ((X0, Y0), (X0, Y1)), ((X1, Y0), (X1, Y1))):
+        walls.append(seg)
+    for xs, y, y_far in ((top, yh1, Y1), (bottom, yh0, Y0)):
+        doors = [rng.uniform(a + 0.5 + DOOR_W / 2, b - 0.5 - DOOR_W / 2) for a, b in itertools.pairwise(xs)]
+        edge = X0
+        for d in doors:  # the hall wall, with one door per room
+            walls.append(((edge, y), (d - DOOR_W / 2, y)))
+            edge = d + DOOR_W / 2
+            door_zones.append((d - DOOR_W / 2 - 0.1, y - 1.0, d + DOOR_W / 2 + 0.1, y + 1.0))
+        walls.append(((edge, y), (X1, y)))
+        for x in xs[1:-1]:  # walls between neighbouring rooms
+            walls.append(((x, y), (x, y_far)))
+    return rooms, types, walls, door_zones
+
+
+def _furnish(rng, rooms, types, door_zones, priors, size_jitter: float) -> list[dict]:
     objects, placed, next_id = [], [], 1
-    for (r, c), rtype in zip(sorted(rooms), types, strict=True):
-        x0, y0, x1, y1 = rooms[(r, c)]
+    for (x0, y0, x1, y1), rtype in zip(rooms, types, strict=True):
         inner = (x0 + WALL_T / 2, y0 + WALL_T / 2, x1 - WALL_T / 2, y1 - WALL_T / 2)
-        for item in PRIORS[rtype]:
+        for item in priors[rtype]:
+            if size_jitter > 0:
+                f = rng.uniform(1 - size_jitter, 1 + size_jitter, 3)
+                item = Item(
+                    item.category, tuple(float(v) for v in np.array(item.size) * f), item.where, item.count
+                )
             for _ in range(int(rng.integers(item.count[0], item.count[1] + 1))):
                 fp = _place(rng, item, inner, placed, door_zones)
                 if fp is None:
@@ -200,7 +339,10 @@ def generate_scene(seed: int, name: str | None = None) -> dict:
                     }
                 )
                 next_id += 1
+    return objects
 
+
+def _describe(objects: list[dict]) -> None:
     for o in objects:
         cx, cy = (o["rect"][0] + o["rect"][2]) / 2, (o["rect"][1] + o["rect"][3]) / 2
         others = [p for p in objects if p is not o and p["room"] == o["room"]]
@@ -214,6 +356,8 @@ def generate_scene(seed: int, name: str | None = None) -> dict:
         where = f"next to the {near['colour']} {near['category']}" if near else "against the wall"
         o["description"] = f"the {o['colour']} {o['category']} in the {o['room']}, {where}"
 
+
+def _document(name, rooms, types, walls, objects) -> dict:
     # Convert to the bundle (Habitat) frame: map (x, y) -> [x_h, z_h] = [-y, -x].
     def hab(x, y):
         return [round(v, 4) for v in map_to_hab_xz(x, y)]
@@ -225,7 +369,7 @@ def generate_scene(seed: int, name: str | None = None) -> dict:
         "ceiling_y": CEILING,
         "rooms": [
             {"name": t, "polygon": [hab(a[0], a[1]), hab(a[2], a[1]), hab(a[2], a[3]), hab(a[0], a[3])]}
-            for a, t in zip([rooms[k] for k in sorted(rooms)], types, strict=True)
+            for a, t in zip(rooms, types, strict=True)
         ],
         "walls": [],
         "objects": [],

@@ -17,6 +17,7 @@ import numpy as np
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.geometry.transforms import Pose2D
+from sim_harness.backend import footprint_distance
 from sim_harness.episodes import Episode, GoalInstance, ImageGoalParams
 from sim_harness.frames import hab_pose, hab_to_map_xy, map_to_hab_xz
 from sim_harness.renderer import Frame
@@ -74,6 +75,7 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
         self.sim = None
         self.n = 0
         self.scene = None  # pictures need a scene bundle; Habitat runs write none
+        self._box_cache: dict | None = None
 
     def _configure(self, scene_path: str, n_agents: int):
         hs = habitat_sim
@@ -117,6 +119,7 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
         if self.sim is not None:
             self.sim.close()
         self.sim = habitat_sim.Simulator(self._configure(path, n_agents))
+        self._box_cache = None
         self.n = n_agents
         for i in range(n_agents):
             state = habitat_sim.AgentState()
@@ -134,7 +137,11 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
         obs = self.sim.get_sensor_observations(agent)
         return Frame(obs["rgb"][..., :3], obs["depth"].astype(np.float32), obs["semantic"].astype(np.int32))
 
-    def act(self, agent: int, action: Action) -> Pose2D:
+    def act(
+        self, agent: int, action: Action, forward_m: float | None = None, turn_rad: float | None = None
+    ) -> Pose2D:
+        if forward_m is not None or turn_rad is not None:
+            raise ValueError("actuation noise is not wired into the Habitat backend; use --backend builtin")
         name = {
             Action.FORWARD: "move_forward",
             Action.TURN_LEFT: "turn_left",
@@ -148,10 +155,31 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
         raise NotImplementedError("image goals under Habitat need a dedicated camera agent; not wired yet")
 
     def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float:
-        gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])
-        return math.hypot(x - gx, y - gy)
+        """The built-in backend's definition: Euclidean distance to the object's footprint (its
+        semantic bounding box seen from above), else to its position."""
+        box = self._boxes().get(inst.object_id)
+        if box is None:
+            gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])
+            return math.hypot(x - gx, y - gy)
+        return float(footprint_distance(np.array([x]), np.array([y]), *box)[0])
 
-    def goal_region_field(self, instances, rule: str, success_m: float):
+    def _boxes(self) -> dict[int, tuple[float, float, float, float, float]]:
+        if self._box_cache is None:
+            self._box_cache = semantic_footprints(self.sim.semantic_scene.objects)
+        return self._box_cache
+
+    def objects_near(self, x: float, y: float, radius_m: float) -> list[tuple[int, str]]:
+        out = []
+        for obj in self.sim.semantic_scene.objects:
+            oid = _object_id(obj)
+            box = self._boxes().get(oid)
+            if box is not None and footprint_distance(np.array([x]), np.array([y]), *box)[0] <= radius_m:
+                out.append((oid, obj.category.name() if obj.category is not None else ""))
+        return out
+
+    def view_point_field(self, instances):
+        """The instances' view points (GOAT-Bench VIEW_POINTS), as Habitat positions; an instance
+        without view points contributes its position."""
         return [vp[0] for g in instances for vp in g.view_points] or [g.position for g in instances]
 
     def geodesic(self, field, x: float, y: float) -> float:
@@ -160,3 +188,25 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
         path.requested_start = np.array([hx, self.sim.get_agent(0).get_state().position[1], hz])
         path.requested_ends = [np.array(p) for p in field]
         return float(path.geodesic_distance) if self.sim.pathfinder.find_path(path) else math.inf
+
+
+def _object_id(obj) -> int | None:
+    """GOAT-Bench compares its ``object_id`` with the semantic object's id (``obj.id == object_id``,
+    goat_bench/utils/utils.py); HM3D ids are strings ending in the number."""
+    raw = str(getattr(obj, "id", ""))
+    tail = raw.rsplit("_", 1)[-1]
+    return int(tail) if tail.lstrip("-").isdigit() else None
+
+
+def semantic_footprints(objects) -> dict[int, tuple[float, float, float, float, float]]:
+    """object id -> (cx, cy, hx, hy, yaw) in the map frame from each semantic object's axis-aligned
+    box (Habitat x/z extents become map y/x half extents). Pure: tested without habitat-sim."""
+    out = {}
+    for obj in objects:
+        oid = _object_id(obj)
+        if oid is None:
+            continue
+        c, sz = np.asarray(obj.aabb.center, float), np.asarray(obj.aabb.sizes, float)
+        cx, cy = hab_to_map_xy(c[0], c[2])
+        out[oid] = (cx, cy, sz[2] / 2.0, sz[0] / 2.0, 0.0)
+    return out

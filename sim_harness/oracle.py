@@ -1,15 +1,14 @@
-"""ORACLE perception for simulation: goal masks read from the instance image, not from a model.
+"""ORACLE perception for simulation (the ``ideal`` preset): goal masks read from the instance
+image, not from a model; an ablation, never the default.
 
-Reported as an oracle everywhere. Object subtasks see every instance of the category (and its
-children); image and description subtasks only the exact instance. ``miss_rate`` drops true
-detections and ``false_positive_rate`` adds a confident detection of a wrong visible object, so
-the failure-mode shift of the paper's perception ablation can be reproduced. Relevance for the
-value map comes from the same source: high when a goal instance is in view, low otherwise.
+Reported as ORACLE everywhere. Object subtasks see every instance of the category (and its
+children); image and description subtasks only the exact instance, at any range and on every
+object; relevance is high when a goal instance is anywhere in the frame. ``miss_rate`` drops
+true detections and ``false_positive_rate`` adds a confident detection of a wrong visible object.
+The honest presets are in ``sim_harness.sim_perception``.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,23 +16,10 @@ from edge.decision.goals import Goal
 from edge.mapping.goal_projector import GoalDetection
 from edge.perception.interface import PerceptionInput, PerceptionOutput
 from sim_harness.episodes import Subtask
+from sim_harness.perception_models import OracleConfig, Preset
 from sim_harness.scene import Scene
 
-
-@dataclass(frozen=True)
-class OracleConfig:
-    miss_rate: float = 0.0
-    false_positive_rate: float = 0.0
-    confidence: float = 0.9
-    min_area_px: int = 100
-    relevance_seen: float = 0.9
-    relevance_unseen: float = 0.2
-
-    def __post_init__(self) -> None:
-        for name in ("miss_rate", "false_positive_rate", "confidence"):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"oracle {name} must be in [0, 1], got {v!r}")
+__all__ = ["OracleConfig", "OraclePerception"]
 
 
 class OraclePerception:
@@ -51,14 +37,7 @@ class OraclePerception:
     # --- the Perception interface ------------------------------------------------------------
 
     def describe(self) -> dict:
-        return {
-            "name": "ORACLE",
-            "summary": (
-                f"ORACLE (instance masks; miss {self.cfg.miss_rate:.2f}, "
-                f"false positive {self.cfg.false_positive_rate:.2f})"
-            ),
-            "params": {k: getattr(self.cfg, k) for k in self.cfg.__dataclass_fields__},
-        }
+        return Preset("ideal", self.cfg).describe()
 
     def begin_subtask(self, subtask: Subtask, scene: Scene) -> None:
         self._subtask, self._scene = subtask, scene

@@ -1,8 +1,17 @@
 """Run GOAT-Bench episodes: the runtime's agents drive a simulator backend; measure and write results.
 
 A subtask ends at the first accepted STOP of any agent (in the fixed agent order) or when the
-step budget is spent; success is judged where the stopping agent stands. Its SPL uses that
-agent's start distance and path; at budget end the agent closest to the goal is reported.
+step budget is spent; success is judged where the stopping agent stands. The measured agent is
+the one the rule designates: the stopper, or agent 0 when the budget ran out (never the agent
+that happens to be closest, which would flatter teams). Its own start distance, path and DTG
+are reported; ``team_path_m`` sums every agent's path. A failed STOP records whether another
+agent met the success rule at that moment (``peer_at_goal``) and what the stopper stood by.
+
+Results are written as they are produced: one ``subtasks.csv`` row per finished subtask (flushed),
+``metrics.json`` after every episode (atomically). An exception inside an episode ends only that
+episode: it is recorded as failed with the error's one-line message (full traceback in
+``errors.log``) and the run goes on. ``resume=True`` keeps the complete episodes of an earlier
+run in the same directory (same options) and runs the rest.
 """
 
 from __future__ import annotations
@@ -11,8 +20,10 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,12 +31,21 @@ from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
-from edge.perception.interface import PerceptionInput
 from sim_harness.backend import Backend
 from sim_harness.episodes import Episode, Subtask
-from sim_harness.metrics import SubtaskOutcome, aggregate, subtask_row
-from sim_harness.oracle import OracleConfig, OraclePerception
+from sim_harness.metrics import (
+    CSV_FIELDS,
+    SubtaskOutcome,
+    aggregate,
+    json_safe,
+    outcome_from_row,
+    subtask_row,
+)
+from sim_harness.oracle import OraclePerception
+from sim_harness.perception_models import DEFAULT_PRESET, PRESETS, Preset
 from sim_harness.recording import Recorder
+from sim_harness.sensor_noise import NoiseProcess
+from sim_harness.sim_perception import SimFrame, SimulatedPerception, episode_seed
 from sim_harness.team import Team
 
 RULES = ("paper", "goat_code")
@@ -38,7 +58,7 @@ class RunOptions:
     rule: str = "paper"
     seed: int = 0
     max_steps: int | None = None  # per subtask; None: the profile's nav.max_steps
-    oracle: OracleConfig = field(default_factory=OracleConfig)
+    perception: Preset = field(default_factory=lambda: PRESETS[DEFAULT_PRESET])
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -51,6 +71,8 @@ class EpisodeLog:
     paths: list[list[tuple[float, float]]]
     stops: list[tuple[float, float, bool, int]]  # x, y, success, subtask index
     outcomes: list[SubtaskOutcome]
+    error: str = ""  # one line; the full traceback is in ``trace``
+    trace: str = ""
 
 
 def goal_for(subtask: Subtask, backend: Backend) -> Goal:
@@ -64,13 +86,25 @@ def goal_for(subtask: Subtask, backend: Backend) -> Goal:
     return Goal("object", subtask.category)
 
 
+def build_perception(preset: Preset, cfg: EdgeConfig, seed: int, objects: bool):
+    if preset.is_oracle:
+        return OraclePerception(preset.perception, seed=seed, objects=objects)
+    return SimulatedPerception(preset, cfg, seed=seed, objects=objects)
+
+
+def one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
 class EpisodeSim:
-    """The simulator's side of one episode: the world, perception, the clock and the bookkeeping
-    of each subtask (start distance, path, success, outcome).
+    """The simulator's side of one episode: the world, perception, sensor noise, the clock and
+    the bookkeeping of each subtask (start distance, path, success, outcome).
 
     The harness loop below and the runtime's simulator source drive this same object, so both
     judge success, count steps and measure paths identically. Per subtask: ``begin`` -> (``observe``
-    -> the team decides -> ``apply``) until ``apply`` says the subtask ended -> ``end``.
+    -> the team decides -> ``apply``) until ``apply`` says the subtask ended -> ``end``; after an
+    exception, ``abort`` closes the episode's remaining subtasks as errors.
     """
 
     def __init__(
@@ -78,17 +112,17 @@ class EpisodeSim:
     ):
         self.episode, self.backend, self.cfg, self.opts = episode, backend, cfg, opts
         poses = backend.load(episode, opts.agents)
-        self.perception = perception or OraclePerception(
-            opts.oracle,
-            seed=hash((opts.seed, episode.scene_id, episode.episode_id)) & 0x7FFFFFFF,
-            objects=cfg.memory.enabled,
-        )
+        seed = episode_seed(opts.seed, episode.scene_id, episode.episode_id)
+        self.perception = perception or build_perception(opts.perception, cfg, seed, cfg.memory.enabled)
+        noise = opts.perception.noise
+        self.noise = NoiseProcess(noise, seed, poses) if noise.enabled else None
         self.max_steps = opts.max_steps or cfg.nav.max_steps
         self.dt = 1.0 / cfg.map.update_hz
         self.stamp = 0.0
         self.log = EpisodeLog(episode, [[(p.x, p.y)] for p in poses], [], [])
         self._subtask: Subtask | None = None
         self._goal: Goal | None = None
+        self._field = None
 
     @property
     def n_agents(self) -> int:
@@ -101,9 +135,11 @@ class EpisodeSim:
         if begin is not None:
             begin(subtask, getattr(b, "scene", None))
         self._subtask = subtask
+        self._field = None
         self._goal = self.perception.prepare_goal(goal_for(subtask, b))
-        self._region = b.goal_region_field(subtask.instances, self.opts.rule, self.cfg.nav.success_distance_m)
-        self._start_d = [b.geodesic(self._region, b.pose(i).x, b.pose(i).y) for i in range(n)]
+        fld = b.view_point_field(subtask.instances)
+        self._start_d = [b.geodesic(fld, b.pose(i).x, b.pose(i).y) for i in range(n)]
+        self._field = fld
         self._path = [0.0] * n
         self._t = 0
         self._steps = 0
@@ -116,13 +152,15 @@ class EpisodeSim:
         obs = []
         for i in range(self.opts.agents):
             fr = self.backend.render(i)
+            true_pose = self.backend.pose(i)
+            depth = fr.depth if self.noise is None else self.noise.depth(fr.depth)
             out = self.perception.perceive(
-                PerceptionInput(fr.rgb, fr.depth, self.stamp, fr.instance), self._goal, detect
+                SimFrame(fr.rgb, depth, self.stamp, fr.instance, pose=true_pose), self._goal, detect
             )
             obs.append(
                 Observation(
-                    depth=fr.depth,
-                    pose=self.backend.pose(i),
+                    depth=depth,
+                    pose=true_pose if self.noise is None else self.noise.estimates[i],
                     stamp=self.stamp,
                     rgb=fr.rgb,
                     goal_detections=out.goal_detections,
@@ -146,25 +184,48 @@ class EpisodeSim:
             if r.action is None:
                 continue
             before = self.backend.pose(i)
-            after = self.backend.act(i, r.action)
+            if self.noise is None:
+                after = self.backend.act(i, r.action)
+            else:
+                f, t = self.noise.command(
+                    r.action, self.cfg.nav.forward_m, math.radians(self.cfg.nav.turn_deg)
+                )
+                after = self.backend.act(i, r.action, forward_m=f, turn_rad=t)
+                self.noise.moved(i, before, after)
             self._path[i] += math.hypot(after.x - before.x, after.y - before.y)
             self.log.paths[i].append((after.x, after.y))
         return self._t > self.max_steps
 
-    def end(self) -> SubtaskOutcome:
-        b, opts, subtask, stopper = self.backend, self.opts, self._subtask, self._stopper
-        end_d = [b.geodesic(self._region, b.pose(i).x, b.pose(i).y) for i in range(opts.agents)]
-        who = stopper if stopper is not None else min(range(opts.agents), key=lambda i: end_d[i])
-        p = b.pose(who)
-        if stopper is None:
-            success = False
-        elif opts.rule == "paper":
-            success = (
-                min(b.distance_to_instance(p.x, p.y, g) for g in subtask.instances)
+    def _dtg(self, i: int) -> float:
+        p = self.backend.pose(i)
+        return self.backend.geodesic(self._field, p.x, p.y)
+
+    def _succeeds(self, i: int) -> bool:
+        """Whether agent ``i`` stopping where it stands meets the success rule."""
+        b, p = self.backend, self.backend.pose(i)
+        if self.opts.rule == "paper":
+            return (
+                min(b.distance_to_instance(p.x, p.y, g) for g in self._subtask.instances)
                 <= self.cfg.nav.success_distance_m
             )
-        else:
-            success = end_d[who] < GOAT_CODE_SUCCESS_M
+        return self._dtg(i) < GOAT_CODE_SUCCESS_M
+
+    def _false_stop_kind(self, i: int) -> str:
+        p = self.backend.pose(i)
+        near = self.backend.objects_near(p.x, p.y, self.cfg.nav.success_distance_m)
+        valid = {g.object_id for g in self._subtask.instances}
+        if any(
+            oid not in valid and cat.strip().lower() == self._subtask.category.strip().lower()
+            for oid, cat in near
+        ):
+            return "wrong_instance"
+        return "other_object" if any(oid not in valid for oid, _ in near) else "no_object"
+
+    def end(self) -> SubtaskOutcome:
+        subtask, stopper = self._subtask, self._stopper
+        who = 0 if stopper is None else stopper
+        success = stopper is not None and self._succeeds(stopper)
+        failed_stop = stopper is not None and not success
         outcome = SubtaskOutcome(
             episode_id=self.episode.episode_id,
             scene_id=self.episode.scene_id,
@@ -175,15 +236,66 @@ class EpisodeSim:
             success=success,
             start_distance_m=self._start_d[who],
             path_length_m=self._path[who],
-            end_distance_m=end_d[who],
+            end_distance_m=self._dtg(who),
             steps=self._steps,
             agent=who,
+            team_path_m=sum(self._path),
+            peer_at_goal=failed_stop and any(self._succeeds(j) for j in range(self.opts.agents) if j != who),
+            false_stop_kind=self._false_stop_kind(who) if failed_stop else "",
         )
         self.log.outcomes.append(outcome)
         if stopper is not None:
+            p = self.backend.pose(stopper)
             self.log.stops.append((p.x, p.y, success, subtask.index))
         self._subtask = None
         return outcome
+
+    def abort(self, message: str) -> list[SubtaskOutcome]:
+        """Close the subtask in progress and every later one as errors (failed, with the message).
+        Distances are measured from agent 0 where it stands, so the errors still count in every
+        average; where even that fails they are NaN (``n_unmeasured``)."""
+        out = []
+        current = self._subtask
+        for sub in self.episode.subtasks[len(self.log.outcomes) :]:
+            in_progress = current is not None and sub.index == current.index
+            try:
+                fld = (
+                    self._field
+                    if in_progress and self._field is not None
+                    else self.backend.view_point_field(sub.instances)
+                )
+                p = self.backend.pose(0)
+                dtg = self.backend.geodesic(fld, p.x, p.y)
+                d = self._start_d[0] if in_progress and self._field is not None else dtg
+            except Exception:
+                d = dtg = math.nan
+            outcome = _error_outcome(self.episode, sub, message, d, dtg)
+            if in_progress and self._field is not None:
+                outcome = dataclasses.replace(
+                    outcome, path_length_m=self._path[0], steps=self._steps, team_path_m=sum(self._path)
+                )
+            self.log.outcomes.append(outcome)
+            out.append(outcome)
+        self._subtask = None
+        return out
+
+
+def _error_outcome(episode: Episode, sub: Subtask, message: str, d: float, dtg: float) -> SubtaskOutcome:
+    return SubtaskOutcome(
+        episode_id=episode.episode_id,
+        scene_id=episode.scene_id,
+        index=sub.index,
+        modality=sub.modality,
+        category=sub.category,
+        stopped=False,
+        success=False,
+        start_distance_m=d,
+        path_length_m=0.0,
+        end_distance_m=dtg,
+        steps=0,
+        agent=0,
+        error=message,
+    )
 
 
 def run_episode(
@@ -193,22 +305,44 @@ def run_episode(
     opts: RunOptions,
     recorder: Recorder | None = None,
     perception=None,
+    on_subtask=None,
+    record_errors: bool = False,
 ) -> EpisodeLog:
-    team = Team(cfg, opts.agents)
-    sim = EpisodeSim(episode, backend, cfg, opts, perception)
-    for subtask in episode.subtasks:
-        goal = sim.begin(subtask)
-        team.start_goal(goal, sim.stamp, sim.max_steps)
-        if recorder:
-            recorder.goal(goal, sim.stamp, sim.max_steps)
-        while True:
-            obs = sim.observe()
-            results = team.step(obs)
+    """Run one episode. ``on_subtask(outcome)`` is called as each subtask ends. With
+    ``record_errors`` an exception ends the episode as failed (``EpisodeLog.error``) instead of
+    propagating; KeyboardInterrupt always propagates."""
+    emit = on_subtask or (lambda o: None)
+    try:
+        sim = EpisodeSim(episode, backend, cfg, opts, perception)
+    except Exception as exc:
+        if not record_errors:
+            raise
+        msg = one_line(exc)
+        outcomes = [_error_outcome(episode, s, msg, math.nan, math.nan) for s in episode.subtasks]
+        for o in outcomes:
+            emit(o)
+        return EpisodeLog(episode, [], [], outcomes, error=msg, trace=traceback.format_exc())
+    try:
+        team = Team(cfg, opts.agents)
+        for subtask in episode.subtasks:
+            goal = sim.begin(subtask)
+            team.start_goal(goal, sim.stamp, sim.max_steps)
             if recorder:
-                recorder.step(obs, results)
-            if sim.apply(results):
-                break
-        sim.end()
+                recorder.goal(goal, sim.stamp, sim.max_steps)
+            while True:
+                obs = sim.observe()
+                results = team.step(obs)
+                if recorder:
+                    recorder.step(obs, results)
+                if sim.apply(results):
+                    break
+            emit(sim.end())
+    except Exception as exc:
+        if not record_errors:
+            raise
+        sim.log.error, sim.log.trace = one_line(exc), traceback.format_exc()
+        for o in sim.abort(sim.log.error):
+            emit(o)
     return sim.log
 
 
@@ -217,17 +351,64 @@ class Progress:
 
     def __init__(self, total: int, stream=sys.stderr):
         self.total, self.stream, self.t0, self.done = total, stream, time.perf_counter(), 0
+        self.skipped = 0
 
-    def update(self, note: str) -> None:
+    def update(self, note: str, skipped: bool = False) -> None:
         self.done += 1
+        self.skipped += skipped
+        ran = self.done - self.skipped
         frac = self.done / max(self.total, 1)
         el = time.perf_counter() - self.t0
-        eta = el / frac - el if frac > 0 else 0.0
+        left = self.total - self.done
+        eta = el / ran * left if ran > 0 else 0.0
         bar = "#" * int(24 * frac) + "." * (24 - int(24 * frac))
         self.stream.write(f"\r[{bar}] {self.done}/{self.total} episodes  {note}  eta {eta:5.0f}s ")
         self.stream.flush()
         if self.done == self.total:
             self.stream.write("\n")
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    """Atomically: a crash mid-write leaves the previous file, never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(json_safe(doc), indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+class _Results:
+    """``subtasks.csv``, appended and flushed per subtask. On resume, rows of complete episodes
+    are kept (and returned), rows of an episode cut short are dropped: it runs again whole."""
+
+    def __init__(self, path: Path, episodes: list[Episode], resume: bool):
+        self.path = path
+        self.kept: list[SubtaskOutcome] = []
+        if resume and path.is_file():
+            with path.open(newline="") as f:
+                rows = [outcome_from_row(r) for r in csv.DictReader(f)]
+            size = {(e.scene_id, e.episode_id): len(e.subtasks) for e in episodes}
+            by_ep: dict[tuple[str, str], list[SubtaskOutcome]] = {}
+            for o in rows:
+                by_ep.setdefault((o.scene_id, o.episode_id), []).append(o)
+            for key, outs in by_ep.items():
+                if key in size and len(outs) == size[key] and not any(o.error for o in outs):
+                    self.kept += outs
+        self.done = {(o.scene_id, o.episode_id) for o in self.kept}
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            w.writeheader()
+            for o in self.kept:
+                w.writerow(subtask_row(o))
+        os.replace(tmp, path)
+        self._file = path.open("a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=CSV_FIELDS)
+
+    def append(self, o: SubtaskOutcome) -> None:
+        self._writer.writerow(subtask_row(o))
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def run(
@@ -238,59 +419,88 @@ def run(
     out_dir: Path,
     record_first: bool = False,
     pictures: bool = True,
+    resume: bool = False,
+    info: dict | None = None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
-    one top-down PNG per episode under ``episodes/``."""
+    one top-down PNG per episode under ``episodes/``. ``info`` (episode and scene paths, profile...)
+    joins the run description in ``run.json``; a resumed run must match it."""
     from sim_harness.viz import episode_picture
 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "episodes").mkdir(exist_ok=True)
-    outcomes: list[SubtaskOutcome] = []
+    run_doc = _run_description(cfg, opts, info or {})
+    _check_resume(out_dir / "run.json", run_doc, resume)
+    _write_json(out_dir / "run.json", run_doc)
+    results = _Results(out_dir / "subtasks.csv", episodes, resume)
+    outcomes = list(results.kept)
+    errors: list[dict] = []
     progress = Progress(len(episodes))
-    fields = [f.name for f in dataclasses.fields(SubtaskOutcome)] + [
-        "success",
-        "spl",
-        "soft_spl",
-        "dtg",
-        "outcome",
-    ]
-    fields = list(dict.fromkeys(fields))
-    with (out_dir / "subtasks.csv").open("w", newline="") as fcsv:
-        writer = csv.DictWriter(fcsv, fieldnames=fields)
-        writer.writeheader()
+    metrics = _metrics(outcomes, run_doc, errors)
+    try:
         for k, ep in enumerate(episodes):
+            if (ep.scene_id, ep.episode_id) in results.done:
+                progress.update("done earlier", skipped=True)
+                continue
             recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
             try:
-                log = run_episode(ep, backend, cfg, opts, recorder)
+                log = run_episode(
+                    ep, backend, cfg, opts, recorder, on_subtask=results.append, record_errors=True
+                )
             finally:
                 if recorder:
                     recorder.close()
-            for o in log.outcomes:
-                writer.writerow(subtask_row(o))
-            fcsv.flush()
             outcomes.extend(log.outcomes)
-            if pictures:
+            if log.error:
+                errors.append({"scene_id": ep.scene_id, "episode_id": ep.episode_id, "error": log.error})
+                with (out_dir / "errors.log").open("a") as f:
+                    f.write(f"{ep.scene_id} episode {ep.episode_id}: {log.error}\n{log.trace}\n")
+                sys.stderr.write(f"\nepisode {ep.episode_id} ({ep.scene_id}) failed: {log.error}\n")
+            if pictures and log.paths and getattr(backend, "scene", None) is not None:
                 name = f"{Path(ep.scene_id).name.split('.')[0]}_ep{ep.episode_id}.png"
-                episode_picture(backend, log, out_dir / "episodes" / name)
-            metrics = _metrics(outcomes, cfg, opts)
-            (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+                episode_picture(backend, log, out_dir / "episodes" / name, run_doc["perception"]["short"])
+            metrics = _metrics(outcomes, run_doc, errors)
+            _write_json(out_dir / "metrics.json", metrics)
             progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
+    finally:
+        results.close()
+        _write_json(out_dir / "metrics.json", _metrics(outcomes, run_doc, errors))
     return metrics
 
 
-def _metrics(outcomes, cfg: EdgeConfig, opts: RunOptions) -> dict:
-    m = aggregate(outcomes)
-    m["run"] = {
-        "perception": (
-            f"ORACLE (instance masks; miss {opts.oracle.miss_rate:.2f}, "
-            f"false positive {opts.oracle.false_positive_rate:.2f})"
-        ),
-        "vlm": "none (UCB only)",
+def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict) -> dict:
+    desc = opts.perception.describe()
+    vlm = f"remote VLM {cfg.vlm.model} at {cfg.vlm.base_url}" if cfg.vlm.enabled else "none (UCB only)"
+    return {
+        "perception": desc,
+        "vlm": vlm,
         "policy": cfg.decision.policy,
         "agents": opts.agents,
         "success_rule": opts.rule,
         "max_steps": opts.max_steps or cfg.nav.max_steps,
         "seed": opts.seed,
         "memory": cfg.memory.enabled,
+        "distances": "geodesic to the goal's view points (GOAT-Bench VIEW_POINTS)",
+        "measured_agent": "the agent that called STOP, else agent 0; p_k is its own path",
+        **info,
     }
+
+
+def _check_resume(path: Path, run_doc: dict, resume: bool) -> None:
+    if not resume or not path.is_file():
+        return
+    before = json.loads(path.read_text())
+    run_doc = json.loads(json.dumps(json_safe(run_doc)))  # tuples as lists, as they were stored
+    differ = sorted(k for k in set(before) | set(run_doc) if before.get(k) != run_doc.get(k))
+    if differ:
+        raise ValueError(
+            f"{path}: cannot resume, the run differs in {', '.join(differ)}; "
+            "run again with the same options or choose another --out"
+        )
+
+
+def _metrics(outcomes: list[SubtaskOutcome], run_doc: dict, errors: list[dict]) -> dict:
+    m = aggregate(outcomes)
+    m["run"] = run_doc
+    m["errors"] = errors
     return m

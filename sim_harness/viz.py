@@ -11,7 +11,7 @@ import numpy as np
 AGENT_BGR = [(200, 80, 20), (20, 140, 230), (160, 40, 160)]
 
 
-def episode_picture(backend, log, path: Path, px_per_m: float = 40.0) -> None:
+def episode_picture(backend, log, path: Path, perception: str = "", px_per_m: float = 40.0) -> None:
     scene = backend.scene
     x0, y0, x1, y1 = scene.bounds
     pad = 0.5
@@ -53,9 +53,10 @@ def episode_picture(backend, log, path: Path, px_per_m: float = 40.0) -> None:
         cv2.drawMarker(img, c, colour, cv2.MARKER_TILTED_CROSS, 14, 3)
         cv2.putText(img, str(k), (c[0] + 6, c[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
     sr = sum(o.success for o in log.outcomes)
-    title = f"{scene.name} episode {log.episode.episode_id}: {sr}/{len(log.outcomes)} subtasks"
+    title = f"{scene.name} episode {log.episode.episode_id}: {sr}/{len(log.outcomes)} subtasks | {perception}"
     bar = np.full((26, w, 3), 255, np.uint8)
-    cv2.putText(bar, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    scale = min(0.5, 0.5 * (w - 12) / cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)[0][0])
+    cv2.putText(bar, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), np.vstack([bar, img])):
         raise OSError(f"could not write {path}")

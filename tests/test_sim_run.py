@@ -28,6 +28,12 @@ KEYS = {
     "budget_exhausted_share",
     "n_subtasks",
     "n_episodes",
+    "dtg_at_stop",
+    "dtg_at_end",
+    "n_unreachable",
+    "n_measured",
+    "n_errored_episodes",
+    "false_stops",
 }
 
 
@@ -42,10 +48,12 @@ def test_run_writes_metrics_csv_and_pictures(recorded_run):
     m = json.loads((recorded_run / "metrics.json").read_text())
     assert set(m) >= KEYS
     assert set(m["per_modality"]) == {"object", "image", "description"}
-    assert m["run"]["perception"].startswith("ORACLE")
+    assert m["run"]["perception"]["name"] == "sam3_like"  # honest by default
+    assert m["run"]["perception"]["params"]["relevance"]["mode"] == "semantic"
     rows = list(csv.DictReader((recorded_run / "subtasks.csv").open()))
     assert len(rows) == m["n_subtasks"] >= 5
     assert {r["outcome"] for r in rows} <= {"success", "false_stop", "budget_exhausted"}
+    assert m["n_errored_episodes"] == 0 and m["errors"] == []
     pics = list((recorded_run / "episodes").glob("*.png"))
     assert len(pics) == 1 and cv2.imread(str(pics[0])) is not None
 
@@ -148,7 +156,7 @@ def test_bench_sim_prints_steps_per_s():
     assert "steps_per_s" in json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def test_goat_code_rule_recomputes_missing_view_points():
+def test_view_point_distances_recompute_missing_view_points():
     import dataclasses
 
     from sim_harness.backend import BuiltinBackend
@@ -161,11 +169,27 @@ def test_goat_code_rule_recomputes_missing_view_points():
     be.load(ep, 1)
     inst = ep.subtasks[0].instances[0]
     bare = dataclasses.replace(inst, view_points=())
-    with_vp = be.goal_region_field((inst,), "goat_code", 1.0)
-    recomputed = be.goal_region_field((bare,), "goat_code", 1.0)
+    with_vp = be.view_point_field((inst,))
+    recomputed = be.view_point_field((bare,))
     vx, vy = inst.view_points[0][0][0], inst.view_points[0][0][2]
     from sim_harness.frames import hab_to_map_xy
 
     x, y = hab_to_map_xy(vx, vy)
     assert be.geodesic(with_vp, x, y) == 0.0
     assert be.geodesic(recomputed, x, y) < 0.3  # the generator's view points are the same construction
+
+
+def test_ideal_preset_is_reported_as_oracle(tmp_path):
+    assert (
+        main(
+            ["run", "--limit", "1", "--max-steps", "3", "--perception-model", "ideal", "--out", str(tmp_path)]
+        )
+        == 0
+    )
+    p = json.loads((tmp_path / "metrics.json").read_text())["run"]["perception"]
+    assert p["name"] == "ORACLE" and p["summary"].startswith("ORACLE") and p["short"] == "ORACLE (ideal)"
+
+
+def test_oracle_noise_flags_belong_to_the_ideal_preset(tmp_path, capsys):
+    assert main(["run", "--limit", "1", "--miss-rate", "0.5", "--out", str(tmp_path)]) == 2
+    assert "--miss-rate applies to --perception-model ideal" in capsys.readouterr().err
