@@ -38,6 +38,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
     preset = _preset(args)
     episodes = load_episodes(args.episodes)
+    if args.per_scene is not None:
+        episodes = first_per_scene(episodes, args.per_scene)
     if args.limit is not None:
         episodes = episodes[: args.limit]
     if not episodes:
@@ -51,6 +53,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "episodes": str(args.episodes),
         "scenes": str(args.scenes),
         "profile": args.profile,
+        "per_scene": args.per_scene,
         "backend": args.backend,
     }
     print(f"perception: {preset.describe()['summary']}", file=sys.stderr)
@@ -87,6 +90,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         )
         return 1
     return 0
+
+
+def first_per_scene(episodes: list, k: int) -> list:
+    """The first ``k`` episodes of every scene, in file order."""
+    seen: dict[str, int] = {}
+    out = []
+    for e in episodes:
+        if seen.get(e.scene_id, 0) < k:
+            out.append(e)
+            seen[e.scene_id] = seen.get(e.scene_id, 0) + 1
+    return out
 
 
 def _preset(args):
@@ -161,6 +175,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", metavar="DIR", default=None, help="continue a run in DIR: skip finished episodes"
     )
     r.add_argument("--limit", type=int, default=None, help="run only the first K episodes")
+    r.add_argument(
+        "--per-scene",
+        type=int,
+        default=None,
+        help="only the first K episodes of every scene (a stratified subset)",
+    )
     r.add_argument("--policy", default="anygoal", choices=("anygoal", "nearest_frontier"))
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--rule", default="paper", choices=("paper", "goat_code"), help="success rule")

@@ -110,6 +110,8 @@ class SimulatedPerception:
         self.intr = intrinsics_from_config(cfg)
         self.mount = CameraMount.from_config(cfg.camera)
         self._rot = self.mount.rotation()
+        w, h = self.intr.width - 0.5, self.intr.height - 0.5
+        self._image_rect = np.array([[-0.5, -0.5], [w, -0.5], [w, h], [-0.5, h]], np.float32)
         self.min_depth, self.max_depth = cfg.camera.min_depth_m, cfg.camera.max_depth_m
         self.rng = stable_rng(seed, "frames")
         self.vocabulary = semantics.vocabulary()
@@ -212,7 +214,8 @@ class SimulatedPerception:
                 yield label, d.confused_recall, d.fp_confidence_beta
 
     def _silhouette_px(self, oid: int, pose: Pose2D) -> float:
-        """Image area of the object's unoccluded silhouette (its visible share's denominator)."""
+        """Image area of the object's unoccluded silhouette within the frame: the denominator of
+        its visible share, so that share measures occlusion, not truncation at the image edge."""
         pts = self._geo.points[oid]
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         dx, dy = pts[:, 0] - pose.x, pts[:, 1] - pose.y
@@ -222,9 +225,11 @@ class SimulatedPerception:
         if front.sum() < 3:
             return 0.0
         o = opt[front]
-        uv = np.stack([self.intr.fx * o[:, 0] / o[:, 2], self.intr.fy * o[:, 1] / o[:, 2]], axis=1)
-        uv = np.clip(uv, -1e5, 1e5).astype(np.float32)
-        return float(cv2.contourArea(cv2.convexHull(uv)))
+        i = self.intr
+        uv = np.stack([i.fx * o[:, 0] / o[:, 2] + i.cx, i.fy * o[:, 1] / o[:, 2] + i.cy], axis=1)
+        hull = cv2.convexHull(np.clip(uv, -1e5, 1e5).astype(np.float32))
+        area, _ = cv2.intersectConvexConvex(hull, self._image_rect)
+        return float(area)
 
     def _noisy_mask(self, mask: np.ndarray) -> np.ndarray | None:
         n = self.model.detector.mask_noise_px
