@@ -18,8 +18,10 @@ demo: $(STAMP)
 # The whole bundled set (30 episodes), N=1; AGENTS=2 or 3 for a team, POLICY=nearest_frontier for the baseline.
 AGENTS ?= 1
 POLICY ?= anygoal
+PERCEPTION ?= sam3_like
 sim: $(STAMP)
-	$(VENV)/bin/python -m sim_harness run --agents $(AGENTS) --policy $(POLICY) --out out/sim_$(POLICY)_n$(AGENTS)
+	$(VENV)/bin/python -m sim_harness run --agents $(AGENTS) --policy $(POLICY) --perception-model $(PERCEPTION) \
+		--out out/sim_$(PERCEPTION)_$(POLICY)_n$(AGENTS)
 
 # The runtime on a hand-built two-room flat (no episode files): a quick look at the maps.
 flat: $(STAMP)

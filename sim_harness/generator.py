@@ -281,8 +281,8 @@ def _corridor_layout(rng):
 
     def cuts():
         xs = [X0]
-        while X1 - xs[-1] > 5.4:
-            xs.append(xs[-1] + rng.uniform(2.7, 4.6))
+        while X1 - xs[-1] > 5.4:  # every room 2.7 m wide or more, the last one too
+            xs.append(xs[-1] + rng.uniform(2.7, min(4.6, X1 - xs[-1] - 2.7)))
         return [*xs, X1]
 
     top, bottom = cuts(), cuts()

@@ -421,15 +421,18 @@ def run(
     pictures: bool = True,
     resume: bool = False,
     info: dict | None = None,
+    perception=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
     one top-down PNG per episode under ``episodes/``. ``info`` (episode and scene paths, profile...)
-    joins the run description in ``run.json``; a resumed run must match it."""
+    joins the run description in ``run.json``; a resumed run must match it. ``perception``: one
+    Perception for every episode instead of the preset's (e.g. the real ONNX models); its
+    ``describe()`` is what the reports then name."""
     from sim_harness.viz import episode_picture
 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "episodes").mkdir(exist_ok=True)
-    run_doc = _run_description(cfg, opts, info or {})
+    run_doc = _run_description(cfg, opts, info or {}, perception)
     _check_resume(out_dir / "run.json", run_doc, resume)
     _write_json(out_dir / "run.json", run_doc)
     results = _Results(out_dir / "subtasks.csv", episodes, resume)
@@ -468,8 +471,9 @@ def run(
     return metrics
 
 
-def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict) -> dict:
-    desc = opts.perception.describe()
+def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict, perception=None) -> dict:
+    desc = dict(opts.perception.describe() if perception is None else perception.describe())
+    desc.setdefault("short", desc.get("name", "unnamed perception"))
     vlm = f"remote VLM {cfg.vlm.model} at {cfg.vlm.base_url}" if cfg.vlm.enabled else "none (UCB only)"
     return {
         "perception": desc,

@@ -45,3 +45,11 @@ def test_corridor_style_is_different_and_connected(seed):
 def test_unknown_style_is_refused():
     with pytest.raises(ValueError, match="scene style must be one of grid, corridor"):
         generate_scene(1, style="loft")
+
+
+def test_corridor_rooms_are_never_slivers():
+    for seed in range(2000, 2040):
+        sc = scene_from_dict(generate_scene(seed, style="corridor"))
+        for room in sc.rooms[1:]:
+            xs, ys = room.polygon[:, 0], room.polygon[:, 1]
+            assert min(xs.max() - xs.min(), ys.max() - ys.min()) >= 2.7 - 1e-6, (seed, room.name)
