@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 OUTCOMES = ("success", "false_stop", "budget_exhausted", "error")
-FALSE_STOP_KINDS = ("wrong_instance", "other_object", "no_object")
+FALSE_STOP_KINDS = ("wrong_instance", "near_miss", "other_object", "no_object")
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class SubtaskOutcome:
     agent: int  # the designated agent: the one that stopped, else agent 0
     team_path_m: float = 0.0  # every agent's path in this subtask, summed
     peer_at_goal: bool = False  # a failed STOP while another agent met the success rule
-    false_stop_kind: str = ""  # wrong_instance | other_object | no_object (false stops only)
+    false_stop_kind: str = ""  # wrong_instance | near_miss | other_object | no_object (false stops only)
     error: str = ""  # one line: the exception that ended the episode
 
     @property

@@ -211,14 +211,16 @@ class EpisodeSim:
         return self._dtg(i) < GOAT_CODE_SUCCESS_M
 
     def _false_stop_kind(self, i: int) -> str:
-        p = self.backend.pose(i)
-        near = self.backend.objects_near(p.x, p.y, self.cfg.nav.success_distance_m)
+        """What a failed STOP stood by: a look-alike of the goal's category, the goal itself but too
+        far (within twice the success radius), another object, or nothing."""
+        b, p, r = self.backend, self.backend.pose(i), self.cfg.nav.success_distance_m
+        near = b.objects_near(p.x, p.y, r)
         valid = {g.object_id for g in self._subtask.instances}
-        if any(
-            oid not in valid and cat.strip().lower() == self._subtask.category.strip().lower()
-            for oid, cat in near
-        ):
+        category = self._subtask.category.strip().lower()
+        if any(oid not in valid and cat.strip().lower() == category for oid, cat in near):
             return "wrong_instance"
+        if min(b.distance_to_instance(p.x, p.y, g) for g in self._subtask.instances) <= 2 * r:
+            return "near_miss"
         return "other_object" if any(oid not in valid for oid, _ in near) else "no_object"
 
     def end(self) -> SubtaskOutcome:

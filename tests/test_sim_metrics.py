@@ -124,6 +124,7 @@ def test_aggregate_one_denominator_by_hand():
     assert m["false_stop_share"] == m["budget_exhausted_share"] == m["error_share"] == pytest.approx(1 / 3)
     assert m["false_stops"] == {
         "wrong_instance": 1,
+        "near_miss": 0,
         "other_object": 0,
         "no_object": 0,
         "with_peer_at_goal": 1,
@@ -241,7 +242,11 @@ def test_goat_code_rule_needs_the_view_points():
     sim.begin(sim.episode.subtasks[0])
     sim.apply(_step(Action.STOP))  # 0.5 m from the view point, 1.0 m from the footprint
     o = sim.end()
-    assert not o.success and o.false_stop_kind == "no_object"
+    assert not o.success and o.false_stop_kind == "near_miss"
+    sim = _sim([5.0], rule="paper")
+    sim.begin(sim.episode.subtasks[0])
+    sim.apply(_step(Action.STOP))  # nothing within 1 m, the goal 5.5 m away
+    assert sim.end().false_stop_kind == "no_object"
     sim = _sim([9.5], rule="paper")
     sim.begin(sim.episode.subtasks[0])
     sim.apply(_step(Action.STOP))
