@@ -193,3 +193,29 @@ def test_ideal_preset_is_reported_as_oracle(tmp_path):
 def test_oracle_noise_flags_belong_to_the_ideal_preset(tmp_path, capsys):
     assert main(["run", "--limit", "1", "--miss-rate", "0.5", "--out", str(tmp_path)]) == 2
     assert "--miss-rate applies to --perception-model ideal" in capsys.readouterr().err
+
+
+def test_results_table_row_matches_metrics(recorded_run):
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, str(root / "bench" / "sim_table.py"), str(recorded_run)],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=root,
+    )
+    m = json.loads((recorded_run / "metrics.json").read_text())
+    cells = [c.strip() for c in proc.stdout.strip().splitlines()[-1].strip("|").split("|")]
+    assert cells[:4] == ["sam3_like", "anygoal", "1", f"{m['n_measured']}/{m['n_subtasks']}"]
+    assert cells[4] == f"{m['subtask_sr']:.3f}" and cells[5] == f"{m['spl']:.3f}"
+
+
+def test_per_scene_takes_the_first_episodes_of_every_scene():
+    from sim_harness.cli import BUNDLED_EPISODES, first_per_scene
+    from sim_harness.episodes import load_episodes
+
+    eps = load_episodes(BUNDLED_EPISODES)
+    one = first_per_scene(eps, 1)
+    assert len(one) == len({e.scene_id for e in eps}) == 10
+    assert all(e.episode_id == "0" for e in one)
+    assert len(first_per_scene(eps, 2)) == 20
