@@ -6,12 +6,14 @@ the relevance source. Every report carries ``Preset.describe()``.
 
 How the presets were calibrated (once, before any bundled-set run; bench/RESULTS.md has the
 numbers): the detector parameters start from what the paper and the detectors' own reports say
-(score thresholds 0.30; YOLO-World "cautious", low recall on small and partly hidden objects;
-SAM3 high recall; one CLIP ViT-B/32 matcher behind both). One scalar per preset was then set on
-a separate calibration split (``generate --seed 500``, 5 apartments, 10 episodes, never used for a
-result) from a three-value sweep, picking the value whose failure split lay nearest the paper's
-(YOLO-World 42 % budget exhaustion, SAM3 + CLIP 80 % false stops): ``detector.recall_max`` for
-``yolo_world_like``, ``matcher.margin`` (shared, as the matcher is shared) for ``sam3_like``.
+(score thresholds 0.30; YOLO-World cautious, with low recall on small and partly hidden objects;
+SAM3 high recall; one CLIP ViT-B/32 matcher behind both, so the matcher is shared). Each preset
+then ran once on a separate calibration split (``generate --seed 500 --scenes 4``, the first
+episode of each scene, N = 1, 500 steps, never used for a result) against the paper's failure
+split (SAM3 + CLIP 80 % false stops, YOLO-World 42 % budget exhaustion), with the rule: keep the
+values if the split is within 10 points, else move one declared knob once and accept what that
+gives. ``sam3_like`` (knob ``matcher.margin``) gave 80 / 20 and was kept. ``yolo_world_like`` (knob
+``detector.recall_max``) gave 20 / 80 at 0.55, so recall_max went once to its bound, 1.0.
 Nothing was tuned on the bundled set or the held-out sets.
 """
 
@@ -263,7 +265,7 @@ PRESETS: dict[str, Preset] = {
         "yolo_world_like",
         SimPerceptionConfig(
             DetectorModel(
-                recall_max=0.55,
+                recall_max=1.0,  # calibrated once: 0.55 gave 80 % budget exhaustion (paper 42 %)
                 size_half_px=900.0,
                 size_slope=0.8,
                 visible_half=0.5,
