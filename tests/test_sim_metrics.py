@@ -18,6 +18,7 @@ from edge.decision.actions import Action
 from edge.decision.agent import StepResult
 from edge.geometry.transforms import Pose2D
 from edge.perception.interface import PerceptionOutput
+from sim_harness.backend import BuiltinBackend
 from sim_harness.habitat_backend import semantic_footprints
 from sim_harness.metrics import (
     CSV_FIELDS,
@@ -31,7 +32,7 @@ from sim_harness.metrics import (
 )
 from sim_harness.renderer import Frame
 from sim_harness.runner import EpisodeSim, RunOptions
-from tests.sim_helpers import episode, instance
+from tests.sim_helpers import box, episode, instance, room_scene, small_cfg, write_scene
 
 
 def _o(success, stopped, d, p, dtg, **kw):
@@ -259,3 +260,27 @@ def test_habitat_footprints_from_semantic_boxes():
     boxes = semantic_footprints([obj, stuff])
     # Habitat (x, z) = (1, -2) is map (2, -1); the z extent lies along map x.
     assert boxes == {12: (2.0, -1.0, 1.0, 0.4, 0.0)}
+
+
+def test_an_unreachable_goal_is_counted_not_dropped(tmp_path):
+    """The goal sits in a room without a door: d_k is infinite, the subtask is counted in
+    n_unreachable and left out of every average (not averaged in as a silent zero)."""
+    doc = room_scene(
+        [("kitchen", (-1.0, -2.0, 3.0, 2.0)), ("bedroom", (3.0, -2.0, 7.0, 2.0))],
+        [box(1, "bed", 5.5, 0.0, 2.0, 1.6, 0.55)],
+        walls=[((3.0, -2.0), (3.0, 2.0))],
+    )
+    cfg = small_cfg()
+    ep = episode([("bed", "object", None, [instance(1, "bed", 5.5, 0.0)])])
+    sim = EpisodeSim(
+        ep, BuiltinBackend(cfg, str(write_scene(tmp_path, doc))), cfg, RunOptions(), perception=Blind()
+    )
+    sim.begin(ep.subtasks[0])
+    sim.apply(_step(Action.TURN_LEFT))
+    assert sim.apply(_step(None))
+    o = sim.end()
+    assert math.isinf(o.start_distance_m) and math.isinf(o.end_distance_m) and not o.measured
+    ok = _o(True, True, 2.0, 2.0, 0.1, episode_id="1")
+    m = aggregate([o, ok])
+    assert (m["n_subtasks"], m["n_measured"], m["n_unreachable"]) == (2, 1, 1)
+    assert m["subtask_sr"] == 1.0 and m["dtg"] == pytest.approx(0.1)
