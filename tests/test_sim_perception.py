@@ -10,10 +10,12 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from statistics import NormalDist
 
 import numpy as np
 import pytest
 
+from edge.decision.actions import Action
 from edge.decision.goals import Goal
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
@@ -25,7 +27,8 @@ from sim_harness.renderer import Renderer
 from sim_harness.runner import RunOptions, run_episode
 from sim_harness.scene import scene_from_dict
 from sim_harness.seeding import stable_seed
-from sim_harness.sim_perception import SimFrame, SimulatedPerception
+from sim_harness.sensor_noise import NoiseProcess
+from sim_harness.sim_perception import RawDetection, SimFrame, SimulatedPerception
 from tests.sim_helpers import (
     box,
     episode,
@@ -271,3 +274,80 @@ def test_presets_name_themselves_and_validate():
         make_preset("sam4")
     with pytest.raises(ValueError, match=r"noise\.depth_dropout must be in"):
         SensorNoise(depth_dropout=2.0)
+
+
+def test_confidences_follow_their_distributions_and_masks_are_noisy():
+    cfg, scene = small_cfg(), scene_from_dict(LONG_ROOM)
+    fr, _ = _frame(cfg, scene)
+    hit = (fr.depth > 0) & (fr.depth <= cfg.camera.max_depth_m)
+    preset = perfect_preset(
+        "detector.tp_confidence_beta=4,4",
+        "detector.fp_confidence_beta=30,10",
+        "detector.score_threshold=0",
+        "detector.background_rate=3",
+        "detector.background_goal_share=1",
+        "detector.mask_noise_px=3",
+    )
+    p = _perception(preset, cfg, scene, _subtask("stove"))
+    true_conf, spurious_conf, sizes = [], [], set()
+    for _ in range(150):
+        for r in p.detect(fr.instance, hit, ORIGIN, Goal("object", "stove")):
+            if r.object_id == 1:
+                true_conf.append(r.confidence)
+                sizes.add(int(r.mask.sum()))
+            elif r.object_id == 0:
+                spurious_conf.append(r.confidence)
+    assert np.mean(true_conf) == pytest.approx(0.5, abs=0.04)  # Beta(4, 4)
+    assert (
+        np.mean(spurious_conf) == pytest.approx(0.75, abs=0.04) and len(spurious_conf) > 200
+    )  # Beta(30, 10)
+    exact = int(((fr.instance == 1) & hit).sum())
+    assert min(sizes) < exact < max(sizes) and len(sizes) >= 5  # eroded and dilated masks
+
+
+def _raw(oid, label="bed"):
+    return RawDetection(oid, label, np.ones((4, 4), bool), 0.9)
+
+
+@pytest.mark.parametrize(("margin", "lo", "hi"), [(0.0, 0.35, 0.65), (0.5, 0.0, 0.0)])
+def test_matcher_separates_the_true_instance_by_its_margin(margin, lo, hi):
+    """With the true instance and a look-alike in one frame, the look-alike wins about half the
+    frames at margin 0 and never at margin 0.5; alone in view, it passes the threshold as often as
+    its score distribution says."""
+    cfg, scene = small_cfg(), scene_from_dict(LONG_ROOM)
+    preset = make_preset("sam3_like", [f"matcher.margin={margin}", "matcher.threshold=0"])  # always one
+    sub = _subtask("bed", "description", 7, [instance(7, "bed", 1.0, 1.0)])
+    goal = Goal("description", "bed", text="the bed")
+    picks = []
+    for seed in range(200):
+        p = _perception(preset, cfg, scene, sub, seed)
+        fake = _raw(8)
+        (d,) = p.goal_detections([_raw(7), fake], goal)
+        picks.append(d.mask is fake.mask)
+    assert lo <= np.mean(picks) <= hi
+    strict = make_preset("sam3_like", [f"matcher.margin={margin}"])
+    alone = [
+        bool(_perception(strict, cfg, scene, sub, s).goal_detections([_raw(8)], goal)) for s in range(300)
+    ]
+    m = strict.perception.matcher
+    sigma = math.hypot(m.instance_sigma, m.frame_sigma)
+    expected = 1 - NormalDist(m.true_mean - margin, sigma).cdf(m.threshold)
+    assert np.mean(alone) == pytest.approx(expected, abs=0.07)
+
+
+def test_sensor_noise_grows_with_range_and_drifts():
+    noise = NoiseProcess(PRESETS["robot_like"].noise, seed=3, starts=[ORIGIN])
+    depth = np.concatenate([np.full((200, 200), 1.0, np.float32), np.full((200, 200), 4.0, np.float32)])
+    noisy = noise.depth(depth)
+    kept = noisy > 0
+    near, far = noisy[:200][kept[:200]] - 1.0, noisy[200:][kept[200:]] - 4.0
+    assert far.std() / near.std() == pytest.approx(16.0, rel=0.1)  # sigma = k z^2
+    assert far.std() == pytest.approx(0.005 * 16, rel=0.1) and 0.01 < 1 - kept.mean() < 0.03
+    f, t = zip(*[noise.command(Action.FORWARD, 0.25, 0.5) for _ in range(400)], strict=True)
+    assert np.std(f) == pytest.approx(0.02, rel=0.2) and set(t) == {0.5}
+    est = ORIGIN
+    for k in range(40):  # drive 10 m straight: the estimate drifts, the truth does not
+        est = noise.moved(0, Pose2D(0.25 * k, 0.0, 0.0), Pose2D(0.25 * (k + 1), 0.0, 0.0))
+    assert est != Pose2D(10.0, 0.0, 0.0) and math.hypot(est.x - 10.0, est.y) < 1.0
+    still = NoiseProcess(PRESETS["sam3_like"].noise, seed=3, starts=[ORIGIN])
+    assert still.depth(depth) is depth
