@@ -13,7 +13,8 @@ episode of each scene, N = 1, 500 steps, never used for a result) against the pa
 split (SAM3 + CLIP 80 % false stops, YOLO-World 42 % budget exhaustion), with the rule: keep the
 values if the split is within 10 points, else move one declared knob once and accept what that
 gives. ``sam3_like`` (knob ``matcher.margin``) gave 80 / 20 and was kept. ``yolo_world_like`` (knob
-``detector.recall_max``) gave 20 / 80 at 0.55, so recall_max went once to its bound, 1.0.
+``detector.recall_max``) gave 20 / 80 at 0.55, so recall_max went once to its bound, 1.0,
+which gave 14 / 86 there (SR 0.31 -> 0.52) and was accepted as the rule says.
 Nothing was tuned on the bundled set or the held-out sets.
 """
 
