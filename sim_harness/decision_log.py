@@ -70,10 +70,11 @@ def room_lookup(scene):
 
 
 class RunLog:
-    def __init__(self, out_dir: Path, cfg: EdgeConfig, vlm=None):
+    def __init__(self, out_dir: Path, cfg: EdgeConfig, vlm=None, append: bool = False):
         self.cfg, self.vlm = cfg, vlm
-        self._decisions = (out_dir / "decisions.jsonl").open("w", encoding="utf-8")
-        self._detections = (out_dir / "detections.jsonl").open("w", encoding="utf-8")
+        mode = "a" if append else "w"  # a resumed run keeps the logs of the episodes it skips
+        self._decisions = (out_dir / "decisions.jsonl").open(mode, encoding="utf-8")
+        self._detections = (out_dir / "detections.jsonl").open(mode, encoding="utf-8")
         self._projector = dataclasses.replace(cfg.projector, confidence_threshold=0.0)
         self.counts: Counter[str] = Counter()
         self._sim = None

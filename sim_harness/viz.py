@@ -19,7 +19,11 @@ from edge.decision.shared_map import SharedMap
 AGENT_BGR = [(200, 80, 20), (20, 140, 230), (160, 40, 160)]
 
 
-def episode_picture(backend, log, path: Path, px_per_m: float = 40.0, max_side_px: int = 3000) -> None:
+def episode_picture(
+    backend, log, path: Path, perception: str = "", px_per_m: float = 40.0, max_side_px: int = 3000
+) -> None:
+    """The scene, the agents' paths and stops, and (when the log carries the maps) the team's map;
+    the title names the perception that produced the run."""
     scene = backend.scene
     maps = list(getattr(log, "maps", None) or [])
     shared = SharedMap.from_mappers(maps) if maps else None
@@ -65,11 +69,12 @@ def episode_picture(backend, log, path: Path, px_per_m: float = 40.0, max_side_p
     for panel in panels:
         _draw_runs(panel, log, px)
     sr = sum(o.success for o in log.outcomes)
-    title = f"{scene.name} episode {log.episode.episode_id}: {sr}/{len(log.outcomes)} subtasks"
+    title = f"{scene.name} episode {log.episode.episode_id}: {sr}/{len(log.outcomes)} subtasks | {perception}"
     if len(panels) > 1:
         title += "  (below: the team's map of everything explored)"
     bar = np.full((26, w, 3), 255, np.uint8)
-    cv2.putText(bar, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    scale = min(0.5, 0.5 * (w - 12) / cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)[0][0])
+    cv2.putText(bar, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), np.vstack([bar, *panels])):
         raise OSError(f"could not write {path}")

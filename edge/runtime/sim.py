@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+import traceback
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Sequence
 
@@ -32,7 +33,7 @@ from edge.runtime.interfaces import (
     RuntimeEvents,
 )
 from edge.runtime.pipeline import Runtime
-from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions
+from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions, one_line
 
 
 class _TeamView:
@@ -68,6 +69,7 @@ class SimEpisodeIO(RuntimeEvents):
         self._commands: deque[ActionCommand] = deque()
         self._cache: tuple | None = None
         self.observer = None
+        self.on_subtask: Callable | None = None  # called with each subtask's outcome as it ends
         self.agent_of = None  # () -> the runtime's Agent
         self.judge = None  # a LoggedJudge, whose records go to the observer
         self._perceived: dict[int, PerceptionRecord] = {}
@@ -107,7 +109,9 @@ class SimEpisodeIO(RuntimeEvents):
                     next_t = max(next_t + 1.0 / self.fps, self.clock.now())
                     await self.clock.sleep_until(next_t)
                 seq += 1
-            sim.end()
+            outcome = sim.end()
+            if self.on_subtask is not None:
+                self.on_subtask(outcome)
 
     def _request(self, goal: Goal, index: int) -> GoalRequest:
         ep = self.sim.episode
@@ -197,9 +201,12 @@ def run_episode(
     notifier=None,
     signals: bool = False,
     on_end: Callable[[str], object] | None = None,
+    on_subtask: Callable | None = None,
+    record_errors: bool = False,
 ) -> EpisodeLog:
-    """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it).
-    ``on_end`` gets why the runtime stopped ("end of stream", "SIGTERM", ...)."""
+    """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it, with
+    the same ``on_subtask`` and ``record_errors``). ``on_end`` gets why the runtime stopped ("end
+    of stream", "SIGTERM", ...)."""
     if recorder is not None:
         raise ValueError(
             "the runtime records through its event hooks (edge run --record), not the harness recorder"
@@ -212,6 +219,7 @@ def run_episode(
     sim = EpisodeSim(episode, backend, cfg, opts, perception)
     clock = WallClock() if realtime else ManualClock(sim.stamp)
     io = SimEpisodeIO(sim, clock, lockstep=not realtime, fps=fps)
+    io.on_subtask = on_subtask
     judge = None
     if cfg.vlm.enabled:
         from edge.vlm.judge import VLMJudge
@@ -236,9 +244,18 @@ def run_episode(
     )
     io.submit = rt.submit
     io.agent_of = lambda: rt.agent
-    summary = asyncio.run(rt.run())
-    if on_end is not None:
-        on_end(summary.reason)
+    try:
+        summary = asyncio.run(rt.run())
+    except Exception as exc:
+        if not record_errors:
+            raise
+        sim.log.error, sim.log.trace = one_line(exc), traceback.format_exc()
+        for o in sim.abort(sim.log.error):
+            if on_subtask is not None:
+                on_subtask(o)
+    else:
+        if on_end is not None:
+            on_end(summary.reason)
     if rt.agent is not None:
         sim.log.maps = [rt.agent.mapper]  # the episode picture draws the explored map beneath
     return sim.log
