@@ -101,8 +101,10 @@ def test_two_agents_each_drive_and_share_one_map():
     lengths = [sum(math.dist(p, q) for p, q in itertools.pairwise(path)) for path in paths]
     assert all(n >= 1.0 for n in lengths), lengths  # each agent drove (4+ forward steps)
     assert paths[0] != paths[1]
-    own = [a.mapper.occupancy.explored for a in team.agents]
-    shared = SharedMap.from_mappers([a.mapper for a in team.agents]).explored
+    fused = SharedMap.from_mappers([a.mapper for a in team.agents])
+    rect = fused.bounds
+    own = [a.mapper.window(rect).explored for a in team.agents]
+    shared = fused.window(rect).explored
     np.testing.assert_array_equal(shared, own[0] | own[1])  # one map: the union of both
     assert shared.sum() > max(o.sum() for o in own)  # each agent sees what the other mapped
 
