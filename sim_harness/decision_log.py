@@ -69,14 +69,40 @@ def room_lookup(scene):
     return room
 
 
+def _read_jsonl(path: Path) -> list[dict]:
+    """The whole lines of a log (a run cut off mid-line leaves a partial last one, skipped)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
 class RunLog:
-    def __init__(self, out_dir: Path, cfg: EdgeConfig, vlm=None, append: bool = False):
+    def __init__(self, out_dir: Path, cfg: EdgeConfig, vlm=None, keep: set | None = None):
+        """``keep``: on a resumed run, the (scene, episode) pairs it skips; their lines stay (and
+        count in the summary), those of episodes it runs again go."""
         self.cfg, self.vlm = cfg, vlm
-        mode = "a" if append else "w"  # a resumed run keeps the logs of the episodes it skips
-        self._decisions = (out_dir / "decisions.jsonl").open(mode, encoding="utf-8")
-        self._detections = (out_dir / "detections.jsonl").open(mode, encoding="utf-8")
-        self._projector = dataclasses.replace(cfg.projector, confidence_threshold=0.0)
         self.counts: Counter[str] = Counter()
+        kept = {"decisions": [], "detections": []}
+        if keep is not None:
+            for name in kept:
+                recs = _read_jsonl(out_dir / f"{name}.jsonl")
+                kept[name] = [r for r in recs if (r.get("scene"), r.get("episode")) in keep]
+            for rec in kept["decisions"]:
+                self._count(rec.get("asked", False), rec.get("status"), rec.get("scoring"))
+            self.counts["detections"] += len(kept["detections"])
+        self._decisions = (out_dir / "decisions.jsonl").open("w", encoding="utf-8")
+        self._detections = (out_dir / "detections.jsonl").open("w", encoding="utf-8")
+        for rec in kept["decisions"]:
+            self._write(self._decisions, rec)
+        for rec in kept["detections"]:
+            self._write(self._detections, rec)
+        self._projector = dataclasses.replace(cfg.projector, confidence_threshold=0.0)
         self._sim = None
         self._position = -1
         self._truth: SubtaskTruth | None = None
@@ -89,7 +115,7 @@ class RunLog:
             self._sim, self._position = sim, -1
         self._position += 1
         b = sim.backend
-        field = b.goal_region_field(subtask.instances, "paper", sim.cfg.nav.success_distance_m)
+        field = b.view_point_field(subtask.instances)
         self._subtask = subtask
         self._truth = SubtaskTruth(
             self._position,
@@ -132,12 +158,7 @@ class RunLog:
         p_raw = answer["p_vlm"] if answer else None
         scoring = ev.get("scoring", ev.get("policy"))
         status = (judged or {}).get("status") if judged else None
-        self.counts["decisions"] += 1
-        if judged is not None:
-            self.counts["asked"] += 1
-            self.counts[f"status:{status}"] += 1
-            if scoring in ANSWERED:
-                self.counts["answered"] += 1
+        self._count(judged is not None, status, scoring)
         t = self._truth
         return {
             **base,
@@ -150,6 +171,7 @@ class RunLog:
             "due": ev.get("due"),
             "policy": ev.get("policy"),
             "scoring": scoring,
+            "asked": judged is not None,
             "status": status,
             "gate": ev.get("gate"),
             "gate_open": ev.get("gate_open"),
@@ -213,6 +235,14 @@ class RunLog:
                 "xy": xy,
                 "truth": {"d_goal_m": None if d_goal is None else _finite(d_goal)},
             }
+
+    def _count(self, asked: bool, status, scoring) -> None:
+        self.counts["decisions"] += 1
+        if asked:
+            self.counts["asked"] += 1
+            self.counts[f"status:{status}"] += 1
+            if scoring in ANSWERED:
+                self.counts["answered"] += 1
 
     @staticmethod
     def _write(f, rec: dict) -> None:

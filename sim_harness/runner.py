@@ -460,7 +460,7 @@ def run(
     outcomes = list(results.kept)
     errors: list[dict] = []
     progress = Progress(len(episodes))
-    runlog = RunLog(out_dir, cfg, vlm, append=resume)
+    runlog = RunLog(out_dir, cfg, vlm, keep=set(results.done) if resume else None)
     metrics = _metrics(outcomes, run_doc, errors, runlog)
     try:
         for k, ep in enumerate(episodes):

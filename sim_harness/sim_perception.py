@@ -341,7 +341,7 @@ class SimulatedPerception:
             room_term if not context else (1 - r.object_weight) * room_term + r.object_weight * max(context)
         )
         value = r.low + (r.high - r.low) * score + float(self.rng.normal(0.0, r.noise_sigma))
-        return min(1.0, max(0.0, value))
+        return float(min(1.0, max(0.0, value)))  # a Python float: numpy scalars would promote the float32 map
 
 
 def episode_seed(run_seed: int, scene_id: str, episode_id: str) -> int:

@@ -67,7 +67,7 @@ def _record_sim(path: Path, judge=None, max_steps: int = 20) -> None:
     clock = ManualClock(sim.stamp)
     io = SimEpisodeIO(sim, clock)
     rec = McapRecorder(path, cfg)
-    rt = Runtime(cfg, io, io, sim.perception, clock=clock, lockstep=True, events=[rec], judge=judge)
+    rt = Runtime(cfg, io, io, io.perception, clock=clock, lockstep=True, events=[rec], judge=judge)
     io.submit = rt.submit
     asyncio.run(rt.run())
     rec.close()

@@ -36,7 +36,7 @@ def test_harness_runs_the_onnx_perception(tmp_path):
     )
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["run"]["perception"].startswith("ONNX YOLO-World@320 + MobileSAM + CLIP")
+    assert metrics["run"]["perception"]["summary"].startswith("ONNX YOLO-World@320 + MobileSAM + CLIP")
     assert metrics["n_subtasks"] >= 1
 
 

@@ -187,6 +187,8 @@ class Mapper(TiledLayers):
         """
         if relevance is not None and not 0.0 <= relevance <= 1.0:
             raise ValueError(f"relevance must be in [0, 1] or None, got {relevance!r}")
+        if relevance is not None:  # a numpy scalar would promote the float32 map's arithmetic
+            relevance = float(relevance)
         frame = self.projector.project(depth, pose)
         self.last_frame = frame
         touched = self.occupancy.integrate(frame, (pose, self.cfg.nav.robot_radius_m))

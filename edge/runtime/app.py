@@ -245,8 +245,15 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
         notifier=SdNotifier.from_env(),
     )
     out = Path(args.out)
+    info = {  # the same run description as the harness's, so the two metrics.json files compare
+        "episodes": str(args.episodes or BUNDLED_EPISODES),
+        "scenes": str(args.scenes or BUNDLED_SCENES),
+        "profile": args.profile or "sim_goat",
+        "per_scene": None,
+        "backend": "builtin",
+    }
     try:
-        metrics = run(episodes, backend, cfg, opts, out, episode_runner=runner)
+        metrics = run(episodes, backend, cfg, opts, out, episode_runner=runner, info=info)
     except Terminated as exc:
         log.info("%s: stopped cleanly", exc)
         return EXIT_OK

@@ -34,6 +34,26 @@ from edge.runtime.interfaces import (
 )
 from edge.runtime.pipeline import Runtime
 from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions, one_line
+from sim_harness.sim_perception import SimFrame
+
+
+class _PosedPerception:
+    """The simulated perception behind the runtime: the pipeline hands it plain camera inputs, and
+    this adds the true pose each frame was rendered from (looked up by stamp), which a simulated
+    detector needs to decide what the camera could see; the decision layer never gets it."""
+
+    def __init__(self, inner, poses: dict[float, object]):
+        self.inner, self.poses = inner, poses
+
+    def prepare_goal(self, goal: Goal) -> Goal:
+        return self.inner.prepare_goal(goal)
+
+    def perceive(self, inp, goal: Goal, detect: bool):
+        frame = SimFrame(inp.rgb, inp.depth, inp.stamp, inp.instance, pose=self.poses.get(inp.stamp))
+        return self.inner.perceive(frame, goal, detect)
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
 
 
 class _TeamView:
@@ -73,10 +93,16 @@ class SimEpisodeIO(RuntimeEvents):
         self.agent_of = None  # () -> the runtime's Agent
         self.judge = None  # a LoggedJudge, whose records go to the observer
         self._perceived: dict[int, PerceptionRecord] = {}
+        self.poses: dict[float, object] = {}  # stamp -> the pose a frame was rendered from (recent)
 
     def on_perception(self, record: PerceptionRecord) -> None:
         if self.observer is not None:
             self._perceived = {record.frame_seq: record}
+
+    @property
+    def perception(self) -> _PosedPerception:
+        """The episode's perception as the runtime must call it (with the rendered poses)."""
+        return _PosedPerception(self.sim.perception, self.poses)
 
     async def start(self) -> None:
         if self.submit is None:
@@ -132,13 +158,17 @@ class SimEpisodeIO(RuntimeEvents):
         if self._cache is None or self._cache[0] != pose:
             self._cache = (pose, b.render(0))
         fr = self._cache[1]
+        self.poses[stamp] = pose
+        while len(self.poses) > 64:
+            del self.poses[next(iter(self.poses))]
+        noise = self.sim.noise  # the same sensor noise as the harness loop (off unless a preset asks)
         return CameraFrame(
             rgb=fr.rgb,
-            depth=fr.depth,
+            depth=fr.depth if noise is None else noise.depth(fr.depth),
             stamp=stamp,
             intrinsics=self.intrinsics,
             seq=seq,
-            pose=PoseSample(pose, stamp),
+            pose=PoseSample(pose if noise is None else noise.estimates[0], stamp),
             instance=fr.instance,
         )
 
@@ -233,7 +263,7 @@ def run_episode(
         cfg,
         io,
         io,
-        sim.perception,
+        io.perception,
         clock=clock,
         lockstep=not realtime,
         events=events,
