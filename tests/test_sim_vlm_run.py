@@ -21,7 +21,7 @@ from tests.helpers import reseal
 @pytest.fixture(scope="module")
 def vlm_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("vlm_run")
-    args = ["run", "--limit", "1", "--max-steps", "20", "--vlm", "sim:seed=2", "--out", str(out)]
+    args = ["run", "--limit", "1", "--max-steps", "40", "--vlm", "sim:seed=2", "--out", str(out)]
     args.append("--record")
     assert main(args) == 0
     return out
