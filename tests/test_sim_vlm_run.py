@@ -21,14 +21,10 @@ from tests.helpers import reseal
 @pytest.fixture(scope="module")
 def vlm_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("vlm_run")
-<<<<<<< HEAD
     # The ideal oracle keeps the detection log exact (confidence 0.9, on the goal); the logging path
     # is the same under the honest presets, whose detections test_sim_perception checks.
     args = ["run", "--limit", "1", "--max-steps", "40", "--vlm", "sim:seed=2", "--out", str(out)]
     args += ["--perception-model", "ideal"]
-=======
-    args = ["run", "--limit", "1", "--max-steps", "40", "--vlm", "sim:seed=2", "--out", str(out)]
->>>>>>> main
     args.append("--record")
     assert main(args) == 0
     return out
