@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+import traceback
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Sequence
 
@@ -32,7 +33,27 @@ from edge.runtime.interfaces import (
     RuntimeEvents,
 )
 from edge.runtime.pipeline import Runtime
-from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions
+from sim_harness.runner import EpisodeLog, EpisodeSim, RunOptions, one_line
+from sim_harness.sim_perception import SimFrame
+
+
+class _PosedPerception:
+    """The simulated perception behind the runtime: the pipeline hands it plain camera inputs, and
+    this adds the true pose each frame was rendered from (looked up by stamp), which a simulated
+    detector needs to decide what the camera could see; the decision layer never gets it."""
+
+    def __init__(self, inner, poses: dict[float, object]):
+        self.inner, self.poses = inner, poses
+
+    def prepare_goal(self, goal: Goal) -> Goal:
+        return self.inner.prepare_goal(goal)
+
+    def perceive(self, inp, goal: Goal, detect: bool):
+        frame = SimFrame(inp.rgb, inp.depth, inp.stamp, inp.instance, pose=self.poses.get(inp.stamp))
+        return self.inner.perceive(frame, goal, detect)
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
 
 
 class _TeamView:
@@ -68,13 +89,20 @@ class SimEpisodeIO(RuntimeEvents):
         self._commands: deque[ActionCommand] = deque()
         self._cache: tuple | None = None
         self.observer = None
+        self.on_subtask: Callable | None = None  # called with each subtask's outcome as it ends
         self.agent_of = None  # () -> the runtime's Agent
         self.judge = None  # a LoggedJudge, whose records go to the observer
         self._perceived: dict[int, PerceptionRecord] = {}
+        self.poses: dict[float, object] = {}  # stamp -> the pose a frame was rendered from (recent)
 
     def on_perception(self, record: PerceptionRecord) -> None:
         if self.observer is not None:
             self._perceived = {record.frame_seq: record}
+
+    @property
+    def perception(self) -> _PosedPerception:
+        """The episode's perception as the runtime must call it (with the rendered poses)."""
+        return _PosedPerception(self.sim.perception, self.poses)
 
     async def start(self) -> None:
         if self.submit is None:
@@ -107,7 +135,9 @@ class SimEpisodeIO(RuntimeEvents):
                     next_t = max(next_t + 1.0 / self.fps, self.clock.now())
                     await self.clock.sleep_until(next_t)
                 seq += 1
-            sim.end()
+            outcome = sim.end()
+            if self.on_subtask is not None:
+                self.on_subtask(outcome)
 
     def _request(self, goal: Goal, index: int) -> GoalRequest:
         ep = self.sim.episode
@@ -128,13 +158,17 @@ class SimEpisodeIO(RuntimeEvents):
         if self._cache is None or self._cache[0] != pose:
             self._cache = (pose, b.render(0))
         fr = self._cache[1]
+        self.poses[stamp] = pose
+        while len(self.poses) > 64:
+            del self.poses[next(iter(self.poses))]
+        noise = self.sim.noise  # the same sensor noise as the harness loop (off unless a preset asks)
         return CameraFrame(
             rgb=fr.rgb,
-            depth=fr.depth,
+            depth=fr.depth if noise is None else noise.depth(fr.depth),
             stamp=stamp,
             intrinsics=self.intrinsics,
             seq=seq,
-            pose=PoseSample(pose, stamp),
+            pose=PoseSample(pose if noise is None else noise.estimates[0], stamp),
             instance=fr.instance,
         )
 
@@ -197,9 +231,12 @@ def run_episode(
     notifier=None,
     signals: bool = False,
     on_end: Callable[[str], object] | None = None,
+    on_subtask: Callable | None = None,
+    record_errors: bool = False,
 ) -> EpisodeLog:
-    """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it).
-    ``on_end`` gets why the runtime stopped ("end of stream", "SIGTERM", ...)."""
+    """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it, with
+    the same ``on_subtask`` and ``record_errors``). ``on_end`` gets why the runtime stopped ("end
+    of stream", "SIGTERM", ...)."""
     if recorder is not None:
         raise ValueError(
             "the runtime records through its event hooks (edge run --record), not the harness recorder"
@@ -212,6 +249,7 @@ def run_episode(
     sim = EpisodeSim(episode, backend, cfg, opts, perception)
     clock = WallClock() if realtime else ManualClock(sim.stamp)
     io = SimEpisodeIO(sim, clock, lockstep=not realtime, fps=fps)
+    io.on_subtask = on_subtask
     judge = None
     if cfg.vlm.enabled:
         from edge.vlm.judge import VLMJudge
@@ -225,7 +263,7 @@ def run_episode(
         cfg,
         io,
         io,
-        sim.perception,
+        io.perception,
         clock=clock,
         lockstep=not realtime,
         events=events,
@@ -236,9 +274,18 @@ def run_episode(
     )
     io.submit = rt.submit
     io.agent_of = lambda: rt.agent
-    summary = asyncio.run(rt.run())
-    if on_end is not None:
-        on_end(summary.reason)
+    try:
+        summary = asyncio.run(rt.run())
+    except Exception as exc:
+        if not record_errors:
+            raise
+        sim.log.error, sim.log.trace = one_line(exc), traceback.format_exc()
+        for o in sim.abort(sim.log.error):
+            if on_subtask is not None:
+                on_subtask(o)
+    else:
+        if on_end is not None:
+            on_end(summary.reason)
     if rt.agent is not None:
         sim.log.maps = [rt.agent.mapper]  # the episode picture draws the explored map beneath
     return sim.log
