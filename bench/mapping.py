@@ -102,6 +102,7 @@ def main() -> None:
         ms, baseline, nbytes = bench_update(side, reps, base)
         line[f"update_ms_median_{name}"] = round(ms, 3)
         line[f"ratio_{name}_to_skfmm"] = round(ms / baseline, 3)
+        line[f"baseline_skfmm_ms_median_{name}"] = round(baseline, 3)  # over that case's stretch
         line[f"map_resident_bytes_{name}"] = nbytes
     line.update(
         {"baseline_skfmm_240_ms_median": round(base.median_ms(), 3), "reps": reps, "depth_frame": "212x120"}

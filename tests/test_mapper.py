@@ -124,13 +124,11 @@ def test_mapping_bench_prints_its_json_line():
     assert line["reps"] == 50 and line["depth_frame"] == "212x120"
     base = line["baseline_skfmm_240_ms_median"]
     assert base > 0 and line["update_ms_median_240"] > 0 and line["update_ms_median_480"] > 0
-    # The ratios are of the medians measured in the same run (rounded to 3 places).
-    assert line["ratio_240_to_skfmm"] == pytest.approx(
-        line["update_ms_median_240"] / base, rel=0.01, abs=2e-3
-    )
-    assert line["ratio_480_to_skfmm"] == pytest.approx(
-        line["update_ms_median_480"] / base, rel=0.01, abs=2e-3
-    )
+    # Each ratio is of the medians measured over the same stretch of the run (rounded to 3 places).
+    for name in ("240", "480", "60m"):
+        assert line[f"ratio_{name}_to_skfmm"] == pytest.approx(
+            line[f"update_ms_median_{name}"] / line[f"baseline_skfmm_ms_median_{name}"], rel=0.01, abs=2e-3
+        )
 
 
 FORBIDDEN_IN_CORE = {"rclpy", "pyrealsense2", "habitat_sim", "habitat", "requests", "torch", "ultralytics"}
