@@ -2,7 +2,8 @@
 
 - YOLO-World (Ultralytics): letterbox to a square side, pad 114, RGB, /255, CHW.
 - MobileSAM (SAM): longest side 1024 (bilinear), SAM mean/std, zero-pad bottom/right to 1024.
-- CLIP: shortest side 224 (bicubic), centre crop 224, /255, CLIP mean/std, CHW.
+- CLIP: shortest side 224 (torchvision's truncation; bicubic, or area when shrinking), centre crop
+  224, /255, CLIP mean/std, CHW.
 
 Constants come from the manifest's ``preprocess`` block where it has them (a user's export that
 normalises inside the graph sets mean 0 and std 1), else from these defaults.
@@ -83,14 +84,39 @@ def sam_box_prompt(box_xyxy, height: int, width: int, side: int = 1024) -> tuple
     return coords, np.array([[2, 3]], dtype=np.float32)
 
 
+def clip_resize_shape(height: int, width: int, side: int = 224) -> tuple[int, int]:
+    """torchvision's ``Resize(side)`` target (h, w): the short side becomes ``side``, the long one
+    ``int(side * long / short)`` (truncated, not rounded: 424x240 gives 395x224)."""
+    if height <= width:
+        return side, int(side * width / height)
+    return int(side * height / width), side
+
+
+# Shrinking by more than this, cv2's INTER_AREA is closer to PIL's antialiased bicubic than
+# INTER_CUBIC is (mean |difference| per channel on the darknet photos, 0..255: 1.05 against 1.25
+# at 1.2x, 0.96 against 2.3 at 1.5x, 1.2 against 4.6 at 3x; INTER_CUBIC is closer below 1.15x
+# and when enlarging).
+CLIP_AREA_ABOVE = 1.15
+
+
 def clip_image(rgb: np.ndarray, side: int = 224, mean=CLIP_MEAN, std=CLIP_STD) -> np.ndarray:
-    """(3, side, side) float32: bicubic resize of the shortest side, centre crop, CLIP mean/std."""
+    """(3, side, side) float32 (the caller stacks the batch): CLIP's ``Resize(side)`` (short side to
+    ``side``, see ``clip_resize_shape``), ``CenterCrop(side)`` (offsets ``round((n - side) / 2)``),
+    /255, CLIP mean/std.
+
+    CLIP was trained on PIL's bicubic, which widens its kernel when it shrinks (antialiasing);
+    cv2's INTER_CUBIC does not, and aliases fine detail. So a frame shrunk by more than
+    ``CLIP_AREA_ABOVE`` is resized with INTER_AREA (a box filter over the source pixels), which is
+    closer to PIL there; smaller changes and enlargements use INTER_CUBIC. Neither is PIL's
+    result exactly (PIL's cubic uses a = -0.5, cv2's a = -0.75)."""
     h, w = rgb.shape[:2]
-    scale = side / min(h, w)
-    nh, nw = max(side, round(h * scale)), max(side, round(w * scale))
-    img = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_CUBIC)
+    nh, nw = clip_resize_shape(h, w, side)
+    if (nh, nw) != (h, w):
+        shrink = min(h, w) / side
+        interp = cv2.INTER_AREA if shrink > CLIP_AREA_ABOVE else cv2.INTER_CUBIC
+        rgb = cv2.resize(rgb, (nw, nh), interpolation=interp)
     top, left = round((nh - side) / 2), round((nw - side) / 2)
-    img = img[top : top + side, left : left + side].astype(np.float32) / 255.0
+    img = rgb[top : top + side, left : left + side].astype(np.float32) / 255.0
     img = (img - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
     return np.ascontiguousarray(img.transpose(2, 0, 1))
 
