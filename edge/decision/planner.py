@@ -146,6 +146,10 @@ class FMMPlanner:
         # goal key, crop origin, trav, field, dilation
         self._cache: tuple[bytes, tuple[int, int], np.ndarray, np.ndarray, int] | None = None
         self.fmm_calls = 0
+        # The largest grids (rows, cols) given so far, read-only, for tests and benchmarks: the
+        # crops that plans marched a distance field on, and the crops reach_from marched.
+        self.largest_plan_grid = (0, 0)
+        self.largest_reach_grid = (0, 0)
         self._towards_best = UNREACHABLE  # the exits' cost behind the cached field (plan_towards)
         r = np.arange(-self.step, self.step + 1)
         self._ring = (r[:, None] ** 2 + r[None, :] ** 2) <= self.step**2
@@ -171,6 +175,7 @@ class FMMPlanner:
         identifies the goal set independently of the crop (default: the mask's bits), so a field
         computed on one crop is reused on a moved or grown crop of the same goal.
         """
+        self.largest_plan_grid = _larger(self.largest_plan_grid, obstacle.shape)
         region = planning_region(explored | goal, start, self.margin)
         key = (
             goal_key
@@ -201,6 +206,7 @@ class FMMPlanner:
         """Plan to the best of several exits: the cells with finite ``cost`` (a coarse distance
         beyond them) that the agent can reach in this crop, within ``tolerance`` of the lowest
         such cost. Returns (plan, that lowest cost); unreachable when no exit is connected."""
+        self.largest_plan_grid = _larger(self.largest_plan_grid, obstacle.shape)
         region = planning_region(explored | np.isfinite(cost), start, self.margin)
         cache = self._cache
         if cache is not None and cache[0].startswith(goal_key) and cache[1] == origin:
@@ -372,6 +378,7 @@ class FMMPlanner:
         ``coarse_factor`` > 1 marches on blocks of that many cells a side (a large area at the
         cost of a small one), then gives every traversible cell its block's distance.
         """
+        self.largest_reach_grid = _larger(self.largest_reach_grid, obstacle.shape)
         me = np.zeros(obstacle.shape, dtype=bool)
         me[start] = True
         region = planning_region(explored, start, self.margin)
@@ -394,6 +401,10 @@ class FMMPlanner:
         field = upsample(distance_field(coarse, goal, coarse) * f, f, trav.shape)
         field[~trav] = UNREACHABLE
         return field
+
+
+def _larger(a: tuple[int, int], b: tuple[int, ...]) -> tuple[int, int]:
+    return max(a[0], b[0]), max(a[1], b[1])
 
 
 def block_any(mask: np.ndarray, factor: int) -> np.ndarray:
