@@ -14,6 +14,7 @@ from edge.decision.agent import Agent
 from edge.demo.boxworld import Box, room_walls
 from edge.demo.flat_demo import GOAL_ID
 from edge.geometry.transforms import Pose2D
+from edge.mapping.mapper import Mapper
 from edge.mapping.tiles import Rect
 
 ROOMS, ROOM_M, DOOR_M, WALL_M = 6, 10.0, 1.2, 0.1
@@ -62,13 +63,13 @@ def prefill_building(agent: Agent, boxes: list[Box], rooms: int = ROOMS, unexplo
         inside_y = (y > r * ROOM_M + WALL_M) & (y < (r + 1) * ROOM_M - WALL_M)
         inside_x = (x > c * ROOM_M + WALL_M) & (x < (c + 1) * ROOM_M - WALL_M)
         explored[np.ix_(inside_y, inside_x)] = False
-    write_explored(agent, rect, obstacle, explored)
+    write_explored(agent.mapper, rect, obstacle, explored)
 
 
-def write_explored(agent: Agent, rect: Rect, obstacle: np.ndarray, explored: np.ndarray) -> None:
-    """Write a map into the agent's tiles over lattice ``rect``: ``explored`` cells become
+def write_explored(mapper: Mapper, rect: Rect, obstacle: np.ndarray, explored: np.ndarray) -> None:
+    """Write a map into the mapper's tiles over lattice ``rect``: ``explored`` cells become
     confidently free or (``obstacle``) occupied, and seen once by the value map (mu 0.3)."""
-    cfg, m = agent.cfg, agent.mapper
+    cfg, m = mapper.cfg, mapper
     logodds = np.where(obstacle, 3.5, -3.0).astype(np.float32) * explored
     m.occupancy.store.write(
         rect, {"logodds": logodds, "explored": explored, "visited": np.zeros_like(explored)}, explored
