@@ -147,7 +147,8 @@ class FMMPlanner:
         self._cache: tuple[bytes, tuple[int, int], np.ndarray, np.ndarray, int] | None = None
         self.fmm_calls = 0
         # The largest grids (rows, cols) given so far, read-only, for tests and benchmarks: the
-        # crops that plans marched a distance field on, and the crops reach_from marched.
+        # crops plans were given (their distance fields are marched or reused on them), and the
+        # crops reach_from was given (marched at full resolution or on blocks).
         self.largest_plan_grid = (0, 0)
         self.largest_reach_grid = (0, 0)
         self._towards_best = UNREACHABLE  # the exits' cost behind the cached field (plan_towards)
