@@ -21,7 +21,7 @@ BUNDLED_SCENES = DATA / "scenes"
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sim_harness.runner import RunOptions, run
+    from sim_harness.runner import run
 
     if args.resume:
         if args.out is not None and Path(args.out) != Path(args.resume):
@@ -32,36 +32,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             return 2
         args.out = args.resume
     out = Path(args.out or "out/sim")
-    cfg = load(args.profile)
-    cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
-    if args.no_memory:
-        cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
-    preset = _preset(args)
-    episodes = load_episodes(args.episodes)
-    if args.per_scene is not None:
-        episodes = first_per_scene(episodes, args.per_scene)
-    if args.limit is not None:
-        episodes = episodes[: args.limit]
+    shard = parse_shard(args.shard) if args.shard else None
+    if args.workers < 1:
+        print(f"sim_harness: --workers must be 1 or more, got {args.workers}", file=sys.stderr)
+        return 2
+    episodes = select_episodes(args)
     if not episodes:
         print(f"sim_harness: no episodes in {args.episodes}", file=sys.stderr)
         return 2
-    vlm = None
-    if args.vlm:
-        from sim_harness.sim_vlm import open_vlm
-
-        vlm = open_vlm(args.vlm)
-        cfg = vlm.configure(cfg)
-        print(f"VLM: {vlm.describe()['summary']} at {vlm.url}", file=sys.stderr)
-    perception = None
-    if args.perception == "onnx":  # the real models on rendered RGB (random weights: plumbing + latency)
-        from edge.perception import build_perception
-
-        cfg = dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, backend="onnx"))
-        perception = build_perception(cfg)
-    backend = _backend(args, cfg)
-    opts = RunOptions(
-        agents=args.agents, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=preset
-    )
     info = {
         "episodes": str(args.episodes),
         "scenes": str(args.scenes),
@@ -69,7 +47,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "per_scene": args.per_scene,
         "backend": args.backend,
     }
-    shown = preset if perception is None else perception
+    pool = None
+    if shard is not None:
+        from sim_harness.merge import shard_info
+
+        info.update(shard_info(episodes, *shard))
+        episodes = episodes[shard[0] :: shard[1]]  # may be empty: the shard still writes its (empty) results
+    cfg, opts, backend, perception, vlm = setup_run(args)
+    if vlm:
+        print(f"VLM: {vlm.describe()['summary']} at {vlm.url}", file=sys.stderr)
+    if args.workers > 1:
+        from sim_harness.parallel import EpisodePool
+
+        pool = EpisodePool(worker_args(args), args.workers)
+        print(f"workers: {args.workers} processes", file=sys.stderr)
+    shown = opts.perception if perception is None else perception
     print(f"perception: {shown.describe()['summary']}", file=sys.stderr)
     try:
         metrics = run(
@@ -83,6 +75,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             info=info,
             perception=perception,
             vlm=vlm,
+            pool=pool,
         )
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished results are in {out}; continue with --resume {out}", file=sys.stderr)
@@ -122,6 +115,60 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def select_episodes(args) -> list:
+    """The episodes the run's arguments select (before ``--shard``)."""
+    episodes = load_episodes(args.episodes)
+    if args.per_scene is not None:
+        episodes = first_per_scene(episodes, args.per_scene)
+    return episodes if args.limit is None else episodes[: args.limit]
+
+
+def setup_run(args):
+    """The config, run options, backend, perception and VLM endpoint the run's arguments describe.
+    Each ``--workers`` process builds its own with this, from the same arguments."""
+    from sim_harness.runner import RunOptions
+
+    cfg = load(args.profile)
+    cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
+    if args.no_memory:
+        cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
+    preset = _preset(args)
+    vlm = None
+    if args.vlm:
+        from sim_harness.sim_vlm import open_vlm
+
+        vlm = open_vlm(args.vlm)
+        cfg = vlm.configure(cfg)
+    perception = None
+    if args.perception == "onnx":  # the real models on rendered RGB (random weights: plumbing + latency)
+        from edge.perception import build_perception
+
+        cfg = dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, backend="onnx"))
+        perception = build_perception(cfg)
+    backend = _backend(args, cfg)
+    opts = RunOptions(
+        agents=args.agents, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=preset
+    )
+    return cfg, opts, backend, perception, vlm
+
+
+def worker_args(args) -> dict:
+    """The run's arguments as plain values: what a worker process gets to rebuild the run."""
+    return {k: v for k, v in vars(args).items() if k != "func"}
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``i/n`` -> (i, n) with 0 <= i < n; a ValueError with one line otherwise."""
+    head, sep, tail = text.partition("/")
+    try:
+        i, n = int(head), int(tail)
+    except ValueError:
+        i = n = -1
+    if not sep or n < 1 or not 0 <= i < n:
+        raise ValueError(f"--shard: expected i/n with 0 <= i < n (e.g. 0/4), got {text!r}")
+    return i, n
+
+
 def first_per_scene(episodes: list, k: int) -> list:
     """The first ``k`` episodes of every scene, in file order."""
     seen: dict[str, int] = {}
@@ -155,6 +202,25 @@ def _backend(args, cfg):
     from sim_harness.backend import BuiltinBackend
 
     return BuiltinBackend(cfg, args.scenes)
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    from sim_harness.merge import MergeError, merge
+
+    try:
+        metrics = merge([Path(d) for d in args.dirs], Path(args.out))
+    except MergeError as exc:
+        print(f"sim_harness merge: {exc}", file=sys.stderr)
+        return 2
+    n_ep, n_sub, sr = metrics["n_episodes"], metrics["n_subtasks"], metrics.get("subtask_sr")
+    print(f"merged {len(args.dirs)} shards: {n_ep} episodes, {n_sub} subtasks, subtask SR {sr}")
+    print(f"results: {Path(args.out) / 'metrics.json'}, {Path(args.out) / 'subtasks.csv'}")
+    if metrics["errors"]:
+        print(
+            f"sim_harness merge: {len(metrics['errors'])} episode(s) had failed with an error",
+            file=sys.stderr,
+        )
+    return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -239,6 +305,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", action="store_true", help="record the first episode for parity replay")
     r.add_argument("--backend", default="builtin", choices=("builtin", "habitat"))
     r.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="run episodes in K worker processes (results identical to a serial run, in the same order)",
+    )
+    r.add_argument(
+        "--shard",
+        metavar="I/N",
+        default=None,
+        help="run only episodes I, I+N, I+2N, ... of the selection (0 <= I < N); combine with 'merge'",
+    )
+    r.add_argument(
         "--vlm",
         default=None,
         help="the frontier judge: 'sim[:key=value,...]' starts the SIMULATED VLM (sim_harness/sim_vlm.py), "
@@ -257,6 +335,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("recording")
     rp.set_defaults(func=_cmd_replay)
+    m = sub.add_parser("merge", help="merge the result directories of --shard 0/N ... N-1/N into one run")
+    m.add_argument("dirs", nargs="+", metavar="DIR", help="one result directory per shard")
+    m.add_argument("--out", required=True, help="the merged results directory (must not hold results)")
+    m.set_defaults(func=_cmd_merge)
     g = sub.add_parser("generate", help="generate procedural apartments and GOAT episodes")
     g.add_argument("--out", required=True)
     g.add_argument("--scenes", type=int, default=10)

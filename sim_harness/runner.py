@@ -272,7 +272,7 @@ class EpisodeSim:
                 d = self._start_d[0] if in_progress and self._field is not None else dtg
             except Exception:
                 d = dtg = math.nan
-            outcome = _error_outcome(self.episode, sub, message, d, dtg)
+            outcome = error_outcome(self.episode, sub, message, d, dtg)
             if in_progress and self._field is not None:
                 outcome = dataclasses.replace(
                     outcome, path_length_m=self._path[0], steps=self._steps, team_path_m=sum(self._path)
@@ -283,7 +283,7 @@ class EpisodeSim:
         return out
 
 
-def _error_outcome(episode: Episode, sub: Subtask, message: str, d: float, dtg: float) -> SubtaskOutcome:
+def error_outcome(episode: Episode, sub: Subtask, message: str, d: float, dtg: float) -> SubtaskOutcome:
     return SubtaskOutcome(
         episode_id=episode.episode_id,
         scene_id=episode.scene_id,
@@ -324,7 +324,7 @@ def run_episode(
         if not record_errors:
             raise
         msg = one_line(exc)
-        outcomes = [_error_outcome(episode, s, msg, math.nan, math.nan) for s in episode.subtasks]
+        outcomes = [error_outcome(episode, s, msg, math.nan, math.nan) for s in episode.subtasks]
         for o in outcomes:
             emit(o)
         return EpisodeLog(episode, [], [], outcomes, error=msg, trace=traceback.format_exc())
@@ -439,6 +439,7 @@ def run(
     perception=None,
     vlm=None,
     episode_runner=None,
+    pool=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
     one top-down PNG per episode under ``episodes/``; ``decisions.jsonl`` and ``detections.jsonl``
@@ -447,9 +448,11 @@ def run(
     for every episode instead of the preset's (e.g. the real ONNX models); its ``describe()`` is
     what the reports then name. ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``).
     ``episode_runner`` replaces ``run_episode`` (``edge run --source sim`` passes the robot
-    runtime's, with the same arguments)."""
+    runtime's, with the same arguments). ``pool`` (``parallel.EpisodePool``) runs the episodes in
+    worker processes; their results are written in episode order, as a serial run writes them
+    (with ``record_first``, the recorded first episode runs here meanwhile). The pool is closed
+    on return."""
     from sim_harness.decision_log import RunLog
-    from sim_harness.viz import episode_picture
 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "episodes").mkdir(exist_ok=True)
@@ -462,44 +465,119 @@ def run(
     progress = Progress(len(episodes))
     runlog = RunLog(out_dir, cfg, vlm, keep=set(results.done) if resume else None)
     metrics = _metrics(outcomes, run_doc, errors, runlog)
+    short = run_doc["perception"]["short"]
+
+    def finished(ep: Episode, new: list[SubtaskOutcome], error: str, trace: str) -> None:
+        nonlocal metrics
+        outcomes.extend(new)
+        if error:
+            errors.append({"scene_id": ep.scene_id, "episode_id": ep.episode_id, "error": error})
+            with (out_dir / "errors.log").open("a") as f:
+                f.write(f"{ep.scene_id} episode {ep.episode_id}: {error}\n{trace}\n")
+            sys.stderr.write(f"\nepisode {ep.episode_id} ({ep.scene_id}) failed: {error}\n")
+        metrics = _metrics(outcomes, run_doc, errors, runlog)
+        _write_json(out_dir / "metrics.json", metrics)
+        progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
+
+    def here(k: int, ep: Episode) -> None:
+        """Run one episode in this process."""
+        recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
+        try:
+            log = (episode_runner or run_episode)(
+                ep,
+                backend,
+                cfg,
+                opts,
+                recorder,
+                perception,
+                observer=runlog,
+                on_subtask=results.append,
+                record_errors=True,
+            )
+        finally:
+            if recorder:
+                recorder.close()
+        if pictures:
+            episode_picture_for(backend, log, out_dir, short)
+        finished(ep, log.outcomes, log.error, log.trace)
+
+    todo = []
+    for k, ep in enumerate(episodes):
+        if (ep.scene_id, ep.episode_id) in results.done:
+            progress.update("done earlier", skipped=True)
+        else:
+            todo.append((k, ep))
     try:
-        for k, ep in enumerate(episodes):
-            if (ep.scene_id, ep.episode_id) in results.done:
-                progress.update("done earlier", skipped=True)
-                continue
-            recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
-            try:
-                log = (episode_runner or run_episode)(
-                    ep,
-                    backend,
-                    cfg,
-                    opts,
-                    recorder,
-                    perception,
-                    observer=runlog,
-                    on_subtask=results.append,
-                    record_errors=True,
-                )
-            finally:
-                if recorder:
-                    recorder.close()
-            outcomes.extend(log.outcomes)
-            if log.error:
-                errors.append({"scene_id": ep.scene_id, "episode_id": ep.episode_id, "error": log.error})
-                with (out_dir / "errors.log").open("a") as f:
-                    f.write(f"{ep.scene_id} episode {ep.episode_id}: {log.error}\n{log.trace}\n")
-                sys.stderr.write(f"\nepisode {ep.episode_id} ({ep.scene_id}) failed: {log.error}\n")
-            if pictures and log.paths and getattr(backend, "scene", None) is not None:
-                name = f"{Path(ep.scene_id).name.split('.')[0]}_ep{ep.episode_id}.png"
-                episode_picture(backend, log, out_dir / "episodes" / name, run_doc["perception"]["short"])
-            metrics = _metrics(outcomes, run_doc, errors, runlog)
-            _write_json(out_dir / "metrics.json", metrics)
-            progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
+        if pool is None:
+            for k, ep in todo:
+                here(k, ep)
+        else:
+            _run_pooled(
+                pool,
+                todo,
+                here if record_first else None,
+                out_dir,
+                short,
+                pictures,
+                finished,
+                results,
+                runlog,
+                vlm,
+            )
     finally:
+        if pool is not None:
+            pool.close()
         results.close()
         runlog.close()
         _write_json(out_dir / "metrics.json", _metrics(outcomes, run_doc, errors, runlog))
     return metrics
+
+
+def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, runlog, vlm) -> None:
+    """The episodes in ``todo`` on the pool's workers, each written when every episode before it
+    is (a serial run's order). ``here``: the first episode runs in this process (it is recorded).
+    On Ctrl-C or any exception, the episodes finished out of order are written too (in order),
+    so nothing finished is lost."""
+    from sim_harness.parallel import absorb, outcomes_of
+
+    local = todo[:1] if here is not None and todo and todo[0][0] == 0 else []
+    remote = todo[len(local) :]
+    order = [ep for _, ep in remote]
+    ready: dict[tuple[str, str], dict] = {}
+
+    def write(ep: Episode, rec: dict) -> None:
+        new = outcomes_of(rec)
+        for o in new:
+            results.append(o)
+        absorb(runlog, vlm, rec)
+        finished(ep, new, rec.get("error", ""), rec.get("trace", ""))
+
+    def flush() -> None:
+        while order and (order[0].scene_id, order[0].episode_id) in ready:
+            ep = order.pop(0)
+            write(ep, ready.pop((ep.scene_id, ep.episode_id)))
+
+    pool.start(order, out_dir, short, pictures)
+    try:
+        for k, ep in local:
+            here(k, ep)
+        for ep, rec in pool.completed():
+            ready[(ep.scene_id, ep.episode_id)] = rec
+            flush()
+    finally:
+        for ep in list(order):
+            rec = ready.pop((ep.scene_id, ep.episode_id), None)
+            if rec is not None:
+                write(ep, rec)
+
+
+def episode_picture_for(backend: Backend, log: EpisodeLog, out_dir: Path, short: str) -> None:
+    """The episode's top-down PNG under ``out_dir/episodes`` (where the backend has a scene to draw)."""
+    from sim_harness.viz import episode_picture
+
+    if log.paths and getattr(backend, "scene", None) is not None:
+        name = f"{Path(log.episode.scene_id).name.split('.')[0]}_ep{log.episode.episode_id}.png"
+        episode_picture(backend, log, out_dir / "episodes" / name, short)
 
 
 def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict, perception=None, vlm=None) -> dict:
