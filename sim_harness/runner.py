@@ -390,6 +390,41 @@ def _write_json(path: Path, doc: dict) -> None:
     os.replace(tmp, path)
 
 
+def write_rows(path: Path, outcomes: list[SubtaskOutcome]) -> None:
+    """``subtasks.csv`` with these rows, atomically."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        for o in outcomes:
+            w.writerow(subtask_row(o))
+    os.replace(tmp, path)
+
+
+def _in_episode_order(out_dir: Path, episodes: list[Episode], outcomes: list, errors: list[dict]) -> list:
+    """A resumed run's files put in episode order, as a straight run writes them: the kept
+    episodes come first in them, those run again after (a stable sort: subtasks keep their order)."""
+    pos = {(e.scene_id, e.episode_id): k for k, e in enumerate(episodes)}
+
+    def rank(scene, episode) -> int:
+        return pos.get((scene, episode), len(pos))
+
+    errors.sort(key=lambda e: rank(e["scene_id"], e["episode_id"]))
+    ordered = sorted(outcomes, key=lambda o: rank(o.scene_id, o.episode_id))
+    if any(a is not b for a, b in zip(ordered, outcomes, strict=True)):
+        write_rows(out_dir / "subtasks.csv", ordered)
+    for name in ("decisions.jsonl", "detections.jsonl"):
+        path = out_dir / name
+        lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+        ranks = [rank(r.get("scene"), r.get("episode")) for r in map(json.loads, lines)]
+        if ranks != sorted(ranks):
+            by_rank = sorted(zip(ranks, lines, strict=True), key=lambda t: t[0])
+            tmp = path.with_name(name + ".tmp")
+            tmp.write_text("".join(line for _, line in by_rank), encoding="utf-8")
+            os.replace(tmp, path)
+    return ordered
+
+
 class _Results:
     """``subtasks.csv``, appended and flushed per subtask. On resume, rows of complete episodes
     are kept (and returned), rows of an episode cut short are dropped: it runs again whole."""
@@ -408,13 +443,7 @@ class _Results:
                 if key in size and len(outs) == size[key] and not any(o.error for o in outs):
                     self.kept += outs
         self.done = {(o.scene_id, o.episode_id) for o in self.kept}
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-            w.writeheader()
-            for o in self.kept:
-                w.writerow(subtask_row(o))
-        os.replace(tmp, path)
+        write_rows(path, self.kept)
         self._file = path.open("a", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=CSV_FIELDS)
 
@@ -530,6 +559,10 @@ def run(
         results.close()
         runlog.close()
         _write_json(out_dir / "metrics.json", _metrics(outcomes, run_doc, errors, runlog))
+    if resume:
+        outcomes = _in_episode_order(out_dir, episodes, outcomes, errors)
+        metrics = _metrics(outcomes, run_doc, errors, runlog)
+        _write_json(out_dir / "metrics.json", metrics)
     return metrics
 
 
