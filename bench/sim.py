@@ -5,16 +5,25 @@ In the same process: the frame the run renders (depth and instance ids at the de
 RGB), the full 360x640 RGB-D + instance frame it used to render, the simulated perception alone on
 those frames (a detector step, and a frame without the detector), and one skfmm.distance on
 240x240 (the benchmarks' common baseline), so the share of the step that is simulation,
-perception and runtime is visible and ratios survive a busy machine. Prints one JSON line.
+perception and runtime is visible and ratios survive a busy machine.
+
+Then the first ``--pool-episodes`` bundled episodes as ``sim_harness run`` runs them, serially and
+with ``--workers 2`` (spawned processes; their start-up is in the wall time): total agent steps
+over wall time (``steps_per_s_workers_1``, ``steps_per_s_workers_2``) and per worker. On a
+machine with fewer free cores than workers, the second number measures the machine, not the pool.
+Prints one JSON line.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -23,10 +32,18 @@ from _baseline import skfmm_240_ms
 
 from edge.config.loader import load_profile
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
+from sim_harness.cli import (
+    BUNDLED_EPISODES,
+    BUNDLED_SCENES,
+    build_parser,
+    select_episodes,
+    setup_run,
+    worker_args,
+)
 from sim_harness.episodes import load_episodes
+from sim_harness.parallel import EpisodePool
 from sim_harness.perception_models import DEFAULT_PRESET, PRESETS
-from sim_harness.runner import RunOptions, build_perception, goal_for, run_episode
+from sim_harness.runner import RunOptions, build_perception, goal_for, run, run_episode
 from sim_harness.sim_perception import SimFrame
 
 
@@ -39,12 +56,28 @@ def _median_ms(fn, n: int) -> float:
     return round(statistics.median(times), 3)
 
 
+def _harness_steps_per_s(episodes: int, max_steps: int, preset: str, workers: int) -> dict:
+    """``sim_harness run --limit E --max-steps M [--workers K]``: agent steps over wall time."""
+    with tempfile.TemporaryDirectory() as out:
+        argv = ["run", "--limit", str(episodes), "--max-steps", str(max_steps), "--out", out]
+        args = build_parser().parse_args([*argv, "--perception-model", preset, "--workers", str(workers)])
+        t0 = time.perf_counter()
+        cfg, opts, backend, _, _ = setup_run(args)
+        pool = EpisodePool(worker_args(args), workers) if workers > 1 else None
+        run(select_episodes(args), backend, cfg, opts, Path(out), info={}, pool=pool)
+        wall = time.perf_counter() - t0
+        with (Path(out) / "subtasks.csv").open(newline="") as f:
+            steps = sum(int(r["steps"]) + 1 for r in csv.DictReader(f))
+    return {"steps": steps, "wall_s": round(wall, 2), "steps_per_s": round(steps / wall, 2)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--max-steps", type=int, default=80, help="per subtask")
     parser.add_argument("--episode", type=int, default=0)
     parser.add_argument("--perception-model", default=DEFAULT_PRESET, choices=tuple(PRESETS))
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--pool-episodes", type=int, default=4, help="episodes for the 1- and 2-worker runs")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     cfg = load_profile("sim_goat")
@@ -72,6 +105,9 @@ def main() -> None:
     )
     wall = time.perf_counter() - t0
     steps = sum(o.steps + 1 for o in log.outcomes)  # +1: the final STOP or budget step is rendered too
+    pooled = {
+        k: _harness_steps_per_s(args.pool_episodes, args.max_steps, args.perception_model, k) for k in (1, 2)
+    }
     print(
         json.dumps(
             {
@@ -88,6 +124,12 @@ def main() -> None:
                 "skfmm_240_ms": round(base, 3),
                 "step_ms_over_skfmm": round(wall / steps * 1e3 / base, 3),
                 "frame": f"{cfg.camera.width}x{cfg.camera.height}",
+                "pool_episodes": args.pool_episodes,
+                "cpu_cores": os.cpu_count(),
+                **{f"steps_per_s_workers_{k}": v["steps_per_s"] for k, v in pooled.items()},
+                **{f"wall_s_workers_{k}": v["wall_s"] for k, v in pooled.items()},
+                "pool_steps": pooled[1]["steps"],
+                "steps_per_s_per_worker_2": round(pooled[2]["steps_per_s"] / 2, 2),
             }
         )
     )

@@ -172,7 +172,7 @@ def test_habitat_backend_says_how_to_get_it():
 def test_bench_sim_prints_steps_per_s():
     root = Path(__file__).resolve().parents[1]
     proc = subprocess.run(
-        [sys.executable, str(root / "bench" / "sim.py"), "--max-steps", "10"],
+        [sys.executable, str(root / "bench" / "sim.py"), "--max-steps", "10", "--pool-episodes", "2"],
         capture_output=True,
         text=True,
         check=True,
@@ -183,6 +183,12 @@ def test_bench_sim_prints_steps_per_s():
     # Episode 0 has 5 subtasks; each ends after at most 10 actions plus its last rendered step.
     assert 5 <= line["steps"] <= 5 * 11
     assert line["steps_per_s"] == pytest.approx(line["steps"] / line["wall_s"], rel=0.05)
+    # The harness run of episodes 0 and 1 (5 + 6 subtasks), serially and with two workers.
+    assert 11 <= line["pool_steps"] <= 11 * 11
+    for k in (1, 2):
+        assert line[f"steps_per_s_workers_{k}"] == pytest.approx(
+            line["pool_steps"] / line[f"wall_s_workers_{k}"], rel=0.05
+        )
 
 
 def test_view_point_distances_recompute_missing_view_points():
