@@ -162,13 +162,21 @@ class EpisodePool:
     def completed(self) -> Iterator[tuple[Episode, dict]]:
         """(episode, record) as the workers finish them, in any order."""
         for fut in cf.as_completed(list(self._futures)):
-            ep = self._futures.pop(fut)
-            try:
-                yield ep, json.loads(fut.result())
-            except Exception as exc:  # the worker died (BrokenProcessPool) or answered nonsense
-                from sim_harness.runner import one_line
+            yield self._answer(fut)
 
-                yield ep, failed_record(ep, f"worker failed: {one_line(exc)}", traceback.format_exc())
+    def finished_now(self) -> Iterator[tuple[Episode, dict]]:
+        """The episodes already finished, without waiting (after Ctrl-C: what is kept)."""
+        for fut in [f for f in self._futures if f.done() and not f.cancelled()]:
+            yield self._answer(fut)
+
+    def _answer(self, fut: cf.Future) -> tuple[Episode, dict]:
+        ep = self._futures.pop(fut)
+        try:
+            return ep, json.loads(fut.result())
+        except Exception as exc:  # the worker died (BrokenProcessPool) or answered nonsense
+            from sim_harness.runner import one_line
+
+            return ep, failed_record(ep, f"worker failed: {one_line(exc)}", traceback.format_exc())
 
     def close(self) -> None:
         """Cancel what has not started and end the workers (also those mid-episode, after Ctrl-C)."""

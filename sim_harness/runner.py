@@ -598,6 +598,8 @@ def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, r
             ready[(ep.scene_id, ep.episode_id)] = rec
             flush()
     finally:
+        for ep, rec in pool.finished_now():
+            ready[(ep.scene_id, ep.episode_id)] = rec
         for ep in list(order):
             rec = ready.pop((ep.scene_id, ep.episode_id), None)
             if rec is not None:
