@@ -12,8 +12,9 @@ pickled state. ``runner.run`` puts the records back in episode order, so the fil
 serial run.
 
 Workers ignore SIGINT: Ctrl-C reaches the parent, which keeps every finished episode and ends the
-workers. A worker that dies (killed, out of memory) fails its episodes with one line each; the run
-goes on to its end and exits non-zero, and ``--resume`` runs them again.
+workers. A worker that dies (killed, out of memory) breaks the pool: its episode and those not yet
+finished are recorded as failed with one line each (``worker failed: BrokenProcessPool: ...``), the
+run writes its results and exits non-zero, and ``--resume`` runs those episodes again.
 """
 
 from __future__ import annotations
