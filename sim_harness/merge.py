@@ -219,23 +219,24 @@ def merge(dirs: list[Path], out: Path) -> dict:
                 outcomes.append(o)
     finally:
         results.close()
-    for name in ("decisions.jsonl", "detections.jsonl"):
+    for name in ("decisions.jsonl", "detections.jsonl", "sim_vlm_counts.jsonl"):
         lines = {s.index: s.log_lines(name) for s in shards}
+        if name == "sim_vlm_counts.jsonl" and not any((s.path / name).is_file() for s in shards):
+            continue
         with (out / name).open("w", encoding="utf-8") as f:
             for key in order:
                 f.writelines(lines[owner[key].index].get(key, []))
 
     errors_by_key = {(e["scene_id"], e["episode_id"]): e for s in shards for e in s.metrics.get("errors", [])}
     errors = [errors_by_key[k] for k in order if k in errors_by_key]
-    vlm_counts: Counter = Counter()
-    has_vlm = False
-    for s in shards:
-        sim = (s.metrics.get("vlm_decisions") or {}).get("sim_vlm")
-        if sim is not None:
-            has_vlm = True
-            vlm_counts.update(sim["counts"])
+    vlm = None
+    if (out / "sim_vlm_counts.jsonl").is_file():  # the simulated VLM's counts, per episode
+        counts: Counter = Counter()
+        for line in (out / "sim_vlm_counts.jsonl").read_text(encoding="utf-8").splitlines():
+            counts.update(json.loads(line)["counts"])
+        vlm = _VLMCounts(counts)
     # Counted as a resumed run counts the episodes it keeps: from the merged lines.
-    runlog = RunLog(out, EdgeConfig(), _VLMCounts(vlm_counts) if has_vlm else None, keep=set(order))
+    runlog = RunLog(out, EdgeConfig(), vlm, keep=set(order))
     runlog.close()
     metrics = _metrics(outcomes, run_doc, errors, runlog)
     _write_json(out / "metrics.json", metrics)

@@ -126,7 +126,7 @@ def failed_record(ep: Episode, message: str, trace: str = "") -> dict:
     return {"error": message, "trace": trace, "outcomes": [dataclasses.asdict(o) for o in outs]}
 
 
-def absorb(runlog: RunLog, vlm, record: dict) -> None:
+def absorb(runlog: RunLog, record: dict) -> None:
     """A worker's decision-log lines and counts into the run's own log (in episode order)."""
     for f, text in (
         (runlog._decisions, record.get("decisions", "")),
@@ -136,9 +136,6 @@ def absorb(runlog: RunLog, vlm, record: dict) -> None:
             f.write(text)
             f.flush()
     runlog.counts.update(record.get("counts", {}))
-    model = getattr(vlm, "model", None)
-    if model is not None and record.get("vlm_counts"):
-        model.stats.update(record["vlm_counts"])
 
 
 class EpisodePool:

@@ -24,6 +24,7 @@ import os
 import sys
 import time
 import traceback
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -413,8 +414,10 @@ def _in_episode_order(out_dir: Path, episodes: list[Episode], outcomes: list, er
     ordered = sorted(outcomes, key=lambda o: rank(o.scene_id, o.episode_id))
     if any(a is not b for a, b in zip(ordered, outcomes, strict=True)):
         write_rows(out_dir / "subtasks.csv", ordered)
-    for name in ("decisions.jsonl", "detections.jsonl"):
+    for name in ("decisions.jsonl", "detections.jsonl", "sim_vlm_counts.jsonl"):
         path = out_dir / name
+        if not path.is_file():
+            continue
         lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
         ranks = [rank(r.get("scene"), r.get("episode")) for r in map(json.loads, lines)]
         if ranks != sorted(ranks):
@@ -423,6 +426,38 @@ def _in_episode_order(out_dir: Path, episodes: list[Episode], outcomes: list, er
             tmp.write_text("".join(line for _, line in by_rank), encoding="utf-8")
             os.replace(tmp, path)
     return ordered
+
+
+class _VLMCounts:
+    """The simulated VLM's counts per episode, in ``sim_vlm_counts.jsonl``: a resumed run adds those
+    of the episodes it keeps to its server's, so the summary counts every episode once."""
+
+    def __init__(self, path: Path, vlm, keep: set | None):
+        from sim_harness.decision_log import _read_jsonl
+
+        self.model, self.path = getattr(vlm, "model", None), path
+        if self.model is None:
+            return
+        kept = [r for r in _read_jsonl(path) if (r["scene"], r["episode"]) in keep] if keep else []
+        with path.open("w", encoding="utf-8") as f:
+            for rec in kept:
+                self.model.stats.update(rec["counts"])
+                f.write(json.dumps(rec) + "\n")
+        self._mark = Counter(self.model.stats)
+
+    def episode(self, ep: Episode, counts: dict | None) -> None:
+        """After an episode: ``counts`` a worker's (added to the server's); None: this process's
+        server's since the last episode."""
+        if self.model is None:
+            return
+        if counts is None:
+            counts = dict(self.model.stats - self._mark)
+        else:
+            self.model.stats.update(counts)
+        self._mark = Counter(self.model.stats)
+        with self.path.open("a", encoding="utf-8") as f:
+            rec = {"scene": ep.scene_id, "episode": ep.episode_id, "counts": dict(sorted(counts.items()))}
+            f.write(json.dumps(rec) + "\n")
 
 
 class _Results:
@@ -493,12 +528,14 @@ def run(
     errors: list[dict] = []
     progress = Progress(len(episodes))
     runlog = RunLog(out_dir, cfg, vlm, keep=set(results.done) if resume else None)
+    vlm_counts = _VLMCounts(out_dir / "sim_vlm_counts.jsonl", vlm, set(results.done) if resume else None)
     metrics = _metrics(outcomes, run_doc, errors, runlog)
     short = run_doc["perception"]["short"]
 
-    def finished(ep: Episode, new: list[SubtaskOutcome], error: str, trace: str) -> None:
+    def finished(ep: Episode, new: list[SubtaskOutcome], error: str, trace: str, counts=None) -> None:
         nonlocal metrics
         outcomes.extend(new)
+        vlm_counts.episode(ep, counts)
         if error:
             errors.append({"scene_id": ep.scene_id, "episode_id": ep.episode_id, "error": error})
             with (out_dir / "errors.log").open("a") as f:
@@ -551,7 +588,6 @@ def run(
                 finished,
                 results,
                 runlog,
-                vlm,
             )
     finally:
         if pool is not None:
@@ -566,7 +602,7 @@ def run(
     return metrics
 
 
-def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, runlog, vlm) -> None:
+def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, runlog) -> None:
     """The episodes in ``todo`` on the pool's workers, each written when every episode before it
     is (a serial run's order). ``here``: the first episode runs in this process (it is recorded).
     On Ctrl-C or any exception, the episodes finished out of order are written too (in order),
@@ -582,8 +618,8 @@ def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, r
         new = outcomes_of(rec)
         for o in new:
             results.append(o)
-        absorb(runlog, vlm, rec)
-        finished(ep, new, rec.get("error", ""), rec.get("trace", ""))
+        absorb(runlog, rec)
+        finished(ep, new, rec.get("error", ""), rec.get("trace", ""), rec.get("vlm_counts") or {})
 
     def flush() -> None:
         while order and (order[0].scene_id, order[0].episode_id) in ready:

@@ -19,7 +19,14 @@ import pytest
 from sim_harness.cli import BUNDLED_SCENES, main
 from tests.sim_helpers import small_profile
 
-FILES = ("subtasks.csv", "metrics.json", "run.json", "decisions.jsonl", "detections.jsonl")
+FILES = (
+    "subtasks.csv",
+    "metrics.json",
+    "run.json",
+    "decisions.jsonl",
+    "detections.jsonl",
+    "sim_vlm_counts.jsonl",
+)
 ROOT = Path(__file__).resolve().parents[1]
 EP2 = "episode 2 of apt_0000.scene.json.gz"
 
@@ -35,7 +42,8 @@ def _same_files(a: Path, b: Path) -> None:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Four episodes; the scene of episode 3 is missing, so that episode fails (in every process)."""
+    """Four episodes with the simulated VLM judging; the scene of episode 3 is missing, so that episode
+    fails (in every process)."""
     tmp = tmp_path_factory.mktemp("parallel")
     scenes = tmp / "scenes"
     scenes.mkdir()
@@ -43,7 +51,7 @@ def runs(tmp_path_factory):
         if p.name != "apt_0001.scene.json.gz":
             shutil.copyfile(p, scenes / p.name)
     args = ["run", "--limit", "4", "--max-steps", "5", "--profile", str(small_profile(tmp))]
-    args += ["--scenes", str(scenes)]
+    args += ["--scenes", str(scenes), "--vlm", "sim"]  # every worker starts its own simulated VLM
     rc = {
         "serial": main([*args, "--out", str(tmp / "serial")]),
         "workers": main([*args, "--out", str(tmp / "workers"), "--workers", "2", "--record"]),
@@ -61,6 +69,8 @@ def test_workers_give_the_serial_run_byte_for_byte(runs):
     m = json.loads((tmp / "workers" / "metrics.json").read_text())
     assert m["n_episodes"] == 4 and m["n_errored_episodes"] == 1 and m["n_subtasks"] == 5 + 6 + 7 + 8
     assert [e["episode_id"] for e in m["errors"]] == ["0"] and "apt_0001" in m["errors"][0]["scene_id"]
+    judged = m["vlm_decisions"]  # counted in the workers, summed here
+    assert judged["asked_judge"] > 0 and judged["sim_vlm"]["counts"]["gate:requests"] == judged["asked_judge"]
     with (tmp / "workers" / "subtasks.csv").open(newline="") as f:
         eps = [(r["scene_id"][:8], r["episode_id"]) for r in csv.DictReader(f)]
     assert (
