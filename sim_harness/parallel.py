@@ -147,9 +147,13 @@ class EpisodePool:
         self._futures: dict[cf.Future, Episode] = {}
 
     def start(self, episodes: list[Episode], out_dir: Path, short: str, pictures: bool) -> None:
+        if not episodes:
+            return
         args = {**self.args, "out": str(out_dir), "pictures": pictures, "resume": None}
         self._executor = cf.ProcessPoolExecutor(
-            self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
+            min(self.workers, len(episodes)),  # no idle processes to start
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_ignore_sigint,
         )
         for ep in episodes:
             job = json.dumps(
