@@ -24,6 +24,7 @@ import os
 import sys
 import time
 import traceback
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -272,7 +273,7 @@ class EpisodeSim:
                 d = self._start_d[0] if in_progress and self._field is not None else dtg
             except Exception:
                 d = dtg = math.nan
-            outcome = _error_outcome(self.episode, sub, message, d, dtg)
+            outcome = error_outcome(self.episode, sub, message, d, dtg)
             if in_progress and self._field is not None:
                 outcome = dataclasses.replace(
                     outcome, path_length_m=self._path[0], steps=self._steps, team_path_m=sum(self._path)
@@ -283,7 +284,7 @@ class EpisodeSim:
         return out
 
 
-def _error_outcome(episode: Episode, sub: Subtask, message: str, d: float, dtg: float) -> SubtaskOutcome:
+def error_outcome(episode: Episode, sub: Subtask, message: str, d: float, dtg: float) -> SubtaskOutcome:
     return SubtaskOutcome(
         episode_id=episode.episode_id,
         scene_id=episode.scene_id,
@@ -324,7 +325,7 @@ def run_episode(
         if not record_errors:
             raise
         msg = one_line(exc)
-        outcomes = [_error_outcome(episode, s, msg, math.nan, math.nan) for s in episode.subtasks]
+        outcomes = [error_outcome(episode, s, msg, math.nan, math.nan) for s in episode.subtasks]
         for o in outcomes:
             emit(o)
         return EpisodeLog(episode, [], [], outcomes, error=msg, trace=traceback.format_exc())
@@ -390,6 +391,75 @@ def _write_json(path: Path, doc: dict) -> None:
     os.replace(tmp, path)
 
 
+def write_rows(path: Path, outcomes: list[SubtaskOutcome]) -> None:
+    """``subtasks.csv`` with these rows, atomically."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        for o in outcomes:
+            w.writerow(subtask_row(o))
+    os.replace(tmp, path)
+
+
+def _in_episode_order(out_dir: Path, episodes: list[Episode], outcomes: list, errors: list[dict]) -> list:
+    """A resumed run's files put in episode order, as a straight run writes them: the kept
+    episodes come first in them, those run again after (a stable sort: subtasks keep their order)."""
+    pos = {(e.scene_id, e.episode_id): k for k, e in enumerate(episodes)}
+
+    def rank(scene, episode) -> int:
+        return pos.get((scene, episode), len(pos))
+
+    errors.sort(key=lambda e: rank(e["scene_id"], e["episode_id"]))
+    ordered = sorted(outcomes, key=lambda o: rank(o.scene_id, o.episode_id))
+    if any(a is not b for a, b in zip(ordered, outcomes, strict=True)):
+        write_rows(out_dir / "subtasks.csv", ordered)
+    for name in ("decisions.jsonl", "detections.jsonl", "sim_vlm_counts.jsonl"):
+        path = out_dir / name
+        if not path.is_file():
+            continue
+        lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+        ranks = [rank(r.get("scene"), r.get("episode")) for r in map(json.loads, lines)]
+        if ranks != sorted(ranks):
+            by_rank = sorted(zip(ranks, lines, strict=True), key=lambda t: t[0])
+            tmp = path.with_name(name + ".tmp")
+            tmp.write_text("".join(line for _, line in by_rank), encoding="utf-8")
+            os.replace(tmp, path)
+    return ordered
+
+
+class _VLMCounts:
+    """The simulated VLM's counts per episode, in ``sim_vlm_counts.jsonl``: a resumed run adds those
+    of the episodes it keeps to its server's, so the summary counts every episode once."""
+
+    def __init__(self, path: Path, vlm, keep: set | None):
+        from sim_harness.decision_log import _read_jsonl
+
+        self.model, self.path = getattr(vlm, "model", None), path
+        if self.model is None:
+            return
+        kept = [r for r in _read_jsonl(path) if (r["scene"], r["episode"]) in keep] if keep else []
+        with path.open("w", encoding="utf-8") as f:
+            for rec in kept:
+                self.model.stats.update(rec["counts"])
+                f.write(json.dumps(rec) + "\n")
+        self._mark = Counter(self.model.stats)
+
+    def episode(self, ep: Episode, counts: dict | None) -> None:
+        """After an episode: ``counts`` a worker's (added to the server's); None: this process's
+        server's since the last episode."""
+        if self.model is None:
+            return
+        if counts is None:
+            counts = dict(self.model.stats - self._mark)
+        else:
+            self.model.stats.update(counts)
+        self._mark = Counter(self.model.stats)
+        with self.path.open("a", encoding="utf-8") as f:
+            rec = {"scene": ep.scene_id, "episode": ep.episode_id, "counts": dict(sorted(counts.items()))}
+            f.write(json.dumps(rec) + "\n")
+
+
 class _Results:
     """``subtasks.csv``, appended and flushed per subtask. On resume, rows of complete episodes
     are kept (and returned), rows of an episode cut short are dropped: it runs again whole."""
@@ -408,13 +478,7 @@ class _Results:
                 if key in size and len(outs) == size[key] and not any(o.error for o in outs):
                     self.kept += outs
         self.done = {(o.scene_id, o.episode_id) for o in self.kept}
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-            w.writeheader()
-            for o in self.kept:
-                w.writerow(subtask_row(o))
-        os.replace(tmp, path)
+        write_rows(path, self.kept)
         self._file = path.open("a", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=CSV_FIELDS)
 
@@ -439,6 +503,7 @@ def run(
     perception=None,
     vlm=None,
     episode_runner=None,
+    pool=None,
 ) -> dict:
     """Run, writing ``subtasks.csv`` as results arrive, ``metrics.json`` after every episode, and
     one top-down PNG per episode under ``episodes/``; ``decisions.jsonl`` and ``detections.jsonl``
@@ -447,9 +512,11 @@ def run(
     for every episode instead of the preset's (e.g. the real ONNX models); its ``describe()`` is
     what the reports then name. ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``).
     ``episode_runner`` replaces ``run_episode`` (``edge run --source sim`` passes the robot
-    runtime's, with the same arguments)."""
+    runtime's, with the same arguments). ``pool`` (``parallel.EpisodePool``) runs the episodes in
+    worker processes; their results are written in episode order, as a serial run writes them
+    (with ``record_first``, the recorded first episode runs here meanwhile). The pool is closed
+    on return."""
     from sim_harness.decision_log import RunLog
-    from sim_harness.viz import episode_picture
 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "episodes").mkdir(exist_ok=True)
@@ -461,45 +528,127 @@ def run(
     errors: list[dict] = []
     progress = Progress(len(episodes))
     runlog = RunLog(out_dir, cfg, vlm, keep=set(results.done) if resume else None)
+    vlm_counts = _VLMCounts(out_dir / "sim_vlm_counts.jsonl", vlm, set(results.done) if resume else None)
     metrics = _metrics(outcomes, run_doc, errors, runlog)
+    short = run_doc["perception"]["short"]
+
+    def finished(ep: Episode, new: list[SubtaskOutcome], error: str, trace: str, counts=None) -> None:
+        nonlocal metrics
+        outcomes.extend(new)
+        vlm_counts.episode(ep, counts)
+        if error:
+            errors.append({"scene_id": ep.scene_id, "episode_id": ep.episode_id, "error": error})
+            with (out_dir / "errors.log").open("a") as f:
+                f.write(f"{ep.scene_id} episode {ep.episode_id}: {error}\n{trace}\n")
+            sys.stderr.write(f"\nepisode {ep.episode_id} ({ep.scene_id}) failed: {error}\n")
+        metrics = _metrics(outcomes, run_doc, errors, runlog)
+        _write_json(out_dir / "metrics.json", metrics)
+        progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
+
+    def here(k: int, ep: Episode) -> None:
+        """Run one episode in this process."""
+        recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
+        try:
+            log = (episode_runner or run_episode)(
+                ep,
+                backend,
+                cfg,
+                opts,
+                recorder,
+                perception,
+                observer=runlog,
+                on_subtask=results.append,
+                record_errors=True,
+            )
+        finally:
+            if recorder:
+                recorder.close()
+        if pictures:
+            episode_picture_for(backend, log, out_dir, short)
+        finished(ep, log.outcomes, log.error, log.trace)
+
+    todo = []
+    for k, ep in enumerate(episodes):
+        if (ep.scene_id, ep.episode_id) in results.done:
+            progress.update("done earlier", skipped=True)
+        else:
+            todo.append((k, ep))
     try:
-        for k, ep in enumerate(episodes):
-            if (ep.scene_id, ep.episode_id) in results.done:
-                progress.update("done earlier", skipped=True)
-                continue
-            recorder = Recorder(out_dir / "recording", cfg, opts.agents) if record_first and k == 0 else None
-            try:
-                log = (episode_runner or run_episode)(
-                    ep,
-                    backend,
-                    cfg,
-                    opts,
-                    recorder,
-                    perception,
-                    observer=runlog,
-                    on_subtask=results.append,
-                    record_errors=True,
-                )
-            finally:
-                if recorder:
-                    recorder.close()
-            outcomes.extend(log.outcomes)
-            if log.error:
-                errors.append({"scene_id": ep.scene_id, "episode_id": ep.episode_id, "error": log.error})
-                with (out_dir / "errors.log").open("a") as f:
-                    f.write(f"{ep.scene_id} episode {ep.episode_id}: {log.error}\n{log.trace}\n")
-                sys.stderr.write(f"\nepisode {ep.episode_id} ({ep.scene_id}) failed: {log.error}\n")
-            if pictures and log.paths and getattr(backend, "scene", None) is not None:
-                name = f"{Path(ep.scene_id).name.split('.')[0]}_ep{ep.episode_id}.png"
-                episode_picture(backend, log, out_dir / "episodes" / name, run_doc["perception"]["short"])
-            metrics = _metrics(outcomes, run_doc, errors, runlog)
-            _write_json(out_dir / "metrics.json", metrics)
-            progress.update(f"subtask SR {metrics['subtask_sr']:.2f}")
+        if pool is None:
+            for k, ep in todo:
+                here(k, ep)
+        else:
+            _run_pooled(
+                pool,
+                todo,
+                here if record_first else None,
+                out_dir,
+                short,
+                pictures,
+                finished,
+                results,
+                runlog,
+            )
     finally:
+        if pool is not None:
+            pool.close()
         results.close()
         runlog.close()
         _write_json(out_dir / "metrics.json", _metrics(outcomes, run_doc, errors, runlog))
+    if resume:
+        outcomes = _in_episode_order(out_dir, episodes, outcomes, errors)
+        metrics = _metrics(outcomes, run_doc, errors, runlog)
+        _write_json(out_dir / "metrics.json", metrics)
     return metrics
+
+
+def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, runlog) -> None:
+    """The episodes in ``todo`` on the pool's workers, each written when every episode before it
+    is (a serial run's order). ``here``: the first episode runs in this process (it is recorded).
+    On Ctrl-C or any exception, the episodes finished out of order are written too (in order),
+    so nothing finished is lost."""
+    from sim_harness.parallel import absorb, outcomes_of
+
+    local = todo[:1] if here is not None and todo and todo[0][0] == 0 else []
+    remote = todo[len(local) :]
+    order = [ep for _, ep in remote]
+    ready: dict[tuple[str, str], dict] = {}
+
+    def write(ep: Episode, rec: dict) -> None:
+        new = outcomes_of(rec)
+        for o in new:
+            results.append(o)
+        absorb(runlog, rec)
+        finished(ep, new, rec.get("error", ""), rec.get("trace", ""), rec.get("vlm_counts") or {})
+
+    def flush() -> None:
+        while order and (order[0].scene_id, order[0].episode_id) in ready:
+            ep = order.pop(0)
+            write(ep, ready.pop((ep.scene_id, ep.episode_id)))
+
+    pool.start(order, out_dir, short, pictures)
+    try:
+        for k, ep in local:
+            here(k, ep)
+        for ep, rec in pool.completed():
+            ready[(ep.scene_id, ep.episode_id)] = rec
+            flush()
+    finally:
+        for ep, rec in pool.finished_now():
+            ready[(ep.scene_id, ep.episode_id)] = rec
+        for ep in list(order):
+            rec = ready.pop((ep.scene_id, ep.episode_id), None)
+            if rec is not None:
+                write(ep, rec)
+
+
+def episode_picture_for(backend: Backend, log: EpisodeLog, out_dir: Path, short: str) -> None:
+    """The episode's top-down PNG under ``out_dir/episodes`` (where the backend has a scene to draw)."""
+    from sim_harness.viz import episode_picture
+
+    if log.paths and getattr(backend, "scene", None) is not None:
+        name = f"{Path(log.episode.scene_id).name.split('.')[0]}_ep{log.episode.episode_id}.png"
+        episode_picture(backend, log, out_dir / "episodes" / name, short)
 
 
 def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict, perception=None, vlm=None) -> dict:
