@@ -488,6 +488,44 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class TeamConfig:
+    """A decentralized team across machines (edge/team): each robot its own process, talking only
+    over ROS 2 DDS (map deltas, frontier claims, goal events, heartbeats; README, "Team").
+
+    Frames: every robot maps in one shared world frame. ``frame: mocap`` (the paper's deployment)
+    takes poses as given, already in the motion-capture frame; ``frame: initial_pose`` (as ROS's
+    ``multirobot_map_merge`` with known initial poses) composes each pose with ``initial_pose``,
+    this robot's odometry origin in the shared frame (x m, y m, yaw rad)."""
+
+    enabled: bool = param(False, "join a team over ROS 2 (edge run); off: a lone robot")
+    robot_id: str = param("robot0", "this robot's id ([A-Za-z0-9_], unique in the team; sets the order)")
+    peers: str = param("", "comma-separated ids of the other robots; '' accepts any well-formed id")
+    max_peers: int = param(8, "most peers tracked; messages from more robots are dropped", lo=1, hi=64)
+    frame: str = param("mocap", "shared world frame", choices=("mocap", "initial_pose"))
+    initial_pose: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), "with frame initial_pose: this robot's odometry origin in the world frame", length=3
+    )
+    heartbeat_hz: float = param(2.0, "heartbeat rate", lo=0.1, hi=100)
+    heartbeat_timeout_s: float = param(
+        3.0, "a peer silent this long is dropped: its claims expire, its tiles stay", lo=0.1, hi=3600
+    )
+    refresh_period_s: float = param(
+        10.0, "full map refresh (every tile) this often, for late joiners and lost deltas", lo=0.5, hi=3600
+    )
+    max_tiles_per_message: int = param(8, "a delta or refresh is split into messages of this many tiles", lo=1, hi=4096)
+    max_message_bytes: int = param(
+        1_000_000, "larger incoming messages (or their decompressed payload) are dropped", lo=1024, hi=100_000_000
+    )
+    max_messages_per_s: float = param(
+        40.0, "per peer: more messages per second than this (a flood) are dropped", lo=1, hi=100000
+    )
+    map_topic: str = param("/team/map", "map deltas and refreshes (std_msgs/UInt8MultiArray)")
+    claims_topic: str = param("/team/claims", "frontier claims (std_msgs/UInt8MultiArray)")
+    goals_topic: str = param("/team/goal_events", "goal found / STOP / switch (std_msgs/UInt8MultiArray)")
+    heartbeat_topic: str = param("/team/heartbeat", "heartbeats (std_msgs/UInt8MultiArray)")
+
+
+@dataclass(frozen=True)
 class EdgeConfig:
     map: MapConfig = field(default_factory=MapConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -508,3 +546,4 @@ class EdgeConfig:
     projector: ProjectorConfig = field(default_factory=ProjectorConfig)
     vlm: VLMConfig = field(default_factory=VLMConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    team: TeamConfig = field(default_factory=TeamConfig)
