@@ -19,13 +19,22 @@ BUNDLED_EPISODES = DATA / "episodes" / "bundled" / "bundled.json.gz"
 BUNDLED_SCENES = DATA / "scenes"
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from sim_harness.runner import RunOptions, run
-
+def _run_config(args: argparse.Namespace):
     cfg = load(args.profile)
     cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
     if args.no_memory:
         cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
+    return cfg
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sim_harness.runner import RunOptions, run
+
+    if args.distributed:
+        from sim_harness.distributed import cmd_run_distributed
+
+        return cmd_run_distributed(args)
+    cfg = _run_config(args)
     episodes = load_episodes(args.episodes)
     if args.limit is not None:
         episodes = episodes[: args.limit]
@@ -146,6 +155,17 @@ def build_parser() -> argparse.ArgumentParser:
         default="oracle",
         choices=("oracle", "onnx"),
         help="oracle (instance masks) or onnx (the robot's models on rendered RGB; the profile's manifest)",
+    )
+    r.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one robot process per agent, talking only over ROS 2 DDS on loopback (edge/team)",
+    )
+    r.add_argument(
+        "--pace-timeout", type=float, default=2.0, help="--distributed: longest wait for peers per step"
+    )
+    r.add_argument(
+        "--join-timeout", type=float, default=60.0, help="--distributed: longest wait for peers per episode"
     )
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser(

@@ -131,8 +131,11 @@ class Runtime:
         checkpointer: Checkpointer | None = None,
         notifier=None,
         signals: bool = False,
+        team=None,
     ):
+        """``team``: an ``edge.team.member.TeamMember`` (this robot's peers over DDS), or None."""
         self.cfg = cfg
+        self.team = team
         self.rcfg = cfg.runtime
         self.source, self.sink, self.perception = source, sink, perception
         self.pose_source, self.goal_sources, self.estop = pose_source, list(goal_sources), estop
@@ -494,10 +497,11 @@ class Runtime:
         budget = cur.budget(self.cfg) if cur is not None else None
         interrupted, self._interrupted = self._interrupted, False
         self._stamp = p.frame.stamp
+        goal_id = cur.request.goal_id if cur is not None else ""
         st.begin(self.clock.now())
         try:
             out = await asyncio.get_running_loop().run_in_executor(
-                self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted
+                self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted, goal_id
             )
         except Exception as exc:
             st.abort()
@@ -552,15 +556,20 @@ class Runtime:
     # --- the core thread -----------------------------------------------------------------
 
     def _step_sync(
-        self, p: _Perceived, pose: Pose2D, gen, budget, decide: bool, interrupted: bool
+        self, p: _Perceived, pose: Pose2D, gen, budget, decide: bool, interrupted: bool, goal_id: str = ""
     ) -> _StepOut:
         frame, out = p.frame, p.output
+        team = self.team
+        if team is not None:
+            pose = team.world_pose(pose)
         agent = self._ensure_agent(frame.intrinsics)
         if interrupted:
             agent.interrupted()
         if gen is not None and gen != self._agent_gen:
             agent.start_goal(p.goal, frame.stamp, max_steps=budget[0], max_wall_s=budget[1])
             self._agent_gen = gen
+            if team is not None:
+                team.start_goal(goal_id)
         obs = Observation(
             depth=frame.depth,
             pose=pose,
@@ -574,8 +583,19 @@ class Runtime:
         agent.observe(obs)
         t1 = time.perf_counter()
         result = None
-        if decide:
+        if decide and team is None:
             result = agent.decide(obs, SharedMap.from_mappers([agent.mapper]), [])
+        elif decide:
+            by = team.before_decide()
+            if by is not None:  # the team's rule: a peer's accepted STOP ends the goal for everyone
+                result = StepResult(None, f"goal ended by {by}'s STOP", None, None)
+            else:
+                shared = SharedMap([agent.mapper, *team.sources()], self.cfg)
+                result = agent.decide(obs, shared, team.peer_targets())
+        if team is not None:
+            target = agent.state.target if agent.state is not None else None
+            score = target.score if target is not None else 0.0
+            team.after_step(agent.mapper, result, frame.stamp, (pose.x, pose.y), score)
         t2 = time.perf_counter()
         if agent.state is not None and gen == self._agent_gen:
             s = agent.state.session

@@ -197,9 +197,11 @@ def run_episode(
     notifier=None,
     signals: bool = False,
     on_end: Callable[[str], object] | None = None,
+    team=None,
 ) -> EpisodeLog:
     """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it).
-    ``on_end`` gets why the runtime stopped ("end of stream", "SIGTERM", ...)."""
+    ``on_end`` gets why the runtime stopped ("end of stream", "SIGTERM", ...). ``team``: this robot's
+    ``edge.team.member.TeamMember`` (``sim_harness run --distributed``: one process per robot)."""
     if recorder is not None:
         raise ValueError(
             "the runtime records through its event hooks (edge run --record), not the harness recorder"
@@ -233,6 +235,7 @@ def run_episode(
         checkpointer=checkpointer,
         notifier=notifier,
         signals=signals,
+        team=team,
     )
     io.submit = rt.submit
     io.agent_of = lambda: rt.agent

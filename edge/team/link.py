@@ -221,7 +221,7 @@ class TeamLink:
                 p.alive = False
                 p.claim = None
                 log.warning(
-                    "team: peer %s silent for %.1f s: dropped (its claim expired, its tiles stay as last known)",
+                    "team: peer %s silent for %.1f s: dropped (claim expired, tiles kept as last known)",
                     p.robot,
                     t - p.last_heard,
                 )
@@ -348,9 +348,13 @@ class TeamLink:
                 f"tiles of {d.tile} cells at {d.resolution_m} m, this robot maps {g.tile} at "
                 f"{self.cfg.map.resolution_m} m",
             )
-        if not (np.allclose(d.bvm_prior, (bvm.mu0, bvm.var0)) and np.allclose(d.logodds_range, (occ.clip_min, occ.clip_max))):
+        if not (
+            np.allclose(d.bvm_prior, (bvm.mu0, bvm.var0))
+            and np.allclose(d.logodds_range, (occ.clip_min, occ.clip_max))
+        ):
             raise ProtocolError(
-                "prior_mismatch", f"BVM prior {d.bvm_prior} / log-odds range {d.logodds_range} differ from this robot's"
+                "prior_mismatch",
+                f"BVM prior {d.bvm_prior} / log-odds range {d.logodds_range} differ from this robot's",
             )
         if d.n_tiles > self.tc.max_tiles_per_message:
             raise ProtocolError("too_many_tiles", f"{d.n_tiles} tiles > team.max_tiles_per_message")
@@ -390,9 +394,15 @@ class TeamLink:
         out = []
         for r in sorted(self.peers):
             p = self.peers[r]
-            if r < self.robot and p.alive and p.claim is not None and p.claim.cell is not None:
-                if p.claim.goal_index == goal_index:
-                    out.append(p.claim.cell)
+            c = p.claim
+            if (
+                r < self.robot
+                and p.alive
+                and c is not None
+                and c.cell is not None
+                and c.goal_index == goal_index
+            ):
+                out.append(c.cell)
         return out
 
     def alive(self) -> list[str]:
@@ -406,7 +416,12 @@ class TeamLink:
         return {
             "robot": self.robot,
             "peers": {
-                r: {"alive": p.alive, "goal_index": p.goal_index, "tiles": len(p.tile_versions), "step": p.step}
+                r: {
+                    "alive": p.alive,
+                    "goal_index": p.goal_index,
+                    "tiles": len(p.tile_versions),
+                    "step": p.step,
+                }
                 for r, p in sorted(self.peers.items())
             },
             "drops": dict(self.drops),

@@ -289,8 +289,10 @@ def _pair(head: dict, key: str, cast=float, nullable: bool = False):
     v = head.get(key)
     if v is None and nullable:
         return None
-    if not isinstance(v, list) or len(v) != 2 or not all(
-        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v
+    if (
+        not isinstance(v, list)
+        or len(v) != 2
+        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
     ):
         raise ProtocolError("bad_header", f"'{key}' must be a pair of numbers, got {v!r}")
     if not all(math.isfinite(x) for x in v):
@@ -331,15 +333,22 @@ def decode(data: bytes, max_bytes: int = 1_000_000) -> Message:
         raise ProtocolError("bad_size", f"a {kind} carries no payload, got {len(payload)} bytes")
     if kind == "claim":
         return Claim(
-            env, _int(head, "goal_index"), _str(head, "goal_id"), _pair(head, "cell", int, True), _num(head, "score")
+            env,
+            _int(head, "goal_index"),
+            _str(head, "goal_id"),
+            _pair(head, "cell", int, True),
+            _num(head, "score"),
         )
     if kind == "goal":
         event = _str(head, "event")
         if event not in GOAL_EVENTS:
             raise ProtocolError("bad_header", f"goal event {event!r} is not one of {GOAL_EVENTS}")
-        return GoalEvent(env, event, _int(head, "goal_index"), _str(head, "goal_id"), _pair(head, "xy", float, True))
+        return GoalEvent(
+            env, event, _int(head, "goal_index"), _str(head, "goal_id"), _pair(head, "xy", float, True)
+        )
     if kind == "heartbeat":
-        return Heartbeat(env, _int(head, "goal_index"), _int(head, "map_version"), _int(head, "step"))
+        # goal_index -1: no goal yet
+        return Heartbeat(env, _int(head, "goal_index", -1), _int(head, "map_version"), _int(head, "step"))
     return _decode_delta(head, env, payload, max_bytes)
 
 

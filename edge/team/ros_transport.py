@@ -33,7 +33,12 @@ _QOS = {  # channel: (reliable, latched, depth)
 
 def topics(cfg: EdgeConfig) -> dict[str, str]:
     t = cfg.team
-    return {"map": t.map_topic, "claims": t.claims_topic, "goals": t.goals_topic, "heartbeat": t.heartbeat_topic}
+    return {
+        "map": t.map_topic,
+        "claims": t.claims_topic,
+        "goals": t.goals_topic,
+        "heartbeat": t.heartbeat_topic,
+    }
 
 
 class RosTransport:

@@ -1,0 +1,256 @@
+"""``sim_harness run --agents N --distributed``: N robot processes, one agent each, over real DDS.
+
+Each robot process runs the robot runtime with the simulator source (``edge run --source sim``'s
+``run_episode``) for its own agent of the shared scene (``AgentView``: the backend seen from agent
+i, started where the in-process team starts it), and joins the team over ROS 2 on loopback, in a
+private domain (``ROS_DOMAIN_ID`` picked per run, discovery limited to this machine). The robots
+share nothing else: maps, claims, STOPs and heartbeats travel as edge/team messages. In lockstep
+simulation the robots pace on their peers' heartbeats so that they advance step by step together
+(``TeamMember.pace``); each episode uses topics of its own, so no map crosses episodes.
+
+Subtasks end by the in-process team's rule: the first accepted STOP of any robot ends the subtask
+for all (a goal event), or the budget. The parent merges the robots' outcomes per subtask: the
+stopping robot's outcome (the earliest, then the lowest id), else the robot closest to the goal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from edge.config.schema import EdgeConfig
+from sim_harness.metrics import SubtaskOutcome, aggregate, subtask_row
+
+
+class AgentView:
+    """A multi-agent backend seen by one agent: agent 0 of this view is agent ``index`` of ``n``."""
+
+    def __init__(self, inner, index: int, n: int):
+        if not 0 <= index < n:
+            raise ValueError(f"agent index {index} is not in [0, {n})")
+        self.inner, self.index, self.n = inner, index, n
+
+    def load(self, episode, n_agents: int):
+        if n_agents != 1:
+            raise ValueError("AgentView drives one agent")
+        return [self.inner.load(episode, self.n)[self.index]]
+
+    def render(self, agent: int):
+        return self.inner.render(self.index)
+
+    def act(self, agent: int, action):
+        return self.inner.act(self.index, action)
+
+    def pose(self, agent: int):
+        return self.inner.pose(self.index)
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+
+def robot_id(i: int) -> str:
+    return f"robot{i}"
+
+
+def team_config(cfg: EdgeConfig, index: int, n: int, episode: int) -> EdgeConfig:
+    """This robot's team section, with topics of one episode (``/anygoal_team/e<k>/...``)."""
+    t = cfg.team
+    prefix = f"/anygoal_team/e{episode}"
+    return dataclasses.replace(
+        cfg,
+        team=dataclasses.replace(
+            t,
+            enabled=True,
+            robot_id=robot_id(index),
+            peers=",".join(robot_id(j) for j in range(n) if j != index),
+            # Lockstep simulation runs faster than the wall clock: many more messages per second
+            # than a robot at 2 Hz sends, none of them a flood.
+            max_messages_per_s=max(t.max_messages_per_s, 2000.0),
+            map_topic=prefix + t.map_topic,
+            claims_topic=prefix + t.claims_topic,
+            goals_topic=prefix + t.goals_topic,
+            heartbeat_topic=prefix + t.heartbeat_topic,
+        ),
+    )
+
+
+def wait_for_peers(member, n_peers: int, timeout_s: float) -> bool:
+    """Heartbeat until every peer was heard (or the timeout): the team starts an episode together."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        member.link.heartbeat(member.goal_index, 0, 0, force=True)
+        member.link.poll()
+        if len(member.link.alive()) >= n_peers:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def robot_main(args: argparse.Namespace) -> int:
+    """One robot process: every episode, in order, as agent ``args.index`` of ``args.agents``."""
+    from edge.runtime.sim import run_episode
+    from edge.team.member import TeamMember
+    from edge.team.ros_transport import RosTransport
+    from sim_harness.cli import _backend, _run_config
+    from sim_harness.episodes import load_episodes
+    from sim_harness.runner import RunOptions
+
+    cfg = _run_config(args)
+    episodes = load_episodes(args.episodes)[: args.limit]
+    backend = AgentView(_backend(args, cfg), args.index, args.agents)
+    opts = RunOptions(agents=1, rule=args.rule, seed=args.seed, max_steps=args.max_steps)
+    out = Path(args.out)
+    with (out / f"{robot_id(args.index)}.jsonl").open("w") as f:
+        for k, ep in enumerate(episodes):
+            tcfg = team_config(cfg, args.index, args.agents, k)
+            member = TeamMember(tcfg, RosTransport(tcfg), pace=True, pace_timeout_s=args.pace_timeout)
+            try:
+                joined = wait_for_peers(member, args.agents - 1, args.join_timeout)
+                log = run_episode(ep, backend, tcfg, opts, team=member)
+                # Linger a moment so a STOP's goal event reaches everyone before this robot leaves.
+                t0 = time.monotonic()
+                while time.monotonic() - t0 < 0.3:
+                    member.link.heartbeat(member.goal_index, 0, member.steps, force=True)
+                    member.link.poll()
+                    time.sleep(0.05)
+                status = member.status()
+            finally:
+                member.close()
+            for o in log.outcomes:
+                row = {**dataclasses.asdict(o), "agent": args.index}
+                f.write(json.dumps({"outcome": row, "episode": k, "joined": joined}) + "\n")
+            f.write(json.dumps({"episode": k, "team": status}) + "\n")
+            f.flush()
+    return 0
+
+
+def merge(outcomes: list[SubtaskOutcome]) -> SubtaskOutcome:
+    """The team's outcome of one subtask from its robots' (the in-process rule)."""
+    stopped = [o for o in outcomes if o.stopped]
+    if stopped:
+        return min(stopped, key=lambda o: (o.steps, o.agent))
+    return min(outcomes, key=lambda o: (o.end_distance_m, o.agent))
+
+
+def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
+    """Start ``args.agents`` robot processes, wait for them, merge and write the results."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_LOCALHOST_ONLY"] = "1"
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    procs = []
+    for i in range(args.agents):
+        cmd = [sys.executable, "-m", "sim_harness.distributed", "robot", "--index", str(i), *forward]
+        log = (out / f"{robot_id(i)}.log").open("w")
+        procs.append((subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT), log))
+    failed = []
+    for i, (p, log) in enumerate(procs):
+        rc = p.wait()
+        log.close()
+        if rc != 0:
+            failed.append(f"{robot_id(i)} exited {rc} (see {out / (robot_id(i) + '.log')})")
+    if failed:
+        raise RuntimeError("distributed run: " + "; ".join(failed))
+    per: dict[tuple[str, int], list[SubtaskOutcome]] = {}
+    teams = []
+    for i in range(args.agents):
+        for line in (out / f"{robot_id(i)}.jsonl").read_text().splitlines():
+            rec = json.loads(line)
+            if "outcome" in rec:
+                o = SubtaskOutcome(**rec["outcome"])
+                per.setdefault((o.episode_id, o.index), []).append(o)
+            else:
+                teams.append(rec["team"])
+    merged = [merge(v) for v in per.values()]
+    with (out / "subtasks.csv").open("w", newline="") as fcsv:
+        rows = [subtask_row(o) for o in merged]
+        writer = csv.DictWriter(fcsv, fieldnames=list(rows[0]) if rows else ["episode_id"])
+        writer.writeheader()
+        writer.writerows(rows)
+    metrics = aggregate(merged)
+    sent = sum(sum(t["sent_bytes"].values()) for t in teams)
+    drops: dict[str, int] = {}
+    for t in teams:
+        for k, v in t["drops"].items():
+            drops[k] = drops.get(k, 0) + v
+    metrics["run"] = {
+        "perception": (
+            f"ORACLE (instance masks; miss {args.miss_rate:.2f}, "
+            f"false positive {args.false_positive_rate:.2f})"
+        ),
+        "vlm": "none (UCB only)",
+        "policy": args.policy,
+        "agents": args.agents,
+        "distributed": True,
+        "transport": f"ROS 2 DDS on loopback, domain {env['ROS_DOMAIN_ID']}",
+        "team_bytes_sent": sent,
+        "team_drops": drops,
+        "max_steps": args.max_steps,
+        "seed": args.seed,
+        "success_rule": args.rule,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def forwarded(args: argparse.Namespace) -> list[str]:
+    """The ``run`` options a robot process needs, from the parent's parsed ``args``."""
+    out = ["--episodes", args.episodes, "--scenes", args.scenes, "--agents", str(args.agents)]
+    out += ["--profile", args.profile, "--out", args.out, "--policy", args.policy, "--seed", str(args.seed)]
+    out += ["--rule", args.rule, "--backend", args.backend, "--miss-rate", str(args.miss_rate)]
+    out += ["--false-positive-rate", str(args.false_positive_rate), "--pace-timeout", str(args.pace_timeout)]
+    out += ["--join-timeout", str(args.join_timeout)]
+    if args.limit is not None:
+        out += ["--limit", str(args.limit)]
+    if args.max_steps is not None:
+        out += ["--max-steps", str(args.max_steps)]
+    if args.no_memory:
+        out.append("--no-memory")
+    return out
+
+
+def cmd_run_distributed(args: argparse.Namespace) -> int:
+    unsupported = [n for n, on in (("--vlm", args.vlm), ("--record", args.record)) if on]
+    if args.perception != "oracle":
+        unsupported.append("--perception onnx")
+    if unsupported:
+        print(f"sim_harness: --distributed does not take {', '.join(unsupported)} yet", file=sys.stderr)
+        return 2
+    if args.agents < 2:
+        print("sim_harness: --distributed needs --agents 2 or more", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    metrics = run_distributed(args, forwarded(args))
+    keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
+    print(json.dumps({k: metrics[k] for k in keys}))
+    print(
+        f"distributed team of {args.agents} processes in {time.perf_counter() - t0:.0f} s; results: "
+        f"{Path(args.out) / 'metrics.json'}, logs {Path(args.out) / 'robot*.log'}"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim_harness.cli import build_parser
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) < 3 or argv[0] != "robot" or argv[1] != "--index":
+        print("usage: python -m sim_harness.distributed robot --index I [run options]", file=sys.stderr)
+        return 2
+    args = build_parser().parse_args(["run", *argv[3:]])
+    args.index = int(argv[2])
+    return robot_main(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
