@@ -55,14 +55,17 @@ class AgentView:
         return getattr(self.inner, name)
 
 
+RUN_ENV = "ANYGOAL_TEAM_RUN"
+
+
 def robot_id(i: int) -> str:
     return f"robot{i}"
 
 
-def team_config(cfg: EdgeConfig, index: int, n: int, episode: int) -> EdgeConfig:
-    """This robot's team section, with topics of one episode (``/anygoal_team/e<k>/...``)."""
+def team_config(cfg: EdgeConfig, index: int, n: int, episode: int, run: str = "") -> EdgeConfig:
+    """This robot's team section, with topics of one run and episode (``/anygoal_team/<run>/e<k>/...``)."""
     t = cfg.team
-    prefix = f"/anygoal_team/e{episode}"
+    prefix = f"/anygoal_team/{run or 'run'}/e{episode}"
     return dataclasses.replace(
         cfg,
         team=dataclasses.replace(
@@ -109,7 +112,7 @@ def robot_main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with (out / f"{robot_id(args.index)}.jsonl").open("w") as f:
         for k, ep in enumerate(episodes):
-            tcfg = team_config(cfg, args.index, args.agents, k)
+            tcfg = team_config(cfg, args.index, args.agents, k, os.environ.get(RUN_ENV, ""))
             member = TeamMember(tcfg, RosTransport(tcfg), pace=True, pace_timeout_s=args.pace_timeout)
             try:
                 joined = wait_for_peers(member, args.agents - 1, args.join_timeout)
@@ -148,6 +151,7 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_LOCALHOST_ONLY"] = "1"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env[RUN_ENV] = f"p{os.getpid()}"  # topics of this run only, whatever else shares the domain
     procs = []
     for i in range(args.agents):
         cmd = [sys.executable, "-m", "sim_harness.distributed", "robot", "--index", str(i), *forward]

@@ -1,0 +1,92 @@
+"""The robot runtime in a team: it decides on its peers' maps and claims, publishes its own, ends a
+goal on a peer's STOP; and ``sim_harness run --distributed`` runs N robot processes over real DDS."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+from edge.config.loader import load_profile
+from edge.runtime.sim import run_episode as runtime_episode
+from edge.team.link import TeamLink
+from edge.team.member import TeamMember
+from edge.team.transport import MemoryBus
+from sim_harness.backend import BuiltinBackend
+from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
+from sim_harness.distributed import AgentView, merge
+from sim_harness.episodes import load_episodes
+from sim_harness.metrics import SubtaskOutcome
+from sim_harness.runner import RunOptions
+
+
+def _team_cfg(robot: str):
+    cfg = load_profile("sim_goat")
+    # lockstep simulation outruns the wall clock: no flood limit here (the harness does the same)
+    team = dataclasses.replace(cfg.team, enabled=True, robot_id=robot, max_messages_per_s=100000.0)
+    return dataclasses.replace(cfg, team=team)
+
+
+def test_the_runtime_publishes_its_map_and_claims_and_a_peers_stop_ends_each_goal():
+    cfg = _team_cfg("robot1")
+    ep = load_episodes(str(BUNDLED_EPISODES))[1]
+    bus = MemoryBus()
+    peer = TeamLink(_team_cfg("robot0"), bus.endpoint(), "robot0", session="p")
+    member = TeamMember(cfg, bus.endpoint())
+    # robot0 already found the second subtask's goal: robot1 must end it at its first decision.
+    peer.publish_goal_event("stop", 1, f"{ep.episode_id}/1")
+    peer.publish_claim(0, f"{ep.episode_id}/0", (10, 10), 1.0)
+    backend = AgentView(BuiltinBackend(cfg, str(BUNDLED_SCENES)), 1, 2)
+    log = runtime_episode(ep, backend, cfg, RunOptions(max_steps=8), team=member)
+    out = {o.index: o for o in log.outcomes}
+    assert out[1].steps == 0 and not out[1].stopped  # ended by the peer's STOP, no step of its own
+    assert all(o.steps > 0 for i, o in out.items() if i != 1)
+    peer.poll()
+    assert peer.alive() == ["robot1"] and peer.drops == {}
+    assert peer.received["MapDelta"] > 0 and peer.received["Claim"] > 0
+    assert peer.peers["robot1"].map.n_tiles > 0
+    # robot1 announced every goal switch, with the team's goal index
+    assert [e.goal_index for e in peer.take_events() if e.event == "switch"] == list(range(len(ep.subtasks)))
+    # It started where the in-process team starts agent 1, not at agent 0's start.
+    inner = BuiltinBackend(cfg, str(BUNDLED_SCENES))
+    starts = inner.load(ep, 2)
+    assert log.paths[0][0] == (starts[1].x, starts[1].y) != (starts[0].x, starts[0].y)
+
+
+def _o(agent, stopped, steps, end_d, success=False):
+    return SubtaskOutcome("e", "s", 0, "object", "chair", stopped, success, 3.0, 2.0, end_d, steps, agent)
+
+
+def test_the_team_outcome_is_the_stopping_robots_else_the_closest():
+    assert merge([_o(0, False, 50, 1.0), _o(1, True, 20, 0.1, True)]).agent == 1
+    assert merge([_o(0, True, 20, 2.0), _o(1, True, 19, 0.1)]).agent == 1  # the earlier STOP
+    assert merge([_o(0, False, 50, 1.0), _o(1, False, 50, 0.5)]).agent == 1
+    with pytest.raises(ValueError, match="agent index"):
+        AgentView(None, 2, 2)
+
+
+@pytest.mark.skipif(pytest.importorskip("rclpy") is None, reason="the 'ros' extra")
+def test_distributed_run_two_robot_processes_over_dds(tmp_path, monkeypatch):
+    from sim_harness.cli import main
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
+    out = tmp_path / "d2"
+    rc = main(
+        ["run", "--agents", "2", "--distributed", "--limit", "1", "--max-steps", "12", "--out", str(out)]
+    )
+    assert rc == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["n_subtasks"] == 5 and metrics["run"]["distributed"] is True
+    assert metrics["run"]["team_bytes_sent"] > 0 and metrics["run"]["team_drops"] == {}
+    for i in (0, 1):
+        lines = [json.loads(x) for x in (out / f"robot{i}.jsonl").read_text().splitlines()]
+        assert all(r["joined"] for r in lines if "outcome" in r)
+        team = next(r["team"] for r in lines if "team" in r)
+        peer = f"robot{1 - i}"
+        assert team["peers"][peer]["tiles"] > 0  # each robot holds the other's map
+    rows = (out / "subtasks.csv").read_text().splitlines()
+    assert len(rows) == 6
+    assert np.isfinite(metrics["subtask_sr"])
