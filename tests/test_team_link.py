@@ -81,7 +81,9 @@ def test_deltas_rebuild_the_peers_map_and_fuse_as_the_in_process_team():
     wire, local = SharedMap([own, peer], cfg).window(rect), SharedMap.from_mappers([own, m]).window(rect)
     assert np.array_equal(wire.explored, local.explored)
     assert np.abs(wire.logodds - local.logodds).max() <= LOGODDS_TOL
-    assert np.allclose(wire.var, local.var, rtol=2e-3) and np.allclose(wire.mu, local.mu, rtol=2e-3, atol=1e-5)
+    assert np.allclose(wire.var, local.var, rtol=2e-3) and np.allclose(
+        wire.mu, local.mu, rtol=2e-3, atol=1e-5
+    )
     unobserved = ~local.explored & (local.var == np.float32(cfg.bvm.var0))
     assert unobserved.any() and np.all(wire.var[unobserved] == np.float32(cfg.bvm.var0))  # prior once
 
@@ -233,7 +235,7 @@ def test_untrusted_messages_are_dropped_counted_and_leave_the_map_alone(channel,
 
 
 def test_a_flood_is_cut_at_the_configured_rate_and_stale_messages_are_dropped():
-    cfg, a, b, wall = _pair(_cfg(max_messages_per_s=10))
+    _, a, b, wall = _pair(_cfg(max_messages_per_s=10))
     for k in range(50):
         a.heartbeat(0, 0, k, force=True)
     b.poll()
@@ -274,20 +276,22 @@ def test_initial_pose_frame_composes_the_odometry_origin():
     m = TeamMember(cfg, MemoryBus().endpoint())
     w = m.world_pose(Pose2D(0.0, 1.0, np.pi))
     assert (w.x, w.y, w.yaw) == pytest.approx((1.0, 3.0, -np.pi / 2))
-    assert TeamMember(_cfg(), MemoryBus().endpoint()).world_pose(Pose2D(0.0, 1.0, 0.5)) == Pose2D(0.0, 1.0, 0.5)
+    assert TeamMember(_cfg(), MemoryBus().endpoint()).world_pose(Pose2D(0.0, 1.0, 0.5)) == Pose2D(
+        0.0, 1.0, 0.5
+    )
 
 
 def test_bad_team_config_is_named():
-    with pytest.raises(ValueError, match="team.robot_id"):
+    with pytest.raises(ValueError, match=r"team\.robot_id"):
         TeamLink(_cfg(robot_id="robot 0"), MemoryBus().endpoint())
-    with pytest.raises(ValueError, match="team.peers"):
+    with pytest.raises(ValueError, match=r"team\.peers"):
         TeamLink(_cfg(peers="robot1,bad id"), MemoryBus().endpoint())
     with pytest.raises(ValueError, match="own id"):
         TeamLink(_cfg(peers="robot0"), MemoryBus().endpoint())
 
 
 def test_messages_of_every_kind_are_sent_and_counted():
-    cfg, a, b, _ = _pair()
+    _, a, b, _ = _pair()
     a.publish_claim(0, "g", None, float("nan"))
     a.publish_goal_event("found", 0, "g", (0.5, 0.5))
     a.heartbeat(0, 0, force=True)

@@ -174,7 +174,10 @@ HB.update(map_version=0, step=0)
         (_mangled_delta(lambda h, p: (h, zlib.compress(b"short"))), "bad_size"),
         (_mangled_delta(lambda h, p: (h, zlib.compress(zlib.decompress(p) + b"tail"))), "bad_size"),
         (_mangled_delta(lambda h, p: ({**h, "arrays": [["keys", "float64", [1, 2]]]}, p)), "bad_header"),
-        (_mangled_delta(lambda h, p: ({**h, "arrays": [["keys", "int64", [1 << 19, 1 << 19]]]}, p)), "too_large"),
+        (
+            _mangled_delta(lambda h, p: ({**h, "arrays": [["keys", "int64", [1 << 19, 1 << 19]]]}, p)),
+            "too_large",
+        ),
         (_mangled_delta(lambda h, p: ({**h, "part": 3, "parts": 2}, p)), "bad_header"),
         (_mangled_delta(lambda h, p: ({**h, "refresh": "yes"}, p)), "bad_header"),
     ],

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("rclpy", reason="the 'ros' extra (ROS 2 PyPI wheels)")
 
 from helpers import level_cfg, shoot
-from ros_peer import PREFIX  # noqa: F401  (pins discovery to this machine, picks this run's domain)
+from ros_peer import PREFIX  # importing it pins discovery to this machine and picks this run's domain
 from test_tiles import ROOM
 
 from edge.geometry.transforms import Pose2D

@@ -512,9 +512,14 @@ class TeamConfig:
     refresh_period_s: float = param(
         10.0, "full map refresh (every tile) this often, for late joiners and lost deltas", lo=0.5, hi=3600
     )
-    max_tiles_per_message: int = param(8, "a delta or refresh is split into messages of this many tiles", lo=1, hi=4096)
+    max_tiles_per_message: int = param(
+        8, "a delta or refresh is split into messages of this many tiles", lo=1, hi=4096
+    )
     max_message_bytes: int = param(
-        1_000_000, "larger incoming messages (or their decompressed payload) are dropped", lo=1024, hi=100_000_000
+        1_000_000,
+        "larger incoming messages (or their decompressed payload) are dropped",
+        lo=1024,
+        hi=100_000_000,
     )
     max_messages_per_s: float = param(
         40.0, "per peer: more messages per second than this (a flood) are dropped", lo=1, hi=100000
