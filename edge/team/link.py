@@ -155,12 +155,13 @@ class TeamLink:
         self._cursor += share
         fresh = set(changed)
         rolling = [k for k in rolling if k not in fresh]
-        sent = self._send_tiles(mapper, changed, version, refresh=False)
-        sent += self._send_tiles(mapper, rolling, version, refresh=True)
+        sent = self.send_tiles(mapper, changed, version, refresh=False)
+        sent += self.send_tiles(mapper, rolling, version, refresh=True)
         self._sent_version = version
         return sent
 
-    def _send_tiles(self, mapper: TiledLayers, keys: list, version: int, refresh: bool) -> int:
+    def send_tiles(self, mapper: TiledLayers, keys: list, version: int, refresh: bool) -> int:
+        """Send ``keys`` of ``mapper`` (split into messages of ``max_tiles_per_message``); bytes sent."""
         if not keys:
             return 0
         occ, bvm = self.cfg.occupancy, self.cfg.bvm
