@@ -167,6 +167,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--join-timeout", type=float, default=60.0, help="--distributed: longest wait for peers per episode"
     )
+    r.add_argument(
+        "--kill-after",
+        type=float,
+        default=None,
+        help="--distributed: SIGKILL the last robot this long after joining",
+    )
+    r.add_argument(
+        "--restart-after",
+        type=float,
+        default=None,
+        help="--distributed: restart the killed robot after this long",
+    )
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser(
         "replay", help="check a recording is whole, replay it through the runtime; exit 1 on any difference"

@@ -84,13 +84,13 @@ def team_config(cfg: EdgeConfig, index: int, n: int, episode: int, run: str = ""
     )
 
 
-def wait_for_peers(member, n_peers: int, timeout_s: float) -> bool:
-    """Heartbeat until every peer was heard (or the timeout): the team starts an episode together."""
+def wait_for_peers(member, peers: set[str], timeout_s: float) -> bool:
+    """Heartbeat until ``peers`` were heard (or the timeout): the team starts an episode together."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
         member.link.heartbeat(member.goal_index, 0, 0, force=True)
         member.link.poll()
-        if len(member.link.alive()) >= n_peers:
+        if peers <= set(member.link.alive()):
             return True
         time.sleep(0.05)
     return False
@@ -110,12 +110,18 @@ def robot_main(args: argparse.Namespace) -> int:
     backend = AgentView(_backend(args, cfg), args.index, args.agents)
     opts = RunOptions(agents=1, rule=args.rule, seed=args.seed, max_steps=args.max_steps)
     out = Path(args.out)
-    with (out / f"{robot_id(args.index)}.jsonl").open("w") as f:
+    first = args.first_episode  # > 0 or a rejoin: a restarted robot picks up where the team is
+    name = robot_id(args.index) + (f".run{args.attempt}" if args.attempt else "")
+    with (out / f"{name}.jsonl").open("w") as f:
+        expected = {robot_id(j) for j in range(args.agents) if j != args.index}
         for k, ep in enumerate(episodes):
+            if k < first:
+                continue
             tcfg = team_config(cfg, args.index, args.agents, k, os.environ.get(RUN_ENV, ""))
             member = TeamMember(tcfg, RosTransport(tcfg), pace=True, pace_timeout_s=args.pace_timeout)
             try:
-                joined = wait_for_peers(member, args.agents - 1, args.join_timeout)
+                joined = wait_for_peers(member, expected, args.join_timeout)
+                (out / f"{name}.ready").touch()
                 log = run_episode(ep, backend, tcfg, opts, team=member)
                 # Linger a moment so a STOP's goal event reaches everyone before this robot leaves.
                 t0 = time.monotonic()
@@ -124,6 +130,8 @@ def robot_main(args: argparse.Namespace) -> int:
                     member.link.poll()
                     time.sleep(0.05)
                 status = member.status()
+                # A robot lost during this episode is not waited for at the next one's start.
+                expected = set(member.link.alive()) | (expected - set(member.link.peers))
             finally:
                 member.close()
             for o in log.outcomes:
@@ -134,8 +142,36 @@ def robot_main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _kill_and_restart(args, out: Path, procs: list, start) -> dict:
+    """Kill the last robot ``--kill-after`` s after the team joined, with SIGKILL (no goodbye), and
+    with ``--restart-after`` start it again on the episode the others are on."""
+    last = args.agents - 1
+    t0 = time.monotonic()
+    while not all((out / f"{robot_id(i)}.ready").exists() for i in range(args.agents)):
+        if time.monotonic() - t0 > args.join_timeout + 30 or any(p.poll() is not None for p, _ in procs):
+            return {"robot": robot_id(last), "proc": None, "note": "the team never joined"}
+        time.sleep(0.05)
+    time.sleep(args.kill_after)
+    victim, log = procs[last]
+    victim.kill()
+    victim.wait()
+    log.close()
+    info = {"robot": robot_id(last), "proc": victim, "after_join_s": args.kill_after, "restarted": None}
+    if args.restart_after is not None:
+        time.sleep(args.restart_after)
+        done = [(out / f"{robot_id(i)}.jsonl").read_text().count('"team"') for i in range(last)]
+        episode = min(done) if done else 0
+        if episode < (args.limit or 10**9):
+            procs[last] = start(last, ("--first-episode", str(episode)), ".run1")
+            info["restarted"] = {"after_s": args.restart_after, "episode": episode}
+    return info
+
+
 def merge(outcomes: list[SubtaskOutcome]) -> SubtaskOutcome:
-    """The team's outcome of one subtask from its robots' (the in-process rule)."""
+    """The team's outcome of one subtask from its robots' (the in-process rule). A robot that only
+    joined after the team had moved past the subtask (no step of its own) does not count."""
+    stepped = [o for o in outcomes if o.steps > 0 or o.stopped]
+    outcomes = stepped or outcomes
     stopped = [o for o in outcomes if o.stopped]
     if stopped:
         return min(stopped, key=lambda o: (o.steps, o.agent))
@@ -152,24 +188,32 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
     env["ROS_LOCALHOST_ONLY"] = "1"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env[RUN_ENV] = f"p{os.getpid()}"  # topics of this run only, whatever else shares the domain
-    procs = []
-    for i in range(args.agents):
-        cmd = [sys.executable, "-m", "sim_harness.distributed", "robot", "--index", str(i), *forward]
-        log = (out / f"{robot_id(i)}.log").open("w")
-        procs.append((subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT), log))
+
+    def start(i: int, extra: tuple[str, ...] = (), suffix: str = ""):
+        cmd = [sys.executable, "-m", "sim_harness.distributed", "robot", "--index", str(i), *extra, *forward]
+        log = (out / f"{robot_id(i)}{suffix}.log").open("w")
+        return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT), log
+
+    for stale in out.glob("robot*.*"):
+        stale.unlink()
+    procs = [start(i) for i in range(args.agents)]
+    killed = _kill_and_restart(args, out, procs, start) if args.kill_after is not None else None
     failed = []
     for i, (p, log) in enumerate(procs):
         rc = p.wait()
         log.close()
-        if rc != 0:
-            failed.append(f"{robot_id(i)} exited {rc} (see {out / (robot_id(i) + '.log')})")
+        if rc != 0 and not (killed is not None and killed["robot"] == robot_id(i) and p is killed["proc"]):
+            failed.append(f"{robot_id(i)} exited {rc} (see {log.name})")
     if failed:
         raise RuntimeError("distributed run: " + "; ".join(failed))
     per: dict[tuple[str, int], list[SubtaskOutcome]] = {}
     teams = []
-    for i in range(args.agents):
-        for line in (out / f"{robot_id(i)}.jsonl").read_text().splitlines():
-            rec = json.loads(line)
+    for path in sorted(out.glob("robot*.jsonl")):
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # the last line of a killed robot
             if "outcome" in rec:
                 o = SubtaskOutcome(**rec["outcome"])
                 per.setdefault((o.episode_id, o.index), []).append(o)
@@ -202,6 +246,7 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
         "max_steps": args.max_steps,
         "seed": args.seed,
         "success_rule": args.rule,
+        "killed": None if killed is None else {k: v for k, v in killed.items() if k != "proc"},
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
@@ -251,8 +296,12 @@ def main(argv: list[str] | None = None) -> int:
     if len(argv) < 3 or argv[0] != "robot" or argv[1] != "--index":
         print("usage: python -m sim_harness.distributed robot --index I [run options]", file=sys.stderr)
         return 2
-    args = build_parser().parse_args(["run", *argv[3:]])
-    args.index = int(argv[2])
+    index, rest = int(argv[2]), argv[3:]
+    first, attempt = 0, 0
+    if rest[:1] == ["--first-episode"]:
+        first, attempt, rest = int(rest[1]), 1, rest[2:]
+    args = build_parser().parse_args(["run", *rest])
+    args.index, args.first_episode, args.attempt = index, first, attempt
     return robot_main(args)
 
 

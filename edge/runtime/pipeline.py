@@ -586,9 +586,9 @@ class Runtime:
         if decide and team is None:
             result = agent.decide(obs, SharedMap.from_mappers([agent.mapper]), [])
         elif decide:
-            by = team.before_decide()
-            if by is not None:  # the team's rule: a peer's accepted STOP ends the goal for everyone
-                result = StepResult(None, f"goal ended by {by}'s STOP", None, None)
+            over = team.before_decide()
+            if over is not None:  # the team's rule: a peer's accepted STOP ends the goal for everyone
+                result = StepResult(None, f"goal ended by {over}", None, None)
             else:
                 shared = SharedMap([agent.mapper, *team.sources()], self.cfg)
                 result = agent.decide(obs, shared, team.peer_targets())

@@ -78,12 +78,19 @@ class TeamMember:
                 self.done_by_peer.setdefault(ev.goal_id, ev.env.robot)
 
     def before_decide(self) -> str | None:
-        """Take in the peers' messages; the robot that already ended the current goal, if any."""
+        """Take in the peers' messages; why the current goal is already over for the team (a
+        peer's STOP, or live peers already on a later goal index), or None."""
         self.link.poll()
         self._take_events()
         if self.pace:
             self._wait_for_peers()
-        return self.done_by_peer.get(self.goal_id)
+        by = self.done_by_peer.get(self.goal_id)
+        if by is not None:
+            return by
+        ahead = [r for r, p in self.link.peers.items() if p.alive and p.goal_index > self.goal_index]
+        if ahead:
+            return f"the team (goal index {max(self.link.peers[r].goal_index for r in ahead)})"
+        return None
 
     def _wait_for_peers(self) -> None:
         """Lockstep across processes: predecessors (lower ids) must have made this step's decision,
