@@ -300,3 +300,26 @@ def test_messages_of_every_kind_are_sent_and_counted():
     assert isinstance(b.take_events()[0], GoalEvent) and b.peers["robot0"].claim.score == 0.0
     assert not isinstance(decode(encode(Heartbeat(_env(), 0, 0))), MapDelta)
     assert set(a.traffic.bytes) == {"claims", "goals", "heartbeat"}
+
+
+def test_goal_evidence_counts_only_for_the_goal_this_robot_works_on():
+    """Evidence is per goal: a peer's evidence of the previous goal must not make this robot STOP at
+    the previous goal's object (it did before deltas named their goal)."""
+    cfg, a, b, _ = _pair()
+    m = list(_map(cfg))[-1]
+    a.start_goal(0)
+    b.start_goal(0)
+    a.publish_map(m, 0.0)
+    b.poll()
+    peer = b.peers["robot0"].map
+    assert peer.candidates.cells()[0].size > 0  # the goal object, seen by robot0, for goal 0
+    b.start_goal(1)  # robot1 moves on first: robot0's evidence of goal 0 goes, its map stays
+    assert peer.candidates.cells()[0].size == 0 and peer.n_tiles > 0
+    a.publish_map(m, 1.0, force=True)  # robot0, still on goal 0, refreshes everything
+    a.send_tiles(m, sorted(m.stores["goals"].tiles), m.version, refresh=True)
+    b.poll()
+    assert peer.candidates.cells()[0].size == 0  # occupancy and value map taken, evidence not
+    a.start_goal(1)
+    a.send_tiles(m, sorted(m.stores["goals"].tiles), m.version, refresh=True)
+    b.poll()
+    assert peer.candidates.cells()[0].size > 0  # the same goal now: the evidence counts

@@ -78,10 +78,11 @@ def test_small_messages_round_trip_exactly(msg):
 
 def test_a_delta_round_trips_its_wire_arrays_exactly():
     keys, layers = _tiles()
-    d = _delta(keys, layers)
+    d = _delta(keys, layers, goal_index=3)
     back = decode(encode(d))
     assert isinstance(back, MapDelta)
     assert (back.env, back.version, back.refresh, back.tile, back.logodds_range) == (ENV, 42, False, T, RANGE)
+    assert back.goal_index == 3
     assert set(back.arrays) == set(d.arrays)
     for name, a in d.arrays.items():
         assert back.arrays[name].dtype == a.dtype and np.array_equal(back.arrays[name], a), name

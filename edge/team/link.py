@@ -124,6 +124,7 @@ class TeamLink:
         self._next_map = -math.inf
         self._next_heartbeat = -math.inf
         self._cursor = 0  # rolling refresh position in the sorted tile keys
+        self.goal_index = -1  # the goal this robot works on: peers' evidence counts only for it
         self.on_peer_change: Callable[[str, str], None] | None = None
 
     # --- sending -----------------------------------------------------------------------------
@@ -181,9 +182,19 @@ class TeamLink:
                 (occ.clip_min, occ.clip_max),
                 (bvm.mu0, bvm.var0),
                 quantise_tiles(karr, layers, (occ.clip_min, occ.clip_max)),
+                self.goal_index,
             )
             sent += self._send(msg, "refresh" if refresh else "delta")
         return sent
+
+    def start_goal(self, goal_index: int) -> None:
+        """This robot moves on to ``goal_index``: goal evidence is per goal, so every peer's copy of
+        its evidence (of an earlier goal) goes; occupancy and value maps stay. From now on a peer's
+        evidence is taken only from deltas for this goal (a peer still on the previous one, or
+        already on the next, sends occupancy and value map that count, evidence that does not)."""
+        self.goal_index = goal_index
+        for p in self.peers.values():
+            p.map.stores["goals"].clear()
 
     def restart_refresh(self) -> None:
         """Start the rolling refresh round over (a peer joined or came back)."""
@@ -360,6 +371,8 @@ class TeamLink:
         if d.n_tiles > self.tc.max_tiles_per_message:
             raise ProtocolError("too_many_tiles", f"{d.n_tiles} tiles > team.max_tiles_per_message")
         keys, layers = dequantise_tiles(d)
+        if d.goal_index != self.goal_index:
+            layers.pop("evidence", None)  # evidence of another goal than this robot's
         klist = [tuple(k) for k in keys.tolist()]
         if len(set(klist)) != len(klist):
             raise ProtocolError("bad_arrays", "a tile key repeats")

@@ -70,6 +70,7 @@ class TeamMember:
             self.goal_id = goal_id
             self.goal_index += 1
             self.steps = 0
+            self.link.start_goal(self.goal_index)
             self.link.publish_goal_event("switch", self.goal_index, goal_id)
 
     def _take_events(self) -> None:

@@ -13,7 +13,8 @@ dtype, shape). A map delta carries whole tiles (a receiver replaces its copy of 
   error at most half a step), explored/visited as packed bits;
 * the BVM in information form: precision 1/var and precision-weighted mean mu/var, as float16
   (relative error at most 2^-11 each), byte-shuffled before zlib so the exponent bytes compress;
-* goal evidence as float16 (values in [0, 1]; absolute error at most 2^-12).
+* goal evidence as float16 (values in [0, 1]; absolute error at most 2^-12), for the sender's goal
+  ``goal_index`` (the header says which).
 
 Decoding trusts nothing: a wrong magic or version, an unknown kind, a malformed header, a dtype
 outside the allowed set, sizes that do not add up, a payload that inflates past the limit, or NaN
@@ -76,6 +77,9 @@ class MapDelta:
     logodds_range: tuple[float, float]
     bvm_prior: tuple[float, float]  # (mu0, var0): the receiver must share it to fuse correctly
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    # The goal the sender's evidence belongs to (its goal index; -1: none yet). Evidence is per
+    # goal: a receiver takes it only for the goal it works on itself.
+    goal_index: int = -1
 
     @property
     def n_tiles(self) -> int:
@@ -225,6 +229,7 @@ def encode(msg: Message, level: int = 6) -> bytes:
             resolution_m=msg.resolution_m,
             logodds_range=list(msg.logodds_range),
             bvm_prior=list(msg.bvm_prior),
+            goal_index=msg.goal_index,
             arrays=[[n, str(a.dtype), list(a.shape)] for n, a in msg.arrays.items()],
         )
         payload = zlib.compress(b"".join(_shuffle(a) for a in msg.arrays.values()), level)
@@ -404,4 +409,5 @@ def _decode_delta(head: dict, env: Envelope, payload: bytes, max_bytes: int) -> 
         _pair(head, "logodds_range"),
         _pair(head, "bvm_prior"),
         arrays,
+        _int(head, "goal_index", -1),
     )
