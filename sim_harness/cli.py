@@ -168,6 +168,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--join-timeout", type=float, default=60.0, help="--distributed: longest wait for peers per episode"
     )
     r.add_argument(
+        "--realtime",
+        action="store_true",
+        help="--distributed: every robot on the wall clock at --fps (as real robots; no lockstep pacing)",
+    )
+    r.add_argument(
+        "--fps", type=float, default=15.0, help="--distributed --realtime: camera frames per second"
+    )
+    r.add_argument(
         "--kill-after",
         type=float,
         default=None,

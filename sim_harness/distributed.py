@@ -118,11 +118,13 @@ def robot_main(args: argparse.Namespace) -> int:
             if k < first:
                 continue
             tcfg = team_config(cfg, args.index, args.agents, k, os.environ.get(RUN_ENV, ""))
-            member = TeamMember(tcfg, RosTransport(tcfg), pace=True, pace_timeout_s=args.pace_timeout)
+            member = TeamMember(
+                tcfg, RosTransport(tcfg), pace=not args.realtime, pace_timeout_s=args.pace_timeout
+            )
             try:
                 joined = wait_for_peers(member, expected, args.join_timeout)
                 (out / f"{name}.ready").touch()
-                log = run_episode(ep, backend, tcfg, opts, team=member)
+                log = run_episode(ep, backend, tcfg, opts, team=member, realtime=args.realtime, fps=args.fps)
                 # Linger a moment so a STOP's goal event reaches everyone before this robot leaves.
                 t0 = time.monotonic()
                 while time.monotonic() - t0 < 0.3:
@@ -155,8 +157,15 @@ def _kill_and_restart(args, out: Path, procs: list, start) -> dict:
     victim, log = procs[last]
     victim.kill()
     victim.wait()
+    killed_at = time.time()
     log.close()
-    info = {"robot": robot_id(last), "proc": victim, "after_join_s": args.kill_after, "restarted": None}
+    info = {
+        "robot": robot_id(last),
+        "proc": victim,
+        "after_join_s": args.kill_after,
+        "killed_at": round(killed_at, 3),
+        "restarted": None,
+    }
     if args.restart_after is not None:
         time.sleep(args.restart_after)
         done = [(out / f"{robot_id(i)}.jsonl").read_text().count('"team"') for i in range(last)]
@@ -219,6 +228,14 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
                 per.setdefault((o.episode_id, o.index), []).append(o)
             else:
                 teams.append(rec["team"])
+    if killed is not None and "killed_at" in killed:
+        # How long after the SIGKILL each other robot dropped the lost one (its claims expired).
+        killed["lost_after_s"] = {
+            t["robot"]: round(e["time"] - killed["killed_at"], 3)
+            for t in teams
+            for e in t["peer_events"]
+            if e["robot"] == killed["robot"] and e["what"] == "lost" and e["time"] >= killed["killed_at"]
+        }
     merged = [merge(v) for v in per.values()]
     with (out / "subtasks.csv").open("w", newline="") as fcsv:
         rows = [subtask_row(o) for o in merged]
@@ -258,7 +275,9 @@ def forwarded(args: argparse.Namespace) -> list[str]:
     out += ["--profile", args.profile, "--out", args.out, "--policy", args.policy, "--seed", str(args.seed)]
     out += ["--rule", args.rule, "--backend", args.backend, "--miss-rate", str(args.miss_rate)]
     out += ["--false-positive-rate", str(args.false_positive_rate), "--pace-timeout", str(args.pace_timeout)]
-    out += ["--join-timeout", str(args.join_timeout)]
+    out += ["--join-timeout", str(args.join_timeout), "--fps", str(args.fps)]
+    if args.realtime:
+        out.append("--realtime")
     if args.limit is not None:
         out += ["--limit", str(args.limit)]
     if args.max_steps is not None:

@@ -90,3 +90,58 @@ def test_distributed_run_two_robot_processes_over_dds(tmp_path, monkeypatch):
     rows = (out / "subtasks.csv").read_text().splitlines()
     assert len(rows) == 6
     assert np.isfinite(metrics["subtask_sr"])
+
+
+@pytest.mark.skipif(pytest.importorskip("rclpy") is None, reason="the 'ros' extra")
+def test_a_killed_robot_is_dropped_and_a_restarted_one_resynchronises_and_rejoins(tmp_path, monkeypatch):
+    """Three robot processes on the wall clock over DDS; robot2 is SIGKILLed a second after the team
+    joined and started again 2.5 s later. The others carry on and drop it (its claim expires), the
+    new robot2 gets their maps by the rolling refresh and works on the team's goal, not goal 0."""
+    from sim_harness.cli import main
+
+    T = 1.0
+    profile = tmp_path / "team.yaml"
+    profile.write_text(
+        "extends: sim_goat\nmap:\n  update_hz: 10.0\n"
+        f"team:\n  heartbeat_hz: 5.0\n  heartbeat_timeout_s: {T}\n  refresh_period_s: 2.0\n"
+    )
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(150 + (os.getpid() + 7) % 80))
+    out = tmp_path / "kr"
+    args = ["run", "--agents", "3", "--distributed", "--realtime", "--fps", "20", "--limit", "1"]
+    args += ["--max-steps", "40", "--profile", str(profile), "--join-timeout", "20", "--out", str(out)]
+    assert main([*args, "--kill-after", "1.0", "--restart-after", "2.5"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    killed = metrics["run"]["killed"]
+    assert killed["robot"] == "robot2" and killed["restarted"]["episode"] == 0
+    assert metrics["n_subtasks"] == 5 and metrics["run"]["team_drops"] == {}
+
+    def records(name):
+        return [json.loads(x) for x in (out / f"{name}.jsonl").read_text().splitlines()]
+
+    assert (out / "robot2.jsonl").read_text() == ""  # killed before it could write anything
+    for r in ("robot0", "robot1"):
+        recs = records(r)
+        outcomes = [x["outcome"] for x in recs if "outcome" in x]
+        assert [o["index"] for o in outcomes] == list(range(5))  # it carried on through every goal
+        events = [
+            e for e in next(x["team"] for x in recs if "team" in x)["peer_events"] if e["robot"] == "robot2"
+        ]
+        assert [e["what"] for e in events][:3] == ["joined", "lost", "restarted"]
+        lost = events[1]
+        assert lost["claim_expired"] and lost["silent_s"] >= T  # dropped once silent for T
+        assert lost["time"] >= killed["killed_at"]
+        assert sum(o["steps"] for o in outcomes if o["index"] >= lost["goal_index"]) > 0
+    # the restarted robot: empty at start, it holds both peers' maps, and it skipped the goals the
+    # team had finished before it returned (no step of its own on them)
+    back = records("robot2.run1")
+    team = next(x["team"] for x in back if "team" in x)
+    assert team["peers"]["robot0"]["tiles"] > 0 and team["peers"]["robot1"]["tiles"] > 0
+    at_return = min(
+        e["goal_index"]
+        for r in ("robot0", "robot1")
+        for e in next(x["team"] for x in records(r) if "team" in x)["peer_events"]
+        if e["robot"] == "robot2" and e["what"] == "restarted"
+    )
+    outcomes = {x["outcome"]["index"]: x["outcome"] for x in back if "outcome" in x}
+    assert all(outcomes[i]["steps"] == 0 and not outcomes[i]["stopped"] for i in range(at_return))
+    assert any(o["steps"] > 0 for i, o in outcomes.items() if i >= at_return)

@@ -126,6 +126,10 @@ class TeamLink:
         self._cursor = 0  # rolling refresh position in the sorted tile keys
         self.goal_index = -1  # the goal this robot works on: peers' evidence counts only for it
         self.on_peer_change: Callable[[str, str], None] | None = None
+        # Joins, losses, returns and restarts of peers, in order (``status``): robot, what, the
+        # Unix time, this robot's goal index then, and for a loss how long the peer had been
+        # silent and whether a claim expired with it.
+        self.peer_events: list[dict] = []
 
     # --- sending -----------------------------------------------------------------------------
 
@@ -231,15 +235,18 @@ class TeamLink:
         for p in self.peers.values():
             if p.alive and t - p.last_heard > self.tc.heartbeat_timeout_s:
                 p.alive = False
+                claimed = p.claim is not None and p.claim.cell is not None
                 p.claim = None
                 log.warning(
                     "team: peer %s silent for %.1f s: dropped (claim expired, tiles kept as last known)",
                     p.robot,
                     t - p.last_heard,
                 )
-                self._notify(p.robot, "lost")
+                self._notify(p.robot, "lost", silent_s=round(t - p.last_heard, 3), claim_expired=claimed)
 
-    def _notify(self, robot: str, what: str) -> None:
+    def _notify(self, robot: str, what: str, **info) -> None:
+        ev = {"robot": robot, "what": what, "time": round(time.time(), 3), "goal_index": self.goal_index}
+        self.peer_events.append({**ev, **info})
         if self.on_peer_change is not None:
             self.on_peer_change(robot, what)
 
@@ -435,11 +442,13 @@ class TeamLink:
                     "goal_index": p.goal_index,
                     "tiles": len(p.tile_versions),
                     "step": p.step,
+                    "claim": None if p.claim is None or p.claim.cell is None else list(p.claim.cell),
                 }
                 for r, p in sorted(self.peers.items())
             },
             "drops": dict(self.drops),
             "sent_bytes": dict(self.traffic.bytes),
+            "peer_events": list(self.peer_events),
         }
 
     def close(self) -> None:
