@@ -187,6 +187,26 @@ def merge(outcomes: list[SubtaskOutcome]) -> SubtaskOutcome:
     return min(outcomes, key=lambda o: (o.end_distance_m, o.agent))
 
 
+def collect(out: Path) -> tuple[list[SubtaskOutcome], list[dict]]:
+    """The team's outcome of every subtask (in run order) and every robot's team status per
+    episode, from the robots' ``robot*.jsonl`` in ``out``. Subtasks are keyed by the episode's
+    position in the run and the subtask index (episode ids repeat across scenes)."""
+    per: dict[tuple[int, int], list[SubtaskOutcome]] = {}
+    teams = []
+    for path in sorted(out.glob("robot*.jsonl")):
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # the last line of a killed robot
+            if "outcome" in rec:
+                o = SubtaskOutcome(**rec["outcome"])
+                per.setdefault((rec["episode"], o.index), []).append(o)
+            else:
+                teams.append(rec["team"])
+    return [merge(per[k]) for k in sorted(per)], teams
+
+
 def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
     """Start ``args.agents`` robot processes, wait for them, merge and write the results."""
     out = Path(args.out)
@@ -215,19 +235,7 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
             failed.append(f"{robot_id(i)} exited {rc} (see {log.name})")
     if failed:
         raise RuntimeError("distributed run: " + "; ".join(failed))
-    per: dict[tuple[str, int], list[SubtaskOutcome]] = {}
-    teams = []
-    for path in sorted(out.glob("robot*.jsonl")):
-        for line in path.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # the last line of a killed robot
-            if "outcome" in rec:
-                o = SubtaskOutcome(**rec["outcome"])
-                per.setdefault((o.episode_id, o.index), []).append(o)
-            else:
-                teams.append(rec["team"])
+    merged, teams = collect(out)
     if killed is not None and "killed_at" in killed:
         # How long after the SIGKILL each other robot dropped the lost one (its claims expired).
         killed["lost_after_s"] = {
@@ -236,7 +244,6 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
             for e in t["peer_events"]
             if e["robot"] == killed["robot"] and e["what"] == "lost" and e["time"] >= killed["killed_at"]
         }
-    merged = [merge(v) for v in per.values()]
     with (out / "subtasks.csv").open("w", newline="") as fcsv:
         rows = [subtask_row(o) for o in merged]
         writer = csv.DictWriter(fcsv, fieldnames=list(rows[0]) if rows else ["episode_id"])

@@ -17,7 +17,7 @@ from edge.team.member import TeamMember
 from edge.team.transport import MemoryBus
 from sim_harness.backend import BuiltinBackend
 from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
-from sim_harness.distributed import AgentView, merge
+from sim_harness.distributed import AgentView, collect, merge
 from sim_harness.episodes import load_episodes
 from sim_harness.metrics import SubtaskOutcome
 from sim_harness.runner import RunOptions
@@ -66,6 +66,20 @@ def test_the_team_outcome_is_the_stopping_robots_else_the_closest():
     assert merge([_o(0, False, 50, 1.0), _o(1, False, 50, 0.5)]).agent == 1
     with pytest.raises(ValueError, match="agent index"):
         AgentView(None, 2, 2)
+
+
+def test_outcomes_are_collected_per_episode_of_the_run_though_episode_ids_repeat(tmp_path):
+    """Episode ids repeat across scenes ("0" of every apartment): the run position tells them apart."""
+    for agent, stop in ((0, True), (1, False)):
+        lines = []
+        for k in (0, 1):  # two episodes, both with id "e"
+            o = dataclasses.asdict(_o(agent, stop and k == 1, 10 + k, 0.5 + agent))
+            lines.append(json.dumps({"outcome": o, "episode": k, "joined": True}))
+            lines.append(json.dumps({"episode": k, "team": {"robot": f"robot{agent}"}}))
+        (tmp_path / f"robot{agent}.jsonl").write_text("\n".join(lines) + "\n")
+    (tmp_path / "robot2.jsonl").write_text('{"outcome": {"episode_id"')  # a robot killed mid-line
+    merged, teams = collect(tmp_path)
+    assert [(o.agent, o.stopped) for o in merged] == [(0, False), (0, True)] and len(teams) == 4
 
 
 @pytest.mark.skipif(pytest.importorskip("rclpy") is None, reason="the 'ros' extra")
