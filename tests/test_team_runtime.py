@@ -56,6 +56,17 @@ def test_the_runtime_publishes_its_map_and_claims_and_a_peers_stop_ends_each_goa
     assert log.paths[0][0] == (starts[1].x, starts[1].y) != (starts[0].x, starts[0].y)
 
 
+def test_edge_run_joins_the_team_only_when_enabled_and_only_over_ros():
+    from argparse import Namespace
+
+    from edge.runtime.app import _open_team
+    from edge.runtime.errors import MiddlewareError
+
+    assert _open_team(load_profile("go1"), Namespace(no_ros=False)) is None
+    with pytest.raises(MiddlewareError, match="cannot run with --no-ros"):
+        _open_team(_team_cfg("robot0"), Namespace(no_ros=True))
+
+
 def _o(agent, stopped, steps, end_d, success=False):
     return SubtaskOutcome("e", "s", 0, "object", "chair", stopped, success, 3.0, 2.0, end_d, steps, agent)
 

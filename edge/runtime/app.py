@@ -140,6 +140,23 @@ class _Submitter:
         return self.runtime.submit(raw, source)
 
 
+def _open_team(cfg: EdgeConfig, args):
+    """With ``team.enabled``: this robot's end of the team over ROS 2 DDS (edge/team; README, "Team"),
+    on a node of its own; None for a lone robot."""
+    if not cfg.team.enabled:
+        return None
+    if args.no_ros:
+        raise MiddlewareError("team.enabled: the team talks over ROS 2 DDS; it cannot run with --no-ros")
+    try:
+        from edge.team.member import TeamMember
+        from edge.team.ros_transport import RosTransport
+    except ImportError as exc:
+        raise MiddlewareError(f"team.enabled: ROS 2 is unavailable ({exc}); install 'ros'") from None
+    member = TeamMember(cfg, RosTransport(cfg))
+    log.info("team: robot %s, peers %s, frame %s", member.robot, cfg.team.peers or "(any)", cfg.team.frame)
+    return member
+
+
 def _run_robot(cfg: EdgeConfig, args) -> int:
     from edge.service.sdnotify import SdNotifier
 
@@ -177,6 +194,7 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
         source = io.frame_source
         if source is None:
             raise SourceError("no camera: the ROS node provides no camera topics")
+    team = _open_team(cfg, args)
     events = [*io.events, *_events(cfg, args)]
     checkpointer = Checkpointer(checkpoint_dir(cfg, args.checkpoint_dir)) if cfg.runtime.checkpoints else None
     runtime = Runtime(
@@ -192,6 +210,7 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
         checkpointer=checkpointer,
         notifier=SdNotifier.from_env(),
         signals=True,
+        team=team,
     )
     submitter.runtime = runtime
     try:
@@ -203,6 +222,8 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
                 close()
         if io.close is not None:
             io.close()
+        if team is not None:
+            team.close()
     log.info(
         "run ended (%s): %d frames, %d decisions, %d goals finished",
         summary.reason,
