@@ -267,6 +267,11 @@ def test_goal_events_end_the_goal_for_the_team_once():
     m1.before_decide()
     m1.start_goal("ep/2")
     assert m1.before_decide() == "robot0"
+    m1.start_goal("ep/2")  # the same goal again (a resubmission) is not a new one
+    assert m1.goal_index == 2
+    for k in (3, 4):  # goals without an id are named by their index in the stream
+        m1.start_goal("")
+        assert (m1.goal_id, m1.goal_index) == (f"#{k}", k) and m1.before_decide() is None
 
 
 def test_initial_pose_frame_composes_the_odometry_origin():

@@ -251,6 +251,9 @@ class Runtime:
                 "restored": self._restored_seq,
             },
             "watchdog": {"fed": self._watchdog_fed, "unhealthy": self._watchdog_unhealthy},
+            # peers (alive, goal index, tiles held, claim), refused messages by reason, bytes sent
+            # by kind, the last peer events
+            "team": None if self.team is None else _team_status(self.team.status()),
         }
 
     def healthy(self) -> str:
@@ -837,6 +840,10 @@ class Runtime:
             except Exception:
                 log.exception("event hook %s.%s failed; disabled", type(ev).__name__, hook)
                 self._disabled.add(key)
+
+
+def _team_status(st: dict) -> dict:
+    return {**st, "peer_events": st["peer_events"][-20:]}
 
 
 def _status_line(s: dict) -> str:

@@ -66,9 +66,11 @@ class TeamMember:
         return pose
 
     def start_goal(self, goal_id: str) -> None:
-        if goal_id != self.goal_id:
-            self.goal_id = goal_id
+        """A new goal of the stream. Without an id it is named by its index in the stream
+        (``#<index>``): every robot must then get the same goals in the same order."""
+        if not goal_id or goal_id != self.goal_id:
             self.goal_index += 1
+            self.goal_id = goal_id or f"#{self.goal_index}"
             self.steps = 0
             self.link.start_goal(self.goal_index)
             self.link.publish_goal_event("switch", self.goal_index, goal_id)
