@@ -13,6 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_tiles import ROOM
 
+from edge.decision.actions import Action
+from edge.decision.agent import StepResult
 from edge.decision.shared_map import SharedMap
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection
@@ -267,6 +269,13 @@ def test_goal_events_end_the_goal_for_the_team_once():
     m1.before_decide()
     m1.start_goal("ep/2")
     assert m1.before_decide() == "robot0"
+    # A robot that drives to a goal candidate announces it once per goal.
+    m0.start_goal("ep/2")
+    go = StepResult(Action.FORWARD, "running", (3, 4), None)
+    for found in (False, True, True):
+        m0.after_step(Mapper(cfg), go, 0.0, (1.5, 2.5), 0.5, found=found)
+    m1.before_decide()
+    assert m1.found_by_peer == {"ep/2": [("robot0", (1.5, 2.5))]}
     m1.start_goal("ep/2")  # the same goal again (a resubmission) is not a new one
     assert m1.goal_index == 2
     for k in (3, 4):  # goals without an id are named by their index in the stream

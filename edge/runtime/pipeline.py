@@ -598,7 +598,8 @@ class Runtime:
         if team is not None:
             target = agent.state.target if agent.state is not None else None
             score = target.score if target is not None else 0.0
-            team.after_step(agent.mapper, result, frame.stamp, (pose.x, pose.y), score)
+            found = target is not None and target.kind == "goal"
+            team.after_step(agent.mapper, result, frame.stamp, (pose.x, pose.y), score, found)
         t2 = time.perf_counter()
         if agent.state is not None and gen == self._agent_gen:
             s = agent.state.session

@@ -55,6 +55,10 @@ class TeamMember:
         self.robot = self.link.robot
         self.pace, self.pace_timeout_s = pace, pace_timeout_s
         self.done_by_peer: dict[str, str] = {}  # goal id -> the robot whose STOP ended it
+        self.found_by_peer: dict[
+            str, list[tuple[str, tuple[float, float] | None]]
+        ] = {}  # goal id -> (robot, xy)
+        self._found_sent = False  # this robot announced the current goal as found
         self.goal_id = ""
         self.goal_index = -1
         self.steps = 0  # decisions on the current goal
@@ -72,6 +76,7 @@ class TeamMember:
             self.goal_index += 1
             self.goal_id = goal_id or f"#{self.goal_index}"
             self.steps = 0
+            self._found_sent = False
             self.link.start_goal(self.goal_index)
             self.link.publish_goal_event("switch", self.goal_index, goal_id)
 
@@ -79,6 +84,8 @@ class TeamMember:
         for ev in self.link.take_events():
             if ev.event == "stop":
                 self.done_by_peer.setdefault(ev.goal_id, ev.env.robot)
+            elif ev.event == "found":
+                self.found_by_peer.setdefault(ev.goal_id, []).append((ev.env.robot, ev.xy))
 
     def before_decide(self) -> str | None:
         """Take in the peers' messages; why the current goal is already over for the team (a
@@ -121,14 +128,24 @@ class TeamMember:
         return self.link.peer_targets(self.goal_index)
 
     def after_step(
-        self, mapper: TiledLayers, result: StepResult | None, now: float, xy=None, score: float = 0.0
+        self,
+        mapper: TiledLayers,
+        result: StepResult | None,
+        now: float,
+        xy=None,
+        score: float = 0.0,
+        found: bool = False,
     ) -> None:
         """Publish what this step changed; ``now`` is the runtime's clock (the delta rate); ``score``
-        the chosen target's allocation score."""
+        the chosen target's allocation score; ``found``: the robot now drives to a goal candidate
+        (announced once per goal, with the robot's position)."""
         self.link.publish_map(mapper, now)
         if result is not None:
             self.steps += 1
             self.link.publish_claim(self.goal_index, self.goal_id, result.target, score)
+            if found and not self._found_sent:
+                self._found_sent = True
+                self.link.publish_goal_event("found", self.goal_index, self.goal_id, xy)
             if result.action == Action.STOP:
                 for _ in range(2):  # sent twice: a reliable topic, but the goal's end must not be missed
                     self.link.publish_goal_event("stop", self.goal_index, self.goal_id, xy)
