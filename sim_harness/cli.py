@@ -23,6 +23,10 @@ BUNDLED_SCENES = DATA / "scenes"
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim_harness.runner import run
 
+    if args.distributed:
+        from sim_harness.distributed import cmd_run_distributed
+
+        return cmd_run_distributed(args)
     if args.resume:
         if args.out is not None and Path(args.out) != Path(args.resume):
             print(
@@ -128,10 +132,7 @@ def setup_run(args):
     Each ``--workers`` process builds its own with this, from the same arguments."""
     from sim_harness.runner import RunOptions
 
-    cfg = load(args.profile)
-    cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
-    if args.no_memory:
-        cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
+    cfg = _run_config(args)
     preset = _preset(args)
     vlm = None
     if args.vlm:
@@ -150,6 +151,15 @@ def setup_run(args):
         agents=args.agents, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=preset
     )
     return cfg, opts, backend, perception, vlm
+
+
+def _run_config(args: argparse.Namespace):
+    """The profile with the run's policy and memory switches."""
+    cfg = load(args.profile)
+    cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
+    if args.no_memory:
+        cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
+    return cfg
 
 
 def worker_args(args) -> dict:
@@ -328,6 +338,37 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("sim", "onnx"),
         help="sim (the simulated model --perception-model picks) or onnx (the robot's models on rendered "
         "RGB; the profile's manifest)",
+    )
+    r.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one robot process per agent, talking only over ROS 2 DDS on loopback (edge/team)",
+    )
+    r.add_argument(
+        "--pace-timeout", type=float, default=2.0, help="--distributed: longest wait for peers per step"
+    )
+    r.add_argument(
+        "--join-timeout", type=float, default=60.0, help="--distributed: longest wait for peers per episode"
+    )
+    r.add_argument(
+        "--realtime",
+        action="store_true",
+        help="--distributed: every robot on the wall clock at --fps (as real robots; no lockstep pacing)",
+    )
+    r.add_argument(
+        "--fps", type=float, default=15.0, help="--distributed --realtime: camera frames per second"
+    )
+    r.add_argument(
+        "--kill-after",
+        type=float,
+        default=None,
+        help="--distributed: SIGKILL the last robot this long after joining",
+    )
+    r.add_argument(
+        "--restart-after",
+        type=float,
+        default=None,
+        help="--distributed: restart the killed robot after this long",
     )
     r.set_defaults(func=_cmd_run)
     rp = sub.add_parser(

@@ -131,8 +131,11 @@ class Runtime:
         checkpointer: Checkpointer | None = None,
         notifier=None,
         signals: bool = False,
+        team=None,
     ):
+        """``team``: an ``edge.team.member.TeamMember`` (this robot's peers over DDS), or None."""
         self.cfg = cfg
+        self.team = team
         self.rcfg = cfg.runtime
         self.source, self.sink, self.perception = source, sink, perception
         self.pose_source, self.goal_sources, self.estop = pose_source, list(goal_sources), estop
@@ -248,6 +251,9 @@ class Runtime:
                 "restored": self._restored_seq,
             },
             "watchdog": {"fed": self._watchdog_fed, "unhealthy": self._watchdog_unhealthy},
+            # peers (alive, goal index, tiles held, claim), refused messages by reason, bytes sent
+            # by kind, the last peer events
+            "team": None if self.team is None else _team_status(self.team.status()),
         }
 
     def healthy(self) -> str:
@@ -494,10 +500,11 @@ class Runtime:
         budget = cur.budget(self.cfg) if cur is not None else None
         interrupted, self._interrupted = self._interrupted, False
         self._stamp = p.frame.stamp
+        goal_id = cur.request.goal_id if cur is not None else ""
         st.begin(self.clock.now())
         try:
             out = await asyncio.get_running_loop().run_in_executor(
-                self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted
+                self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted, goal_id
             )
         except Exception as exc:
             st.abort()
@@ -552,15 +559,20 @@ class Runtime:
     # --- the core thread -----------------------------------------------------------------
 
     def _step_sync(
-        self, p: _Perceived, pose: Pose2D, gen, budget, decide: bool, interrupted: bool
+        self, p: _Perceived, pose: Pose2D, gen, budget, decide: bool, interrupted: bool, goal_id: str = ""
     ) -> _StepOut:
         frame, out = p.frame, p.output
+        team = self.team
+        if team is not None:
+            pose = team.world_pose(pose)
         agent = self._ensure_agent(frame.intrinsics)
         if interrupted:
             agent.interrupted()
         if gen is not None and gen != self._agent_gen:
             agent.start_goal(p.goal, frame.stamp, max_steps=budget[0], max_wall_s=budget[1])
             self._agent_gen = gen
+            if team is not None:
+                team.start_goal(goal_id)
         obs = Observation(
             depth=frame.depth,
             pose=pose,
@@ -574,8 +586,20 @@ class Runtime:
         agent.observe(obs)
         t1 = time.perf_counter()
         result = None
-        if decide:
+        if decide and team is None:
             result = agent.decide(obs, SharedMap.from_mappers([agent.mapper]), [])
+        elif decide:
+            over = team.before_decide()
+            if over is not None:  # the team's rule: a peer's accepted STOP ends the goal for everyone
+                result = StepResult(None, f"goal ended by {over}", None, None)
+            else:
+                shared = SharedMap([agent.mapper, *team.sources()], self.cfg)
+                result = agent.decide(obs, shared, team.peer_targets())
+        if team is not None:
+            target = agent.state.target if agent.state is not None else None
+            score = target.score if target is not None else 0.0
+            found = target is not None and target.kind == "goal"
+            team.after_step(agent.mapper, result, frame.stamp, (pose.x, pose.y), score, found)
         t2 = time.perf_counter()
         if agent.state is not None and gen == self._agent_gen:
             s = agent.state.session
@@ -817,6 +841,10 @@ class Runtime:
             except Exception:
                 log.exception("event hook %s.%s failed; disabled", type(ev).__name__, hook)
                 self._disabled.add(key)
+
+
+def _team_status(st: dict) -> dict:
+    return {**st, "peer_events": st["peer_events"][-20:]}
 
 
 def _status_line(s: dict) -> str:

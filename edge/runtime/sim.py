@@ -233,10 +233,12 @@ def run_episode(
     on_end: Callable[[str], object] | None = None,
     on_subtask: Callable | None = None,
     record_errors: bool = False,
+    team=None,
 ) -> EpisodeLog:
     """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it, with
     the same ``on_subtask`` and ``record_errors``). ``on_end`` gets why the runtime stopped ("end
-    of stream", "SIGTERM", ...)."""
+    of stream", "SIGTERM", ...). ``team``: this robot's ``edge.team.member.TeamMember``
+    (``sim_harness run --distributed``: one process per robot)."""
     if recorder is not None:
         raise ValueError(
             "the runtime records through its event hooks (edge run --record), not the harness recorder"
@@ -271,6 +273,7 @@ def run_episode(
         checkpointer=checkpointer,
         notifier=notifier,
         signals=signals,
+        team=team,
     )
     io.submit = rt.submit
     io.agent_of = lambda: rt.agent
