@@ -14,6 +14,15 @@ def _f(v, nd=3) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 
+def _vlm(run: dict) -> str:
+    """none, or the simulated VLM's gate accuracy / top-1 choice share (and the gate when it is off)."""
+    p = run.get("vlm_params")
+    if not p:
+        return "none" if str(run.get("vlm", "none")).startswith("none") else "remote"
+    gate = ", gate off" if run.get("gate_threshold") == 0 else ""
+    return f"sim {p['gate_accuracy']:.2f}/{p['choice_top1']:.2f}{gate}"
+
+
 def row(path: Path) -> str:
     m = json.loads((path / "metrics.json").read_text())
     r = m["run"]
@@ -22,6 +31,7 @@ def row(path: Path) -> str:
     kinds = "/".join(str(fs.get(k, 0)) for k in ("wrong_instance", "near_miss", "other_object", "no_object"))
     cells = [
         r["perception"]["preset"] if "preset" in r["perception"] else r["perception"]["name"],
+        _vlm(r),
         r["policy"],
         str(r["agents"]),
         f"{m['n_measured']}/{m['n_subtasks']}",
@@ -43,10 +53,11 @@ def row(path: Path) -> str:
 
 
 HEADER = (
-    "| perception | policy | N | measured/all | subtask SR | SPL | SoftSPL | DTG at STOP (m) "
-    "| DTG at end (m) | episode SR | object | image | description | false stop / budget (share of failures) "
+    "| perception | VLM (gate acc./top-1) | policy | N | measured/all | subtask SR | SPL | SoftSPL "
+    "| DTG at STOP (m) | DTG at end (m) | episode SR | object | image | description "
+    "| false stop / budget (share of failures) "
     "| false stops: wrong instance/near miss/other object/nothing | FS with peer at goal | unreachable |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 if __name__ == "__main__":

@@ -241,8 +241,8 @@ def test_results_table_row_matches_metrics(recorded_run):
     )
     m = json.loads((recorded_run / "metrics.json").read_text())
     cells = [c.strip() for c in proc.stdout.strip().splitlines()[-1].strip("|").split("|")]
-    assert cells[:4] == ["sam3_like", "anygoal", "1", f"{m['n_measured']}/{m['n_subtasks']}"]
-    assert cells[4] == f"{m['subtask_sr']:.3f}" and cells[5] == f"{m['spl']:.3f}"
+    assert cells[:5] == ["sam3_like", "none", "anygoal", "1", f"{m['n_measured']}/{m['n_subtasks']}"]
+    assert cells[5] == f"{m['subtask_sr']:.3f}" and cells[6] == f"{m['spl']:.3f}"
 
 
 def test_per_scene_takes_the_first_episodes_of_every_scene():
