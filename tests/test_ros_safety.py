@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import threading
 import time
 import zlib
@@ -20,6 +21,7 @@ import pytest
 pytest.importorskip("rclpy", reason="the 'ros' extra (ROS 2 PyPI wheels)")
 
 from edge.config.loader import apply_overrides, load
+from edge.decision.actions import Action
 from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.ros import messages as m
@@ -72,6 +74,9 @@ class Mocap(threading.Thread):
 
 @pytest.fixture
 def system(request):
+    """The runtime and its peer, running; the peer sends the goal ``chair`` unless the test
+    parametrizes the fixture (indirect) with another goal, or None for no goal."""
+    first_goal = getattr(request, "param", "chair")
     cfg = load("go1")
     cfg = apply_overrides(cfg, {"runtime": {"checkpoints": False}, "perception": {"backend": "none"}})
     cfg = isolated(cfg, f"/s{zlib.crc32(request.node.nodeid.encode()):08x}")
@@ -80,6 +85,8 @@ def system(request):
     actions = peer.listen(cfg.ros.action_topic, "std_msgs/msg/UInt8")
     estop = peer.publisher(cfg.ros.estop_topic, "std_msgs/msg/Bool")
     goal = peer.publisher(cfg.ros.goal_topic, "std_msgs/msg/String")
+    goal_events = peer.listen(cfg.ros.goal_events_topic, "std_msgs/msg/String", latched=True)
+    traces = peer.listen(cfg.ros.trace_topic, "std_msgs/msg/String")
     mocap = Mocap(peer, cfg.ros.pose_topic)
     camera = Camera(cfg)
     holder = {}
@@ -98,11 +105,12 @@ def system(request):
     mocap.start()
     thread.start()
     assert connected(goal) and connected(io.sink._vel_pub) and connected(estop)
-    goal.publish(m.string_msg(peer.kit, "chair"))
-    s = dataclasses.make_dataclass(
-        "S", ["cfg", "rt", "io", "peer", "vel", "actions", "estop", "mocap", "camera"]
-    )
-    yield s(cfg, rt, io, peer, vel, actions, estop, mocap, camera)
+    assert connected(io.events[0]._trace_pub) and connected(io.sink._action_pub)
+    if first_goal is not None:
+        goal.publish(m.string_msg(peer.kit, first_goal))
+    fields = ["cfg", "rt", "io", "peer", "vel", "actions", "estop", "mocap", "camera", "goal", "goal_events"]
+    s = dataclasses.make_dataclass("S", [*fields, "traces"])
+    yield s(cfg, rt, io, peer, vel, actions, estop, mocap, camera, goal, goal_events, traces)
     if thread.is_alive():
         rt.request_stop("test over")
     thread.join(10)
@@ -167,3 +175,51 @@ def test_shutdown_sends_stop_and_zero_twist_last(system):
     time.sleep(0.5)
     assert _moving(s.vel, since=t) == []
     assert s.io.sink.closed
+
+
+def _json(box):
+    return [json.loads(msg.data) for _, msg in list(box)]
+
+
+@pytest.mark.parametrize("system", [None], indirect=True, ids=["no-first-goal"])
+def test_per_goal_caps_end_each_goal_through_ros_and_the_next_starts(system):
+    """A step cap (3 actions) and then a wall-time cap (1.5 s), both from the goal messages: each
+    goal's discrete actions end at its cap, its last decision is a budget-exhausted hold (no STOP:
+    the robot did not claim success), goal_events says so, the next goal starts, and with no goal
+    left the twist stays at zero."""
+    s = system
+    s.goal.publish(m.string_msg(s.peer.kit, json.dumps({"object": "chair", "id": "g1", "max_steps": 3})))
+    s.goal.publish(m.string_msg(s.peer.kit, json.dumps({"object": "sofa", "id": "g2", "max_wall_s": 1.5})))
+
+    def finished():
+        return [(e["goal"]["id"], e["reason"]) for e in _json(s.goal_events) if e["kind"] == "finished"]
+
+    assert wait_for(lambda: len(finished()) == 2, timeout=20), _json(s.goal_events)
+    assert finished() == [("g1", "budget_exhausted:step_budget"), ("g2", "budget_exhausted:wall_clock")]
+    kinds = [(e["kind"], e["goal"]["id"]) for e in _json(s.goal_events)]
+    assert kinds.index(("started", "g2")) > kinds.index(("finished", "g1"))
+    assert [e["goal"]["max_steps"] for e in _json(s.goal_events) if e["kind"] == "started"] == [3, None]
+
+    # The decision traces (one per command, with its goal): g1 has exactly 3 actions, then the hold.
+    assert wait_for(lambda: sum(t["action"] is None for t in _json(s.traces)) == 2, timeout=5)
+    traces = _json(s.traces)
+    g1 = [t for t in traces if t["goal_id"] == "g1"]
+    g2 = [t for t in traces if t["goal_id"] == "g2"]
+    assert [t["action"] is not None for t in g1] == [True, True, True, False]
+    assert g1[-1]["status"] == "budget_exhausted:step_budget"
+    assert g2[-1]["action"] is None and g2[-1]["status"] == "budget_exhausted:wall_clock"
+    assert all(t["action"] not in (None, "STOP") for t in g2[:-1]) and len(g2) >= 2
+    # The wall cap never ends a goal early (frame stamps, wall clock); at 2 Hz 1.5 s allows <= 4 actions.
+    assert (g2[-1]["stamp_ns"] - g2[0]["stamp_ns"]) / 1e9 >= 1.5
+    assert len(g2) - 1 <= 1.5 * s.cfg.map.update_hz + 1
+
+    # On /cmd/discrete_action: exactly the capped goals' actions, nothing more (no STOP at a cap).
+    moves = [Action[t["action"]].value for t in g1[:-1] + g2[:-1]]
+    assert wait_for(lambda: len(s.actions) >= len(moves), timeout=3)
+    time.sleep(1.0)  # no goal is left: nothing else may be sent
+    assert [msg.data for _, msg in list(s.actions)] == moves
+    assert _last_is_zero(s.vel) and s.io.sink.held == "budget_exhausted:wall_clock"
+    t = time.monotonic()
+    time.sleep(0.5)
+    assert _moving(s.vel, since=t) == []
+    assert not s.rt._holding  # a cap is not a safety hold: the runtime just has no goal
