@@ -410,6 +410,7 @@ class ProjectorConfig:
 
 VLM_STAGES = ("caption", "gate", "frontier", "select")  # the judge's chain, in the paper's order
 VLM_REQUIRED_STAGES = ("select",)  # the answer the blend needs
+VLM_FEEDING_STAGES = ("gate", "select")  # the answers that enter the blend (caption, frontier: trace only)
 
 
 @dataclass(frozen=True)
@@ -421,6 +422,28 @@ class VLMConfig:
     connect_timeout_s: float = param(2.0, "per-call connect timeout", lo=0.01, hi=60)
     decision_budget_s: float = param(
         30.0, "longest a decision waits for the chain; later answers are dropped", lo=0.0, hi=600
+    )
+    late_answers: str = param(
+        "drop",
+        "an answer that comes after the decision budget: drop it, or apply it at the first step after it"
+        " arrives (re-score and re-allocate, subject to the hysteresis) when the frontiers it judged"
+        " still exist",
+        choices=("drop", "apply"),
+    )
+    late_max_age_s: float = param(
+        2.0, "late_answers apply: the gate and select calls run this long after the decision", lo=0, hi=600
+    )
+    late_match_px: int = param(
+        20,
+        "a late answer's frontier is the current one whose anchor lies within this many cells",
+        lo=0,
+        hi=1000,
+    )
+    latency_clock: str = param(
+        "wall",
+        "wall: deadlines on the wall clock (a robot); simulated: the server reports each answer's latency"
+        " (the SIMULATED VLM); budgets and late arrivals run on observation stamps (lockstep, reproducible)",
+        choices=("wall", "simulated"),
     )
     max_retries: int = param(1, "retries of a failed call, only while the budget lasts", lo=0, hi=10)
     retry_jitter_s: float = param(0.05, "random pause before a retry, up to this", lo=0, hi=10)

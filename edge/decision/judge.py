@@ -2,7 +2,9 @@
 
 A judge may answer a decision with per-frontier probabilities and an is-worth gate score, or
 not at all. It must return at once (the control loop never waits); an answer that belongs to an
-earlier decision must not be returned for a later one.
+earlier decision must not be returned for a later one. A judge may also offer ``late_answer(now)``:
+an answer that missed its decision's budget, delivered (once) at the first step after it arrived, for
+the agent to apply if the frontiers it judged still exist (``vlm.late_answers: apply``).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ class JudgeRequest:
     grid: GridSpec | None = None
     camera: tuple[Intrinsics, CameraMount] | None = None
     detections: tuple[str, ...] = ()  # labels the detector reported in this view
+    stamp: float = 0.0  # the observation's stamp (the simulated clock of a lockstep run)
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,17 @@ class JudgeAnswer:
                 raise ValueError(f"JudgeAnswer.p_vlm values must be in [0, 1], got {p!r}")
         if self.gate is not None and not 0.0 <= self.gate <= 1.0:
             raise ValueError(f"JudgeAnswer.gate must be in [0, 1] or None, got {self.gate!r}")
+
+
+@dataclass(frozen=True)
+class LateAnswer:
+    """The outcome of a decision that went unanswered within its budget: the answer when it arrived
+    (``status`` "arrived"), or None and why it never will ("expired", "failed:<kind>")."""
+
+    decision_id: int
+    answer: JudgeAnswer | None
+    status: str
+    detail: dict | None = None
 
 
 class FrontierJudge(Protocol):
