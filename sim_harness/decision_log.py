@@ -88,13 +88,16 @@ class RunLog:
         count in the summary), those of episodes it runs again go."""
         self.cfg, self.vlm = cfg, vlm
         self.counts: Counter[str] = Counter()
+        self.waits: list[float] = []  # how long each decision waited for the judge (vlm.latency_clock)
         kept = {"decisions": [], "detections": []}
         if keep is not None:
             for name in kept:
                 recs = _read_jsonl(out_dir / f"{name}.jsonl")
                 kept[name] = [r for r in recs if (r.get("scene"), r.get("episode")) in keep]
             for rec in kept["decisions"]:
-                self._count(rec.get("asked", False), rec.get("status"), rec.get("scoring"))
+                self._count(
+                    rec.get("asked", False), rec.get("status"), rec.get("scoring"), rec.get("vlm_wait_s")
+                )
             self.counts["detections"] += len(kept["detections"])
         self._decisions = (out_dir / "decisions.jsonl").open("w", encoding="utf-8")
         self._detections = (out_dir / "detections.jsonl").open("w", encoding="utf-8")
@@ -134,6 +137,8 @@ class RunLog:
         }
         for i, (agent, obs, res) in enumerate(zip(team.agents, observations, results, strict=True)):
             trace = res.trace or {}
+            if "late_vlm" in trace:
+                self.counts[f"late:{trace['late_vlm']['outcome']}"] += 1
             ev = trace.get("eval")
             if ev and ev.get("frontiers"):
                 judged = team.judged[i][-1] if team.judged[i] else None
@@ -156,9 +161,16 @@ class RunLog:
         pose = obs.pose
         answer = (judged or {}).get("answer")
         p_raw = answer["p_vlm"] if answer else None
+        late = ev.get("late")
+        if late is not None:  # a late answer carried over to this step's frontiers
+            p_raw = late["p_vlm"]
         scoring = ev.get("scoring", ev.get("policy"))
         status = (judged or {}).get("status") if judged else None
-        self._count(judged is not None, status, scoring)
+        wait = (ev.get("vlm") or {}).get("wait_s")
+        if late is not None:
+            self.counts["late_applied_evals"] += 1
+        else:
+            self._count(judged is not None, status, scoring, wait)
         t = self._truth
         return {
             **base,
@@ -171,8 +183,10 @@ class RunLog:
             "due": ev.get("due"),
             "policy": ev.get("policy"),
             "scoring": scoring,
-            "asked": judged is not None,
+            "asked": judged is not None and late is None,
             "status": status,
+            "late_decision": None if late is None else late["decision"],
+            "vlm_wait_s": wait,
             "gate": ev.get("gate"),
             "gate_open": ev.get("gate_open"),
             "gate_threshold": self.cfg.scoring.gate_threshold,
@@ -236,8 +250,10 @@ class RunLog:
                 "truth": {"d_goal_m": None if d_goal is None else _finite(d_goal)},
             }
 
-    def _count(self, asked: bool, status, scoring) -> None:
+    def _count(self, asked: bool, status, scoring, wait=None) -> None:
         self.counts["decisions"] += 1
+        if wait is not None:
+            self.waits.append(float(wait))
         if asked:
             self.counts["asked"] += 1
             self.counts[f"status:{status}"] += 1
@@ -260,9 +276,27 @@ class RunLog:
             "answered": c["answered"],
             "answered_share": c["answered"] / asked if asked else None,
             "status": {k[7:]: v for k, v in sorted(c.items()) if k.startswith("status:")},
+            "late": {k[5:]: v for k, v in sorted(c.items()) if k.startswith("late:")},
+            "late_applied": c["late:applied"],
+            "answer_used_share": (c["answered"] + c["late:applied"]) / asked if asked else None,
+            "wait_s": _wait_summary(self.waits),
             "detections_logged": c["detections"],
         }
         stats = getattr(self.vlm, "stats", None)
         if stats is not None and stats() is not None:
             out["sim_vlm"] = stats()
         return out
+
+
+def _wait_summary(waits: list[float]) -> dict | None:
+    """How long decisions waited for the judge: simulated seconds on the simulated clock."""
+    if not waits:
+        return None
+    w = np.array(waits)
+    return {
+        "n": int(w.size),
+        "mean": float(w.mean()),
+        "median": float(np.median(w)),
+        "p90": float(np.percentile(w, 90)),
+        "max": float(w.max()),
+    }

@@ -5,14 +5,22 @@ the decision id, how many frontiers it judged, the answer (per-frontier probabil
 its source) or None, and the status and detail the agent copies into its trace. ``ReplayJudge``
 answers a replayed decision with the recorded answer of the same decision id, so a run that used a
 VLM replays identically without one; a decision that asks for an answer nobody recorded, or a
-recorded answer nobody asks for, is a parity failure.
+recorded answer nobody asks for, is a parity failure. A late answer (``vlm.late_answers: apply``)
+is recorded at the step it was handed to the agent (``"late": true``, the decision it answers, its
+status and the answer or None), and the replay hands it over at that same step.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest
+from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAnswer
+
+
+def _answer_json(answer: JudgeAnswer | None) -> dict | None:
+    if answer is None:
+        return None
+    return {"p_vlm": list(answer.p_vlm), "gate": answer.gate, "source": answer.source}
 
 
 def answer_record(request: JudgeRequest, answer: JudgeAnswer | None, status: str, detail: Any) -> dict:
@@ -21,10 +29,24 @@ def answer_record(request: JudgeRequest, answer: JudgeAnswer | None, status: str
         "n_frontiers": len(request.frontiers),
         "status": status,
         "detail": detail,
-        "answer": None
-        if answer is None
-        else {"p_vlm": list(answer.p_vlm), "gate": answer.gate, "source": answer.source},
+        "answer": _answer_json(answer),
     }
+
+
+def late_record(late: LateAnswer) -> dict:
+    n = None if late.answer is None else len(late.answer.p_vlm)
+    return {
+        "decision": late.decision_id,
+        "late": True,
+        "n_frontiers": n,
+        "status": late.status,
+        "detail": late.detail,
+        "answer": _answer_json(late.answer),
+    }
+
+
+def _answer_of(decision: int, a: dict | None) -> JudgeAnswer | None:
+    return None if a is None else JudgeAnswer(decision, tuple(a["p_vlm"]), a["gate"], a["source"])
 
 
 class LoggedJudge:
@@ -48,6 +70,13 @@ class LoggedJudge:
         self.records.append(answer_record(request, answer, self.last_status, self.last_detail))
         return answer
 
+    def late_answer(self, now: float) -> LateAnswer | None:
+        poll = getattr(self.inner, "late_answer", None)
+        late = None if poll is None else poll(now)
+        if late is not None:
+            self.records.append(late_record(late))
+        return late
+
     def take(self) -> list[dict]:
         out, self.records = self.records, []
         return out
@@ -66,6 +95,7 @@ class ReplayJudge:
     def __init__(self, agent: int):
         self.agent = agent
         self.pending: dict[int, dict] = {}
+        self.pending_late: list[dict] = []
         self.problems: list[str] = []
         self.last_status = "idle"
         self.last_detail: Any = None
@@ -77,8 +107,27 @@ class ReplayJudge:
             self.problems.append(
                 f"{self.where}: agent {self.agent} decision {dec} was recorded but never asked"
             )
-        self.pending = {int(r["decision"]): r for r in records}
+        for r in self.pending_late:
+            self.problems.append(
+                f"{self.where}: agent {self.agent} late answer to decision {r['decision']} was recorded "
+                "but never handed over"
+            )
+        self.pending = {int(r["decision"]): r for r in records if not r.get("late")}
+        self.pending_late = [r for r in records if r.get("late")]
         self.where = where
+
+    def late_answer(self, now: float) -> LateAnswer | None:
+        """The late answer recorded at this step (the agent polls once per step)."""
+        if not self.pending_late:
+            return None
+        rec = self.pending_late.pop(0)
+        self.last_status, self.last_detail = f"late_{rec['status']}", rec["detail"]
+        return LateAnswer(
+            int(rec["decision"]),
+            _answer_of(int(rec["decision"]), rec["answer"]),
+            rec["status"],
+            rec["detail"],
+        )
 
     def judge(self, request: JudgeRequest) -> JudgeAnswer | None:
         rec = self.pending.pop(request.decision_id, None)
@@ -95,10 +144,7 @@ class ReplayJudge:
                 f"{len(request.frontiers)} frontiers, the recording {rec['n_frontiers']}"
             )
         self.last_status, self.last_detail = rec["status"], rec["detail"]
-        a = rec["answer"]
-        if a is None:
-            return None
-        return JudgeAnswer(request.decision_id, tuple(a["p_vlm"]), a["gate"], a["source"])
+        return _answer_of(request.decision_id, rec["answer"])
 
     def drain(self) -> list[str]:
         """Mismatches seen since the last call (after the step's pending answers are checked)."""

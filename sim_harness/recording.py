@@ -65,6 +65,11 @@ def _pack_dets(prefix: str, dets, out: dict) -> None:
         out[f"{prefix}_masks"] = np.packbits(np.stack([np.asarray(d.mask, bool) for d in dets]), axis=-1)
         out[f"{prefix}_conf"] = np.array([float(d.confidence) for d in dets])
         out[f"{prefix}_labels"] = np.array([str(d.label) for d in dets])
+        out[f"{prefix}_match"] = np.array(
+            [np.nan if d.match_score is None else float(d.match_score) for d in dets]
+        )
+        if all(d.embedding is not None for d in dets):
+            out[f"{prefix}_emb"] = np.stack([np.asarray(d.embedding) for d in dets])
 
 
 def _unpack_dets(prefix: str, z, shape) -> tuple[GoalDetection, ...] | None:
@@ -74,8 +79,17 @@ def _unpack_dets(prefix: str, z, shape) -> tuple[GoalDetection, ...] | None:
     if n == 0:
         return ()
     masks = np.unpackbits(z[f"{prefix}_masks"], axis=-1, count=shape[1]).astype(bool)
+    files = set(z.files)
+    match = z[f"{prefix}_match"] if f"{prefix}_match" in files else np.full(n, np.nan)
+    emb = z[f"{prefix}_emb"] if f"{prefix}_emb" in files else None
     return tuple(
-        GoalDetection(masks[i], float(z[f"{prefix}_conf"][i]), str(z[f"{prefix}_labels"][i]))
+        GoalDetection(
+            masks[i],
+            float(z[f"{prefix}_conf"][i]),
+            str(z[f"{prefix}_labels"][i]),
+            embedding=None if emb is None else emb[i],
+            match_score=None if math.isnan(float(match[i])) else float(match[i]),
+        )
         for i in range(n)
     )
 

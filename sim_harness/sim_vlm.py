@@ -24,6 +24,12 @@ takes the ground truth of the current subtask from the harness in-process (it is
   per-stage median and P90: caption 0.94/1.15 s, gate 0.14/0.16, frontier 0.18/0.25, select
   0.24/0.38), times ``latency_scale``; ``timeout_rate`` holds a request past any client deadline,
   ``error_rate`` answers HTTP 500.
+- **clock**: ``sim`` (the default) does not sleep: it answers at once and reports the latency it
+  drew in the completion's ``simulated_latency_s`` (a held request reports ``hang_s``), and the
+  harness runs the judge on the simulated clock (``vlm.latency_clock: simulated``): which answers
+  fit the decision budget, and when a late one arrives, follow from the observation stamps, so runs
+  are reproducible and replay exactly. ``wall`` sleeps the latency and holds requests for real
+  (deadlines on the wall clock, as on a robot; answers then depend on this machine's timing).
 
 Every draw comes from a generator seeded by (seed, stage, prompt text), so answers do not depend
 on thread timing or the order requests arrive in. Reports name it SIMULATED VLM with its parameters.
@@ -86,6 +92,7 @@ class SimVLMParams:
     timeout_rate: float = 0.0
     error_rate: float = 0.0
     hang_s: float = 120.0
+    clock: str = "sim"  # "sim": answer at once, report the latency; "wall": sleep it
     seed: int = 0
     model: str = "simulated-vlm"
 
@@ -113,6 +120,8 @@ class SimVLMParams:
                 ok = False
             if not ok:
                 raise ValueError(f"--vlm sim: latency must be 'paper' or seconds >= 0, got {self.latency!r}")
+        if self.clock not in ("sim", "wall"):
+            raise ValueError(f"--vlm sim: clock must be sim or wall, got {self.clock!r}")
 
     @classmethod
     def parse(cls, text: str) -> SimVLMParams:
@@ -133,7 +142,7 @@ class SimVLMParams:
                 continue
             if key not in known:
                 raise ValueError(f"--vlm sim: unknown parameter {key!r}; known: quality, {', '.join(known)}")
-            if key in ("latency", "model"):
+            if key in ("latency", "model", "clock"):
                 values[key] = raw
             elif key == "seed":
                 values[key] = _number(key, raw, int)
@@ -150,7 +159,7 @@ class SimVLMParams:
             f"SIMULATED VLM (gate accuracy {self.gate_accuracy:.2f}, calibration {self.gate_calibration:g}, "
             f"bias {self.gate_bias:g}; choice names the geodesic best of 4 {self.choice_top1:.2f} ({t}); "
             f"latency {lat} x{self.latency_scale:g}; timeouts {self.timeout_rate:.2f}, "
-            f"errors {self.error_rate:.2f}; seed {self.seed})"
+            f"errors {self.error_rate:.2f}; {self.clock} clock; seed {self.seed})"
         )
 
 
@@ -456,8 +465,12 @@ class SimVLM:
 
     def configure(self, cfg: EdgeConfig) -> EdgeConfig:
         """The runtime's config pointed at this server (everything else as the profile says)."""
+        clock = "simulated" if self.params.clock == "sim" else "wall"
         return dataclasses.replace(
-            cfg, vlm=dataclasses.replace(cfg.vlm, enabled=True, base_url=self.url, model=self.params.model)
+            cfg,
+            vlm=dataclasses.replace(
+                cfg.vlm, enabled=True, base_url=self.url, model=self.params.model, latency_clock=clock
+            ),
         )
 
     def begin_subtask(self, truth: SubtaskTruth) -> None:
@@ -505,6 +518,15 @@ class SimVLM:
         delay = self.model.latency(prompt.stage, rng)
         top = int(body.get("top_logprobs") or 0) if body.get("logprobs") else 0
         answer = self.model.answer(prompt, truth, top, rng)
+        if self.params.clock == "sim":
+            held = fault < self.params.timeout_rate
+            if held:
+                self.model._count(f"{prompt.stage}:held")
+            elif fault < self.params.timeout_rate + self.params.error_rate:
+                self.model._count(f"{prompt.stage}:error")
+                return self._error(h, 500, "simulated server error", "InternalServerError")
+            self._send(h, 200, {**answer, "simulated_latency_s": self.params.hang_s if held else delay})
+            return None
         if fault < self.params.timeout_rate:
             self.model._count(f"{prompt.stage}:held")
             self._closing.wait(self.params.hang_s)

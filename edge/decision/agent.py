@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,7 +40,8 @@ from edge.decision.allocator import allocate, reidentify
 from edge.decision.coarse import CoarseField, CoarseTiles
 from edge.decision.frontiers import Frontier, extract_frontiers, frontier_mask
 from edge.decision.goals import Goal, GoalSession
-from edge.decision.judge import FrontierJudge, JudgeRequest, NoJudge
+from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAnswer, NoJudge
+from edge.decision.late import LatePending, carry_over
 from edge.decision.memory import MemoryEntry, ObjectMemory
 from edge.decision.planner import FMMPlanner, PlanResult, dilation_radius_cells
 from edge.decision.scoring import score_frontiers
@@ -167,6 +168,11 @@ class Agent:
         self._recoveries = 0
         self._veto: tuple[tuple[float, float], float] | None = None  # (where, the heading chosen instead)
         self._stuck_on: Cell | None = None  # the target of the last recovery
+        # Late judge answers (vlm.late_answers apply): the decision still waiting for one, the one
+        # that arrived this step, and what became of each (applied, or why it was dropped).
+        self._late_pending: LatePending | None = None
+        self._late_now: tuple[LateAnswer, LatePending] | None = None
+        self.late_counts: Counter[str] = Counter()
 
     def _bool_store(self) -> TileStore:
         return TileStore(self.geometry.tile, {"on": Layer(np.bool_, False)}, self.geometry.limit)
@@ -250,6 +256,7 @@ class Agent:
         if why is not None:
             trace["status"] = f"budget_exhausted:{why}"
             return self._finish(None, f"budget_exhausted:{why}", trace)
+        self._late_now = self._poll_late(obs.stamp, trace)
         start = tuple(int(v) for v in self.grid.world_to_lattice(pose.x, pose.y))
         near = shared.nearest_candidate(pose.x, pose.y)
         trace["proj_dist"] = None if near is None else near[2]
@@ -341,8 +348,9 @@ class Agent:
         trace["mode"] = "explore"
         for _ in range(2):  # at most one immediate re-evaluation when the target fails
             due = self._eval_due(shared)
-            if due is not None:
-                self._evaluate(start, obs, shared, peer_targets, due, trace)
+            late, self._late_now = self._late_now, None
+            if due is not None or late is not None:
+                self._evaluate(start, obs, shared, peer_targets, due, trace, late)
             if st.target is None:
                 trace["nothing_to_explore"] = True
                 return self._propose_stop(trace, trace["proj_dist"])
@@ -418,18 +426,28 @@ class Agent:
         where paths and frontiers are worth searching."""
         return grow(union(shared.bounds, extra), self.planner.margin)
 
-    def _evaluate(self, start, obs: Observation, shared: SharedMap, peer_targets, due: str, trace) -> None:
+    def _evaluate(
+        self, start, obs: Observation, shared: SharedMap, peer_targets, due: str | None, trace, late=None
+    ) -> None:
+        """Extract, score and allocate. ``due``: why an evaluation is due (None: only ``late``, an
+        answer that arrived after its decision's budget, is to be applied: re-score and
+        re-allocate now, keeping the evaluation schedule; nothing changes if it is dropped)."""
         st = self.state
         cfg = self.cfg
-        st.force_eval = None
-        st.last_eval = st.session.steps
         region = self._region(shared, _point(start))
         window = intersect(grow(_point(start), self._frontier_half), region)
         crop, frontiers, kind = self._find_frontiers(start, shared, window, trace)
         if not frontiers and window != region:
             crop, frontiers, kind = self._find_frontiers(start, shared, region, trace)
             window = region
-        ev: dict[str, Any] = {"due": due, "n_frontiers": len(frontiers), "kind": kind}
+        anchors = np.array([f.anchor for f in frontiers], dtype=np.float64).reshape(-1, 2)
+        carried = None if late is None else self._carry_late(late, anchors, kind, trace)
+        if carried is None and due is None:
+            return  # a dropped late answer: the target and the schedule stay
+        if due is not None:
+            st.force_eval = None
+            st.last_eval = st.session.steps
+        ev: dict[str, Any] = {"due": due or "late answer", "n_frontiers": len(frontiers), "kind": kind}
         if window != region:
             ev["window"] = list(window)
         trace["eval"] = ev
@@ -437,15 +455,20 @@ class Agent:
         if not frontiers:
             st.target = None
             return
-        anchors = np.array([f.anchor for f in frontiers], dtype=np.float64)
         if cfg.decision.policy == "nearest_frontier":
             k = int(np.argmin([f.distance_cells for f in frontiers]))
             ev.update(policy="nearest_frontier", frontiers=[_frontier_record(f) for f in frontiers], choice=k)
             st.target = _Target(frontiers[k].anchor, kind, -frontiers[k].distance_cells)
             return
-        answer, why = self._ask_judge(obs, frontiers, crop)
+        if carried is not None:
+            answer, why = carried[0], ""
+            detail = {**(late[0].detail or {}), "marked": carried[1]}
+            ev["late"] = {"decision": late[0].decision_id, "p_vlm": list(answer.p_vlm), "matched": carried[1]}
+        else:
+            answer, why = self._ask_judge(obs, frontiers, crop)
+            detail = getattr(self.judge, "last_detail", None) if why != "no_judge" else None
+            self._track_late(why, anchors, kind, trace)
         scores = score_frontiers(frontiers, answer, cfg.bvm, cfg.scoring, why)
-        detail = getattr(self.judge, "last_detail", None) if why != "no_judge" else None
         if detail:
             ev["vlm"] = detail
         alloc = allocate(scores.s, anchors, list(peer_targets), prev, cfg.allocator)
@@ -604,6 +627,7 @@ class Agent:
             grid=crop.grid,
             camera=(self._intrinsics, CameraMount.from_config(self.cfg.camera)),
             detections=labels,
+            stamp=obs.stamp,
         )
         answer = self.judge.judge(request)
         if answer is None:
@@ -869,8 +893,59 @@ class Agent:
             return Action.STOP
         return Action.FORWARD if self.cfg.stop_gate.rejected_action == "forward" else Action.TURN_LEFT
 
+    # --- late judge answers -------------------------------------------------------------------
+
+    def _poll_late(self, now: float, trace) -> tuple[LateAnswer, LatePending] | None:
+        """The late answer that arrived for the pending decision, if any (never waits)."""
+        poll = getattr(self.judge, "late_answer", None)
+        if poll is None:
+            return None
+        late = poll(now)
+        if late is None:
+            return None
+        pend = self._late_pending
+        if pend is None or pend.decision_id != late.decision_id:
+            self._late_outcome(trace, late.decision_id, "dropped:not_pending")
+            return None
+        self._late_pending = None
+        if late.answer is None:
+            self._late_outcome(trace, late.decision_id, f"dropped:{late.status}")
+            return None
+        if pend.goal_index != self.state.goal_index:
+            self._late_outcome(trace, late.decision_id, "dropped:goal_changed")
+            return None
+        return late, pend
+
+    def _carry_late(
+        self, late, anchors: np.ndarray, kind: str, trace
+    ) -> tuple[JudgeAnswer, list[int]] | None:
+        arrived, pend = late
+        carried = None
+        if kind == pend.kind:
+            carried = carry_over(arrived.answer, pend.anchors, anchors, self.cfg.vlm.late_match_px)
+        self._late_outcome(trace, arrived.decision_id, "applied" if carried else "dropped:frontiers_gone")
+        return carried
+
+    def _track_late(self, why: str, anchors: np.ndarray, kind: str, trace) -> None:
+        """After asking the judge: a newer decision supersedes the pending one; an unanswered one
+        (late) waits for its answer when late answers are applied."""
+        if why == "no_judge":
+            return
+        if self._late_pending is not None:
+            self._late_outcome(trace, self._late_pending.decision_id, "dropped:superseded")
+            self._late_pending = None
+        if why == "late" and self.cfg.vlm.late_answers == "apply" and hasattr(self.judge, "late_answer"):
+            self._late_pending = LatePending(self.decisions, anchors.copy(), kind, self.state.goal_index)
+
+    def _late_outcome(self, trace, decision: int, outcome: str) -> None:
+        self.late_counts[outcome] += 1
+        trace["late_vlm"] = {"decision": decision, "outcome": outcome}
+
     def _finish(self, action: Action | None, status: str, trace) -> StepResult:
         st = self.state
+        if self._late_now is not None:  # arrived while the agent was not exploring
+            self._late_outcome(trace, self._late_now[0].decision_id, "dropped:not_exploring")
+            self._late_now = None
         if action is not None:
             st.session.steps += 1
         self._last_action = action
