@@ -336,6 +336,7 @@ class VLMAnswerRecord:
     answer: Any | None  # edge.decision.judge.JudgeAnswer
     status: str
     detail: dict[str, Any] | None = None
+    late: bool = False  # a late answer to ``decision_id``, handed to the agent at the frame ``stamp``
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 
-from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest
+from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAnswer
 from edge.runtime.interfaces import VLMAnswerRecord
+
+
+def _key(stamp: float) -> int:
+    return round(stamp * 1e9)  # stamps travel as integer nanoseconds
 
 
 class RecordingJudge:
@@ -39,6 +43,14 @@ class RecordingJudge:
         self.on_record(VLMAnswerRecord(request.decision_id, self.stamp(), answer, status, self.last_detail))
         return answer
 
+    def late_answer(self, now: float) -> LateAnswer | None:
+        poll = getattr(self.inner, "late_answer", None)
+        late = None if poll is None else poll(now)
+        if late is not None:
+            rec = VLMAnswerRecord(late.decision_id, now, late.answer, late.status, late.detail, late=True)
+            self.on_record(rec)
+        return late
+
     def close(self) -> None:
         close = getattr(self.inner, "close", None)
         if close is not None:
@@ -52,9 +64,19 @@ class ReplayJudge:
     name = "replay"
 
     def __init__(self, records: Iterable[VLMAnswerRecord]):
-        self.records = {r.decision_id: r for r in records}
+        records = list(records)
+        self.records = {r.decision_id: r for r in records if not r.late}
+        # Late answers, by the stamp of the frame they were handed over at.
+        self.late = {_key(r.stamp): r for r in records if r.late}
         self.last_status = "no_answer"
         self.last_detail = None
+
+    def late_answer(self, now: float) -> LateAnswer | None:
+        rec = self.late.pop(_key(now), None)
+        if rec is None:
+            return None
+        self.last_status, self.last_detail = f"late_{rec.status}", rec.detail
+        return LateAnswer(rec.decision_id, rec.answer, rec.status, rec.detail)
 
     def judge(self, request: JudgeRequest) -> JudgeAnswer | None:
         rec = self.records.get(request.decision_id)

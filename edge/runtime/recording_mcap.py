@@ -178,6 +178,7 @@ def vlm_to_json(rec: VLMAnswerRecord) -> dict[str, Any]:
         else {"decision_id": a.decision_id, "p_vlm": list(a.p_vlm), "gate": a.gate, "source": a.source},
         "status": rec.status,
         "detail": rec.detail,
+        "late": rec.late,
     }
 
 
@@ -187,7 +188,12 @@ def vlm_from_json(r: dict[str, Any]) -> VLMAnswerRecord:
         None if a is None else JudgeAnswer(int(a["decision_id"]), tuple(a["p_vlm"]), a["gate"], a["source"])
     )
     return VLMAnswerRecord(
-        int(r["decision_id"]), ns_to_seconds(int(r["stamp_ns"])), answer, r["status"], r["detail"]
+        int(r["decision_id"]),
+        ns_to_seconds(int(r["stamp_ns"])),
+        answer,
+        r["status"],
+        r["detail"],
+        bool(r.get("late", False)),
     )
 
 

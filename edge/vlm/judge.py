@@ -351,17 +351,15 @@ class VLMJudge:
                 resp = self.transport.post(body, read_timeout=v.timeout_s)
                 latency = resp.get("simulated_latency_s")
                 if not isinstance(latency, (int, float)) or isinstance(latency, bool) or latency < 0:
-                    raise BadAnswer(
-                        "missing_field",
-                        "simulated_latency_s: vlm.latency_clock simulated needs the SIMULATED VLM",
-                    )
+                    # A setup error, not the server's health: no retry, no breaker.
+                    raise _timed(BadAnswer("no_simulated_latency", _NO_SIM_LATENCY), t)
                 if latency > horizon - t and horizon - t < v.timeout_s:
                     raise _timed(BadAnswer("late", "past the decision deadline"), t + latency)
                 if latency > v.timeout_s:
                     t += v.timeout_s
                     raise BadAnswer("timeout", "read")
             except BadAnswer as exc:
-                if exc.kind == "late":
+                if exc.kind in ("late", "no_simulated_latency"):
                     raise
                 self.breaker.record(False)
                 attempt += 1
@@ -402,6 +400,12 @@ class VLMJudge:
     def _record(self, stage: str, t0: float, outcome: str, duration_s: float) -> None:
         if self.telemetry.add(StageRecord(stage, t0, duration_s, outcome)):
             log.warning("vlm %s: %s (logged once per kind; counted in telemetry)", stage, outcome)
+
+
+_NO_SIM_LATENCY = (
+    "the response has no simulated_latency_s: vlm.latency_clock simulated needs the SIMULATED VLM "
+    "(sim_harness/sim_vlm.py, clock=sim); a real server runs on vlm.latency_clock wall"
+)
 
 
 def _timed(exc: BadAnswer, elapsed: float) -> BadAnswer:
