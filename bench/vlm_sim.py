@@ -2,10 +2,13 @@
 the paper's per-stage latencies (caption 0.94 s, gate 0.14, frontier 0.18, select 0.24 median) and
 a decision budget of 0.35 s (the go1 profile's) against a budget that waits for every answer.
 
-Runs the harness on the first bundled episodes (sim_goat, ORACLE perception) once per budget
-and prints one JSON line per budget: the answered share, the statuses of the unanswered ones,
-subtask SR and wall time. Real HTTP on 127.0.0.1, real client threads and deadlines: the numbers
-include the client's own overhead and this machine's scheduling, so a busy machine lowers them.
+Runs the harness on the first bundled episodes (sim_goat, the default simulated perception) once
+per budget and prints one JSON line per budget: the answered share, the statuses of the unanswered
+ones, what became of late answers (``--late apply``), subtask SR and wall time. Real HTTP on
+127.0.0.1 and real client threads. By default the simulated VLM runs on the simulated clock
+(``clock=sim``: answers at once, budgets on observation stamps, reproducible); ``--vlm
+latency=paper,clock=wall`` sleeps the latencies and puts the deadlines on the wall clock, so the
+numbers then include the client's own overhead and this machine's scheduling.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=100, help="per subtask")
     parser.add_argument("--budgets", default="0.35,30", help="decision budgets in seconds")
     parser.add_argument("--vlm", default="latency=paper", help="simulated VLM parameters")
+    parser.add_argument("--late", default="drop", choices=("drop", "apply"), help="vlm.late_answers")
     args = parser.parse_args()
     episodes = load_episodes(BUNDLED_EPISODES)[: args.episodes]
     go1 = load_profile("go1")
@@ -38,7 +42,10 @@ def main() -> None:
         with SimVLM(SimVLMParams.parse(args.vlm)) as vlm, tempfile.TemporaryDirectory() as tmp:
             cfg = vlm.configure(load_profile("sim_goat"))
             cfg = dataclasses.replace(
-                cfg, vlm=dataclasses.replace(cfg.vlm, decision_budget_s=budget, timeout_s=go1.vlm.timeout_s)
+                cfg,
+                vlm=dataclasses.replace(
+                    cfg.vlm, decision_budget_s=budget, timeout_s=go1.vlm.timeout_s, late_answers=args.late
+                ),
             )
             backend = BuiltinBackend(cfg, str(BUNDLED_SCENES))
             t0 = time.perf_counter()
@@ -61,6 +68,8 @@ def main() -> None:
                     "decisions": d["asked_judge"],
                     "answered_share": None if d["answered_share"] is None else round(d["answered_share"], 3),
                     "status": d["status"],
+                    "late": d["late"],
+                    "wait_s_median": None if d["wait_s"] is None else round(d["wait_s"]["median"], 3),
                     "subtask_sr": round(m["subtask_sr"], 3),
                     "wall_s": round(wall, 1),
                 }
