@@ -245,10 +245,12 @@ def test_wall_clock_the_decision_returns_while_the_select_call_is_still_out():
     transport = StageTransport({}, hold=("select",))
     judge = VLMJudge(cfg, transport=transport)
     assert judge.judge(_request(cfg, 0.0)) is None and judge.last_status == "late"
-    assert "select" in transport.calls and not transport.release.is_set()  # returned without it
+    select = judge._pending.result.inflight["select"]
+    assert not select.done()  # the decision returned without it (held, or not even sent yet)
     assert judge.late_answer(0.5) is None  # still out: the poll does not wait either
     transport.release.set()
-    judge._pending.result.inflight["select"].result(timeout=10)
+    for fut in judge._pending.result.inflight.values():
+        fut.result(timeout=10)
     late = judge.late_answer(0.5)
     assert late is not None and late.status == "arrived" and late.answer.p_vlm[0] > late.answer.p_vlm[1]
     judge.close()
