@@ -333,3 +333,14 @@ def test_the_runtime_records_late_answers_and_replays_identically(tmp_path):
     assert applied
     report = mcap_replay(tmp_path / "late")
     assert report.identical, report.mismatches
+
+
+def test_the_simulated_vlm_clock_is_checked_and_configures_the_judge():
+    from sim_harness.sim_vlm import SimVLM, SimVLMParams
+
+    with pytest.raises(ValueError, match="--vlm sim: clock must be sim or wall, got 'later'"):
+        SimVLMParams.parse("clock=later")
+    cfg = make_cfg("sim_goat")
+    assert SimVLM(SimVLMParams.parse("latency=paper")).configure(cfg).vlm.latency_clock == "simulated"
+    assert SimVLM(SimVLMParams.parse("clock=wall")).configure(cfg).vlm.latency_clock == "wall"
+    assert "sim clock" in SimVLMParams().summary()
