@@ -67,9 +67,9 @@ class LateJudge:
 MU = (1.0, 0.6)  # the frozen frontiers' means (the rest 0, variances 0): UCB shares 1, 0.6, 0, ...
 
 
-def _run(cfg, judge, box=None):
-    """Two steps in the flat; the frontier set is frozen at the first step's anchors with the UCBs
-    of ``MU`` (so the numbers are hand-set and the previous target stays)."""
+def _run(cfg, judge, box=None, steps=2):
+    """``steps`` steps in the flat; the frontier set is frozen at the first step's anchors with the
+    UCBs of ``MU`` (so the numbers are hand-set and the previous target stays)."""
     agent = Agent(cfg, judge=judge)
     if box is not None:
         box["agent"] = agent
@@ -84,7 +84,7 @@ def _run(cfg, judge, box=None):
         return crop, list(frozen), kind
 
     agent._find_frontiers = fixed
-    results, _ = closed_loop(agent, cfg, flat_scene(), START, 999, max_steps=2)
+    results, _ = closed_loop(agent, cfg, flat_scene(), START, 999, max_steps=steps)
     return agent, results
 
 
@@ -102,27 +102,45 @@ def test_a_late_answer_re_scores_and_re_allocates_at_the_next_step():
     assert ev1["due"] == "late answer" and ev1["scoring"] == "vlm" and ev1["gate"] == 0.9
     assert ev1["late"]["matched"] == [1]
     s = [f["s"] for f in ev1["frontiers"]]
-    # go1 w = 0.5: s = 0.5 p + 0.5 UCB share; frontier 1: 0.5 + 0.3 = 0.8 >= 1.5 x 0.5 (frontier 0)
-    assert s[:3] == pytest.approx([0.5, 0.8, 0.0])
-    assert ev1["choice"] == 1 and not ev1["held"] and ev1["reason"] == "switched: 0.8000 >= 1.5 x 0.5000"
+    # go1 w = 0.5: s = 0.5 p + 0.5 UCB share; the decision had no previous target, so the answer
+    # re-allocates freely (what waiting would have chosen): frontier 1 (0.8) over the stand-in 0 (0.5).
+    assert s[:3] == pytest.approx([0.5, 0.8, 0.0]) and ev1["late"]["prev"] is None
+    assert ev1["choice"] == 1 and not ev1["held"] and ev1["reason"] == "no previous target"
     assert res[1].target == tuple(ev1["frontiers"][1]["anchor"]) != res[0].target
     assert agent.state.last_eval == 0  # a re-allocation: the evaluation schedule stays
 
 
-def test_the_hysteresis_still_holds_the_previous_target():
-    class Spread(LateJudge):
-        def judge(self, request):
-            super().judge(request)
-            p = [0.0, 0.6, 0.4] + [0.0] * (len(request.frontiers) - 3)
-            a = JudgeAnswer(request.decision_id, tuple(p), 0.9)
-            self.out = LateAnswer(request.decision_id, a, "arrived")
+def test_the_hysteresis_holds_the_target_the_late_decision_replaced():
+    box = {}
 
-    _, res = _run(_cfg(), Spread(lambda r: 1))
-    ev1 = res[1].trace["eval"]
-    s = [f["s"] for f in ev1["frontiers"]]
+    class InTimeThenLate(LateJudge):
+        """Decision 1 in time (all on frontier 0); then a forced decision 2 whose answer is late."""
+
+        def judge(self, request):
+            self.requests.append(request)
+            n = len(request.frontiers)
+            if request.decision_id == 1:
+                self.last_status = "ok"
+                return JudgeAnswer(1, tuple([1.0] + [0.0] * (n - 1)), 0.9)
+            p = [0.0, 0.6, 0.4] + [0.0] * (n - 3)
+            self.out = LateAnswer(2, JudgeAnswer(2, tuple(p), 0.9), "arrived")
+            self.last_status = "late"
+            return None
+
+        def late_answer(self, now):
+            if len(self.requests) == 1 and box["agent"].state.force_eval is None:
+                box["agent"].state.force_eval = "test: a second decision"
+            return super().late_answer(now)
+
+    agent, res = _run(_cfg(), InTimeThenLate(None), box, steps=3)
+    assert res[0].trace["eval"]["choice"] == 0 and res[1].trace["eval"]["scoring"] == "ucb_only:late"
+    assert agent.late_counts == {"applied": 1}
+    ev2 = res[2].trace["eval"]
+    assert ev2["late"]["prev"] == list(res[0].target)  # decision 2 replaced decision 1's target
+    s = [f["s"] for f in ev2["frontiers"]]
     assert s[:3] == pytest.approx([0.5, 0.6, 0.2])  # 0.6 < 1.5 x 0.5: held
-    assert ev1["held"] and ev1["choice"] == 0 and ev1["reason"] == "held: 0.6000 < 1.5 x 0.5000"
-    assert res[1].target == res[0].target
+    assert ev2["held"] and ev2["choice"] == 0 and ev2["reason"] == "held: 0.6000 < 1.5 x 0.5000"
+    assert res[2].target == res[0].target
 
 
 def test_a_late_answer_whose_frontiers_are_gone_is_dropped_and_counted():

@@ -461,13 +461,19 @@ class Agent:
             st.target = _Target(frontiers[k].anchor, kind, -frontiers[k].distance_cells)
             return
         if carried is not None:
+            prev = late[1].prev if late[1].prev is not None and late[1].kind == kind else None
             answer, why = carried[0], ""
             detail = {**(late[0].detail or {}), "marked": carried[1]}
-            ev["late"] = {"decision": late[0].decision_id, "p_vlm": list(answer.p_vlm), "matched": carried[1]}
+            ev["late"] = {
+                "decision": late[0].decision_id,
+                "p_vlm": list(answer.p_vlm),
+                "matched": carried[1],
+                "prev": None if prev is None else list(prev),
+            }
         else:
             answer, why = self._ask_judge(obs, frontiers, crop)
             detail = getattr(self.judge, "last_detail", None) if why != "no_judge" else None
-            self._track_late(why, anchors, kind, trace)
+            self._track_late(why, anchors, kind, prev, trace)
         scores = score_frontiers(frontiers, answer, cfg.bvm, cfg.scoring, why)
         if detail:
             ev["vlm"] = detail
@@ -926,7 +932,7 @@ class Agent:
         self._late_outcome(trace, arrived.decision_id, "applied" if carried else "dropped:frontiers_gone")
         return carried
 
-    def _track_late(self, why: str, anchors: np.ndarray, kind: str, trace) -> None:
+    def _track_late(self, why: str, anchors: np.ndarray, kind: str, prev, trace) -> None:
         """After asking the judge: a newer decision supersedes the pending one; an unanswered one
         (late) waits for its answer when late answers are applied."""
         if why == "no_judge":
@@ -935,7 +941,9 @@ class Agent:
             self._late_outcome(trace, self._late_pending.decision_id, "dropped:superseded")
             self._late_pending = None
         if why == "late" and self.cfg.vlm.late_answers == "apply" and hasattr(self.judge, "late_answer"):
-            self._late_pending = LatePending(self.decisions, anchors.copy(), kind, self.state.goal_index)
+            self._late_pending = LatePending(
+                self.decisions, anchors.copy(), kind, self.state.goal_index, prev
+            )
 
     def _late_outcome(self, trace, decision: int, outcome: str) -> None:
         self.late_counts[outcome] += 1

@@ -7,7 +7,9 @@ judge saw (probability > 0: the marked ones) must be found again, its anchor wit
 cells of a current anchor (one-to-one, the most probable first); then each current frontier takes
 the probability of the judged frontier it re-identifies, and the others get 0 (as unmarked
 frontiers do in time). If one of them is gone, the answer is about a choice that no longer exists
-and is dropped.
+and is dropped. The answer completes its decision: the re-allocation weighs it against the target
+that decision replaced (the hysteresis reference), not against the stand-in the decision took on
+UCB alone for lack of it, so the result is what waiting would have chosen, one arrival later.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class LatePending:
     anchors: np.ndarray  # (n, 2) lattice cells of the frontiers the judge was asked about
     kind: str  # "frontier" or "revisit"
     goal_index: int
+    prev: tuple[int, int] | None = None  # the target the decision replaced (hysteresis reference)
 
 
 def carry_over(
