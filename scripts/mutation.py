@@ -44,7 +44,7 @@ TESTS_FOR = {
         "tests/test_sim_episodes_metrics.py::test_unreadable_files",
     ],
     "sim_harness/recording.py": ["tests/test_recording.py"],
-    "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py"],
+    "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py", "tests/test_sim_metrics.py"],
     "edge/mapping/": [
         "tests/test_occupancy.py",
         "tests/test_value_map.py",

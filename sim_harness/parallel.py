@@ -49,10 +49,10 @@ class _BufferedRunLog(RunLog):
             self.close()
         self._decisions, self._detections = io.StringIO(), io.StringIO()
 
-    def take(self) -> tuple[str, str, dict]:
-        out = (self._decisions.getvalue(), self._detections.getvalue(), dict(self.counts))
+    def take(self) -> tuple[str, str, dict, list[float]]:
+        out = (self._decisions.getvalue(), self._detections.getvalue(), dict(self.counts), self.waits)
         self._decisions, self._detections = io.StringIO(), io.StringIO()
-        self.counts = Counter()
+        self.counts, self.waits = Counter(), []
         return out
 
 
@@ -98,7 +98,7 @@ def run_job(job: str) -> str:
     log = run_episode(
         ep, w["backend"], w["cfg"], w["opts"], None, w["perception"], observer=w["runlog"], record_errors=True
     )
-    decisions, detections, counts = w["runlog"].take()
+    decisions, detections, counts, waits = w["runlog"].take()
     if w["pictures"]:
         episode_picture_for(w["backend"], log, w["out"], spec["short"])
     return json.dumps(
@@ -109,6 +109,7 @@ def run_job(job: str) -> str:
             "decisions": decisions,
             "detections": detections,
             "counts": counts,
+            "waits": waits,
             "vlm_counts": {} if vlm_model is None else dict(vlm_model.stats),
         }
     )
@@ -136,6 +137,7 @@ def absorb(runlog: RunLog, record: dict) -> None:
             f.write(text)
             f.flush()
     runlog.counts.update(record.get("counts", {}))
+    runlog.waits.extend(float(v) for v in record.get("waits", []))
 
 
 class EpisodePool:
