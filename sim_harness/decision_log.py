@@ -32,7 +32,7 @@ from edge.mapping.goal_projector import check_detection
 from edge.vlm.markers import judged_frontier
 from sim_harness.sim_vlm import SubtaskTruth
 
-ANSWERED = ("vlm", "vlm_gate_closed")
+ANSWERED = ("vlm", "vlm_gate_closed", "vlm_judged_vetoed")
 
 
 def _finite(x: float) -> float | None:

@@ -20,7 +20,12 @@ from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAn
 def _answer_json(answer: JudgeAnswer | None) -> dict | None:
     if answer is None:
         return None
-    return {"p_vlm": list(answer.p_vlm), "gate": answer.gate, "source": answer.source}
+    return {
+        "p_vlm": list(answer.p_vlm),
+        "gate": answer.gate,
+        "source": answer.source,
+        "judged": answer.judged,
+    }
 
 
 def answer_record(request: JudgeRequest, answer: JudgeAnswer | None, status: str, detail: Any) -> dict:
@@ -46,7 +51,9 @@ def late_record(late: LateAnswer) -> dict:
 
 
 def _answer_of(decision: int, a: dict | None) -> JudgeAnswer | None:
-    return None if a is None else JudgeAnswer(decision, tuple(a["p_vlm"]), a["gate"], a["source"])
+    if a is None:
+        return None
+    return JudgeAnswer(decision, tuple(a["p_vlm"]), a["gate"], a["source"], a.get("judged"))
 
 
 class LoggedJudge:

@@ -267,3 +267,52 @@ def test_scores_are_float64_whatever_the_frontier_statistics_are():
     assert sc.ucb.dtype == np.float64
     expected = np.float64(np.float32(0.1)) + 1.7 * np.sqrt(np.float64(np.float32(0.2)))
     assert sc.ucb[0] == expected
+
+
+def test_closed_gate_with_judged_veto_zeroes_only_the_frontier_in_view():
+    fr = _frontiers([(0.5, 0.25), (0.9, 0.04), (0.2, 0.49)])  # ucb_norm 0.11/0.15, 0, 1 (above)
+    ans = JudgeAnswer(3, (0.6, 0.3, 0.1), gate=0.2, judged=0)
+    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(gate_veto="judged"))
+    assert not sc.gate_open and sc.source == "vlm_judged_vetoed"
+    np.testing.assert_allclose(sc.p_vlm, [0.0, 0.3, 0.1])
+    np.testing.assert_allclose(sc.s, [0.5 * 0.11 / 0.15, 0.15, 0.05 + 0.5])
+    # The paper's rule discards the whole choice; an open gate vetoes nothing.
+    paper = score_frontiers(fr, ans, BVMConfig(), ScoringConfig())
+    np.testing.assert_allclose(paper.p_vlm, [0.0, 0.0, 0.0])
+    assert paper.source == "vlm_gate_closed"
+    opened = score_frontiers(
+        fr, JudgeAnswer(3, (0.6, 0.3, 0.1), 0.7, judged=0), BVMConfig(), ScoringConfig(gate_veto="judged")
+    )
+    np.testing.assert_allclose(opened.p_vlm, [0.6, 0.3, 0.1])
+    # A judge that does not say which frontier its gate judged falls back to the paper's rule.
+    unknown = score_frontiers(
+        fr, JudgeAnswer(3, (0.6, 0.3, 0.1), 0.2), BVMConfig(), ScoringConfig(gate_veto="judged")
+    )
+    np.testing.assert_allclose(unknown.p_vlm, [0.0, 0.0, 0.0])
+    assert unknown.source == "vlm_gate_closed"
+
+
+def test_distance_weight_scales_scores_by_path_distance():
+    fr = [
+        Frontier((0, 10 * i), 10, mu, var, d)
+        for i, (mu, var, d) in enumerate([(0.5, 0.25, 20.0), (0.9, 0.04, 60.0), (0.2, 0.49, 120.0)])
+    ]
+    cfg = ScoringConfig(distance_weight=0.4)
+    # distances min-max: 0, 0.4, 1 -> factors 1, 0.84, 0.6.
+    sc = score_frontiers(fr, JudgeAnswer(1, (0.1, 0.7, 0.2), 0.9), BVMConfig(), cfg)
+    np.testing.assert_allclose(sc.s, [0.05 + 0.5 * 0.11 / 0.15, 0.35 * 0.84, (0.1 + 0.5) * 0.6])
+    alone = score_frontiers(fr, None, BVMConfig(), cfg)
+    np.testing.assert_allclose(alone.s, [0.11 / 0.15, 0.0, 0.6])
+    assert int(np.argmax(alone.s)) == 0  # the far frontier's better UCB no longer wins the walk
+    assert int(np.argmax(score_frontiers(fr, None, BVMConfig(), ScoringConfig()).s)) == 2
+    one = score_frontiers(fr[:1], None, BVMConfig(), cfg)
+    np.testing.assert_allclose(one.s, [0.6])  # a lone frontier: a uniform factor, still chosen
+
+
+def test_judge_answer_judged_must_index_a_frontier():
+    assert JudgeAnswer(1, (0.5, 0.5), 0.4, judged=1).judged == 1
+    for bad in (2, -1):
+        with pytest.raises(
+            ValueError, match=rf"JudgeAnswer.judged must index one of its 2 frontiers or be None, got {bad}"
+        ):
+            JudgeAnswer(1, (0.5, 0.5), 0.4, judged=bad)

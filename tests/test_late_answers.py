@@ -34,6 +34,11 @@ def test_carry_over_realigns_the_answer_with_the_current_frontiers():
     carried, matched = carry_over(answer, judged, current, radius=5)
     assert carried.p_vlm == (0.0, 0.3, 0.6, 0.0) and carried.gate == 0.8 and carried.decision_id == 4
     assert matched == [2, 1]  # most probable first
+    assert carried.judged is None  # the answer did not say which frontier its gate judged
+    with_judged = JudgeAnswer(4, (0.6, 0.3, 0.0), 0.3, judged=1)
+    assert carry_over(with_judged, judged, current, radius=5)[0].judged == 1  # (100, 140) -> (103, 141)
+    first = JudgeAnswer(4, (0.6, 0.3, 0.0), 0.3, judged=0)
+    assert carry_over(first, judged, current, radius=5)[0].judged == 2  # (100, 100) -> (98, 102)
     # One judged frontier (p > 0) without a current one within the radius: the answer is moot.
     assert carry_over(answer, judged, current[[0, 2, 3]], radius=5) is None
     assert carry_over(answer, judged, current, radius=2) is None  # (103, 141) is 3.2 cells away

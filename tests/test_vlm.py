@@ -76,6 +76,8 @@ def test_happy_path_probabilities_and_prompts():
         e = np.exp([-1.5, -0.3, -2.5])
         np.testing.assert_allclose(ans.p_vlm, e / e.sum())
         assert ans.gate == pytest.approx(1 / (1 + math.exp(-1.6)))  # softmax of Yes -0.2 vs No -1.8
+        # The gate judged the frontier in view: C at (1.525, 0.025) is 0.9 deg off the heading, A 2.7.
+        assert ans.judged == 2
         assert judge.last_detail["caption"].startswith("A kitchen")
         sel = srv.stage_requests("select")[0]
         assert sel["path"] == "/v1/chat/completions"

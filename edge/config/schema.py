@@ -118,6 +118,19 @@ class BVMConfig:
 class ScoringConfig:
     w: float = param(0.5, "convex blend weight of the normalised UCB term", lo=0.0, hi=1.0)
     gate_threshold: float = param(0.5, "is-worth gate: Perception_PR below this zeroes p_VLM", lo=0, hi=1)
+    gate_veto: str = param(
+        "all",
+        "what a closed gate zeroes: 'all' of p_VLM (the paper), or only the 'judged' frontier's, the one"
+        " in view whose direction the gate was asked about",
+        choices=("all", "judged"),
+    )
+    distance_weight: float = param(
+        0.0,
+        "lambda: s *= 1 - lambda * (path distance, min-max normalised over the frontiers); 0: the paper's"
+        " blend (scores stay >= 0 for the multiplicative separation penalty and hysteresis)",
+        lo=0.0,
+        hi=1.0,
+    )
 
 
 @dataclass(frozen=True)

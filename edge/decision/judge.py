@@ -46,6 +46,10 @@ class JudgeAnswer:
     p_vlm: tuple[float, ...]  # aligned with the request's frontiers; unmarked frontiers get 0
     gate: float | None  # Perception_PR in [0, 1]; None: the judge did not run the gate
     source: str = "vlm"
+    # The frontier (index into the request's) whose direction the gate judged: the marked one
+    # nearest the heading. None: no gate, or a judge that does not say (then a closed gate vetoes
+    # the whole answer, the paper's rule).
+    judged: int | None = None
 
     def __post_init__(self) -> None:
         for p in self.p_vlm:
@@ -53,6 +57,11 @@ class JudgeAnswer:
                 raise ValueError(f"JudgeAnswer.p_vlm values must be in [0, 1], got {p!r}")
         if self.gate is not None and not 0.0 <= self.gate <= 1.0:
             raise ValueError(f"JudgeAnswer.gate must be in [0, 1] or None, got {self.gate!r}")
+        if self.judged is not None and not 0 <= self.judged < len(self.p_vlm):
+            raise ValueError(
+                f"JudgeAnswer.judged must index one of its {len(self.p_vlm)} frontiers or be None,"
+                f" got {self.judged!r}"
+            )
 
 
 @dataclass(frozen=True)

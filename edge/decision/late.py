@@ -6,10 +6,11 @@ the answer arrives the agent has moved and the frontiers are extracted afresh: e
 judge saw (probability > 0: the marked ones) must be found again, its anchor within ``radius``
 cells of a current anchor (one-to-one, the most probable first); then each current frontier takes
 the probability of the judged frontier it re-identifies, and the others get 0 (as unmarked
-frontiers do in time). If one of them is gone, the answer is about a choice that no longer exists
-and is dropped. The answer completes its decision: the re-allocation weighs it against the target
-that decision replaced (the hysteresis reference), not against the stand-in the decision took on
-UCB alone for lack of it, so the result is what waiting would have chosen, one arrival later.
+frontiers do in time); the frontier the gate judged moves with its match. If one of them is gone,
+the answer is about a choice that no longer exists and is dropped. The answer completes its
+decision: the re-allocation weighs it against the target that decision replaced (the hysteresis
+reference), not against the stand-in the decision took on UCB alone for lack of it, so the result
+is what waiting would have chosen, one arrival later.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def carry_over(
     out = np.zeros(len(current))
     taken = np.zeros(len(current), dtype=bool)
     matched: list[int] = []
+    judged_now = None
     for j in sorted(np.flatnonzero(p > 0), key=lambda j: (-p[j], j)):
         if len(current) == 0:
             return None
@@ -54,4 +56,9 @@ def carry_over(
         taken[k] = True
         out[k] = p[j]
         matched.append(k)
-    return JudgeAnswer(answer.decision_id, tuple(float(v) for v in out), answer.gate, answer.source), matched
+        if j == answer.judged:
+            judged_now = k
+    carried = JudgeAnswer(
+        answer.decision_id, tuple(float(v) for v in out), answer.gate, answer.source, judged_now
+    )
+    return carried, matched

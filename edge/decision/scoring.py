@@ -1,4 +1,12 @@
-"""Frontier scores: UCB on the value map (Eq. 2), blended with the judge (Eq. 3), and the is-worth gate."""
+"""Frontier scores: UCB on the value map (Eq. 2), blended with the judge (Eq. 3), and the is-worth gate.
+
+Two departures from the paper, both off by default (``scoring.gate_veto: all``,
+``scoring.distance_weight: 0``): the gate asks whether the direction in view is worth pursuing, so a
+closed gate can veto that frontier only (``judged``) instead of discarding the whole frontier
+choice; and a path-distance term makes a far frontier pay for the walk, which the UCB ranking
+alone ignores (nearest-frontier exploration beat it without one); it scales scores down so they stay
+non-negative for the allocator's multiplicative penalty and hysteresis.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +28,7 @@ class Scores:
     s: np.ndarray
     gate: float | None
     gate_open: bool | None
-    source: str  # "vlm", "vlm_gate_closed", or "ucb_only:<why>"
+    source: str  # "vlm", "vlm_gate_closed", "vlm_judged_vetoed", or "ucb_only:<why>"
 
 
 def minmax(x: np.ndarray) -> np.ndarray:
@@ -42,8 +50,13 @@ def score_frontiers(
 ) -> Scores:
     u = ucb([f.mu for f in frontiers], [f.var for f in frontiers], bvm.beta)  # float64, whatever the stats
     un = minmax(u)
+    if cfg.distance_weight == 0.0:
+        near = np.ones_like(u)  # exactly the paper's scores (minmax of ties is all ones)
+    else:
+        d = minmax(np.array([f.distance_cells for f in frontiers], dtype=np.float64))
+        near = 1.0 - cfg.distance_weight * d  # ties (one frontier): a uniform factor
     if answer is None:
-        return Scores(u, un, np.zeros_like(u), un.copy(), None, None, f"ucb_only:{why_no_answer}")
+        return Scores(u, un, np.zeros_like(u), un * near, None, None, f"ucb_only:{why_no_answer}")
     if len(answer.p_vlm) != len(frontiers):
         raise ValueError(
             f"judge answered for {len(answer.p_vlm)} frontiers, the decision had {len(frontiers)}"
@@ -52,7 +65,12 @@ def score_frontiers(
     gate_open = True if answer.gate is None else answer.gate >= cfg.gate_threshold
     source = "vlm"
     if not gate_open:
-        p = np.zeros_like(p)
-        source = "vlm_gate_closed"
-    s = (1.0 - cfg.w) * p + cfg.w * un
+        if cfg.gate_veto == "judged" and answer.judged is not None:
+            p = p.copy()
+            p[answer.judged] = 0.0
+            source = "vlm_judged_vetoed"
+        else:
+            p = np.zeros_like(p)
+            source = "vlm_gate_closed"
+    s = ((1.0 - cfg.w) * p + cfg.w * un) * near
     return Scores(u, un, p, s, answer.gate, gate_open, source)

@@ -175,7 +175,13 @@ def vlm_to_json(rec: VLMAnswerRecord) -> dict[str, Any]:
         "stamp_ns": seconds_to_ns(rec.stamp),
         "answer": None
         if a is None
-        else {"decision_id": a.decision_id, "p_vlm": list(a.p_vlm), "gate": a.gate, "source": a.source},
+        else {
+            "decision_id": a.decision_id,
+            "p_vlm": list(a.p_vlm),
+            "gate": a.gate,
+            "source": a.source,
+            "judged": a.judged,
+        },
         "status": rec.status,
         "detail": rec.detail,
         "late": rec.late,
@@ -185,7 +191,9 @@ def vlm_to_json(rec: VLMAnswerRecord) -> dict[str, Any]:
 def vlm_from_json(r: dict[str, Any]) -> VLMAnswerRecord:
     a = r["answer"]
     answer = (
-        None if a is None else JudgeAnswer(int(a["decision_id"]), tuple(a["p_vlm"]), a["gate"], a["source"])
+        None
+        if a is None
+        else JudgeAnswer(int(a["decision_id"]), tuple(a["p_vlm"]), a["gate"], a["source"], a.get("judged"))
     )
     return VLMAnswerRecord(
         int(r["decision_id"]),

@@ -37,7 +37,7 @@ from edge.config.schema import VLM_FEEDING_STAGES, VLM_REQUIRED_STAGES, VLM_STAG
 from edge.decision.judge import JudgeAnswer, JudgeRequest, LateAnswer
 from edge.vlm import prompts
 from edge.vlm.breaker import CircuitBreaker
-from edge.vlm.markers import LETTERS, egocentric, pick_marked, top_down
+from edge.vlm.markers import LETTERS, egocentric, judged_frontier, pick_marked, top_down
 from edge.vlm.protocol import (
     BadAnswer,
     chat_body,
@@ -445,4 +445,7 @@ def _answer(request: JudgeRequest, result: ChainResult) -> JudgeAnswer:
     for i, pr in zip(result.marked, result.answers["select"], strict=True):
         p[i] = float(pr)
     gate = result.answers.get("gate")
-    return JudgeAnswer(request.decision_id, tuple(p), None if gate is None else float(gate), "vlm")
+    if gate is None:
+        return JudgeAnswer(request.decision_id, tuple(p), None, "vlm")
+    judged = judged_frontier(request.pose, request.frontier_xy, result.marked)
+    return JudgeAnswer(request.decision_id, tuple(p), float(gate), "vlm", judged)
