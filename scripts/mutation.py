@@ -24,10 +24,22 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+MAPPING = [
+    "edge/mapping/tiles.py",
+    "edge/mapping/frame.py",
+    "edge/mapping/occupancy.py",
+    "edge/mapping/value_map.py",
+    "edge/mapping/goal_projector.py",
+    "edge/mapping/mapper.py",
+    "edge/mapping/peer.py",
+]
+# The core of issue 14: everything ``make mutation`` measures when no module is named.
 DEFAULT_MODULES = [
+    *MAPPING,
     "edge/decision/allocator.py",
     "edge/decision/scoring.py",
     "edge/decision/stop_gate.py",
+    "sim_harness/metrics.py",
     "sim_harness/episodes.py",
     "sim_harness/recording.py",
 ]
@@ -46,11 +58,23 @@ TESTS_FOR = {
     "sim_harness/recording.py": ["tests/test_recording.py"],
     "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py", "tests/test_sim_metrics.py"],
     "edge/mapping/": [
+        "tests/test_tiles.py",
         "tests/test_occupancy.py",
         "tests/test_value_map.py",
         "tests/test_goal_projector.py",
         "tests/test_mapper.py",
+        "tests/test_geometry.py",
+        "tests/test_checkpoint.py",
+        "tests/test_team_link.py",
     ],
+}
+
+
+# Selected tests that cannot check a mutant, deselected in every run (node id: why).
+NOT_UNDER_MUTMUT = {
+    # A timing benchmark run as a subprocess: mutmut's copy of the tree (mutants/) holds only the
+    # source paths and tests/, not bench/, and its assertions are on speed ratios, not on maps.
+    "tests/test_mapper.py::test_mapping_bench_prints_its_json_line": "benchmark subprocess",
 }
 
 
@@ -65,6 +89,13 @@ SURVIVED = {"survived", "no tests", "suspicious"}
 
 def _toml_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
+
+
+def pytest_args() -> list[str]:
+    args = ["-p", "no:cacheprovider"]
+    for test in NOT_UNDER_MUTMUT:
+        args += ["--deselect", test]
+    return args
 
 
 def prepare(work: Path, modules: list[str], tests: list[str], resume: bool) -> None:
@@ -90,7 +121,7 @@ def prepare(work: Path, modules: list[str], tests: list[str], resume: bool) -> N
         f"source_paths = {_toml_list(sources)}\n"
         f"only_mutate = {_toml_list(modules)}\n"
         f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
-        'pytest_add_cli_args = ["-p", "no:cacheprovider"]\n'
+        f"pytest_add_cli_args = {_toml_list(pytest_args())}\n"
     )
     with (work / "pyproject.toml").open("a", encoding="utf-8") as f:
         f.write(config)

@@ -38,3 +38,25 @@ def test_a_projection_is_allowed_exactly_within_the_limit(distance, limit):
     got = check_stop(distance, StopGateConfig(max_stop_distance_m=limit))
     assert got.allowed == (distance <= limit)
     assert got.reason == ("ok" if distance <= limit else "too_far")
+
+
+@pytest.mark.parametrize(
+    ("distance", "match", "min_match", "expected"),
+    [
+        (1.0, 0.39, 0.4, GateDecision(False, "low_match")),
+        (1.0, 0.4, 0.4, GateDecision(True, "ok")),  # at the threshold: allowed
+        (None, 0.1, 0.4, GateDecision(False, "low_match")),  # the match is checked first
+        (9.0, 0.1, 0.4, GateDecision(False, "low_match")),
+        (9.0, 0.9, 0.4, GateDecision(False, "too_far")),
+        (1.0, None, 0.9, GateDecision(True, "ok")),  # no matcher: no match check
+    ],
+)
+def test_the_match_score_of_the_backing_detections(distance, match, min_match, expected):
+    got = check_stop(distance, PATCHED, match_score=match, min_match=min_match)
+    assert got == expected
+    assert got.allowed is expected.allowed
+
+
+def test_by_default_any_match_score_is_enough():
+    assert check_stop(1.0, PATCHED, match_score=0.0) == GateDecision(True, "ok")
+    assert check_stop(1.0, PATCHED, match_score=0.3) == GateDecision(True, "ok")
