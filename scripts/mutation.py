@@ -56,7 +56,11 @@ TESTS_FOR = {
         "tests/test_sim_episodes_metrics.py::test_unreadable_files",
     ],
     "sim_harness/recording.py": ["tests/test_recording.py"],
-    "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py", "tests/test_sim_metrics.py"],
+    "sim_harness/metrics.py": [
+        "tests/test_sim_episodes_metrics.py",
+        "tests/test_sim_metrics.py",
+        "tests/test_metrics_branches.py",
+    ],
     "edge/mapping/": [
         "tests/test_tiles.py",
         "tests/test_occupancy.py",
@@ -66,6 +70,7 @@ TESTS_FOR = {
         "tests/test_geometry.py",
         "tests/test_checkpoint.py",
         "tests/test_team_link.py",
+        "tests/test_mapping_cells.py",
     ],
 }
 
