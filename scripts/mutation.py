@@ -71,6 +71,8 @@ TESTS_FOR = {
         "tests/test_checkpoint.py",
         "tests/test_team_link.py",
         "tests/test_mapping_cells.py",
+        "tests/test_projector_numbers.py",
+        "tests/test_tile_store_cells.py",
     ],
 }
 
