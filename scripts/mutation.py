@@ -73,6 +73,7 @@ TESTS_FOR = {
         "tests/test_mapping_cells.py",
         "tests/test_projector_numbers.py",
         "tests/test_tile_store_cells.py",
+        "tests/test_mapper_state.py",
     ],
 }
 
