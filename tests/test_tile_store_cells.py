@@ -48,6 +48,7 @@ def test_keys_and_rects_at_negative_coordinates():
     assert list(s.keys_over((-5, 3, -1, 1))) == [(-2, -1), (-2, 0), (-1, -1), (-1, 0), (0, -1), (0, 0)]
     assert list(s.keys_over((0, 4, 0, 4))) == [(0, 0)]
     assert list(s.keys_over((-4, 0, 3, 5))) == [(-1, 0), (-1, 1)]
+    assert list(s.keys_over((0, 5, 0, 1))) == [(0, 0), (1, 0)]  # row 4 opens tile row 1
 
 
 def test_a_write_across_four_tiles_reads_back_and_stamps_them_once():
@@ -93,6 +94,17 @@ def test_writes_beyond_the_limit_are_dropped():
     assert sorted(s.tiles) == [(1, 1)] and s.version == 1  # wholly beyond: nothing, not even a tick
 
 
+def test_a_write_clipped_by_the_limit_finds_its_changed_tiles():
+    s = _store()
+    changed = np.zeros((8, 8), bool)
+    changed[7, 7] = True  # global (-3, 1): tile (-1, 0); the rect starts 2 rows and cols beyond
+    s.write((-10, -2, -6, 2), {"v": np.ones((8, 8), np.float32), "b": changed}, changed)
+    assert sorted(s.tiles) == [(-1, 0)] and s.read((-3, -2, 1, 2))["b"][0, 0]
+    s2 = _store()
+    s2.write((-2, 6, -10, -2), {"v": np.ones((8, 8), np.float32), "b": changed.T}, changed.T)
+    assert sorted(s2.tiles) == [(1, -1)] and s2.read((5, 6, -3, -2))["b"][0, 0]  # global (5, -3)
+
+
 def test_reads_of_an_empty_rect_or_store_are_the_fill():
     s = _store()
     got = s.read((2, 2, 0, 3))
@@ -123,11 +135,17 @@ def test_export_and_import_by_hand():
     t = _store(clock)
     t.import_tiles(keys, layers)
     assert sorted(t.tiles) == [(-1, 0), (-1, 1), (0, 0), (0, 1)] and set(t.versions.values()) == {6}
+    assert s.bounds() == t.bounds() == (-4, 4, 0, 8)
     assert np.array_equal(t.read((-4, 4, 0, 8))["v"], s.read((-4, 4, 0, 8))["v"])
     layers["v"][:] = 9.0  # the store holds copies
     assert t.read((0, 1, 4, 5))["v"][0, 0] == 2.0
     t.import_tiles(k0, l0)
     assert clock.now == 6  # importing nothing stamps nothing
+
+
+def test_an_import_names_tiles_by_default():
+    with pytest.raises(ValueError, match=r"^tiles: layers \['v'\] do not match \['b', 'v'\]$"):
+        _store().import_tiles(np.zeros((0, 2), np.int64), {"v": np.zeros((0, 4, 4), np.float32)})
 
 
 def _good():
