@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -89,6 +90,15 @@ NOT_UNDER_MUTMUT = {
 def default_tests(modules: list[str]) -> list[str]:
     tests = [t for m in modules for prefix, ts in TESTS_FOR.items() if m.startswith(prefix) for t in ts]
     return list(dict.fromkeys(tests)) or ["tests"]
+
+
+# Address space of mutmut and its mutant children: a mutant that loops allocating (e.g. a span
+# counter that never advances) fails with MemoryError, counted killed, instead of filling the machine.
+MEMORY_CAP = 6 << 30
+
+
+def _cap_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
 
 
 KILLED = {"killed", "timeout", "segfault", "caught by type check"}
@@ -169,7 +179,9 @@ def run_module(work: Path, module: str, children: int, names: list[str] | None =
     log.write(f"\n=== {' '.join(cmd[:9])} ({len(targets)} targets)\n")
     log.flush()
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
-    proc = subprocess.run(cmd, cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env)
+    proc = subprocess.run(
+        cmd, cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env, preexec_fn=_cap_memory
+    )
     if proc.returncode != 0:
         sys.exit(f"mutation: mutmut failed on {module} (exit {proc.returncode}); see {log.name}")
 
