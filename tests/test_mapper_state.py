@@ -201,7 +201,10 @@ def _delta(evidence=False):
             lambda lay: lay["evidence"].__setitem__((0, 0, 0), -0.1),
             r"'evidence' holds values outside \[0, 1\]$",
         ),
-        (lambda lay: lay["var"].__setitem__((0, 0, 0), np.inf), r"layer 'var' holds NaN or infinite values$"),
+        (
+            lambda lay: lay["var"].__setitem__((0, 0, 0), np.inf),
+            r"^tiles from robot1: layer 'var' holds NaN or infinite values$",
+        ),
     ],
 )
 def test_a_bad_delta_is_named_and_applies_nothing(mangle, message):
@@ -220,8 +223,9 @@ def test_a_delta_with_evidence_gives_the_peers_candidates():
     peer.apply_tiles(karr, layers)
     assert np.array_equal(np.stack(peer.candidate_cells()), np.stack(m.candidate_cells()))
     assert peer.bounds == m.bounds and peer.peer == "peer"
+    assert peer.version == 3  # the three stores share one clock: a tick per store imported
     _, karr2, layers2 = _delta(evidence=False)
     quiet = PeerMap(CFG)
     quiet.apply_tiles(karr2, layers2)
-    assert not quiet.stores["goals"].tiles and quiet.candidate_cells()[0].size == 0
+    assert not quiet.stores["goals"].tiles and quiet.candidate_cells()[0].size == 0 and quiet.version == 2
     assert quiet.window(m.bounds).mu.tolist() == m.window(m.bounds).mu.tolist()
