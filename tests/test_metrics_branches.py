@@ -7,34 +7,16 @@ from __future__ import annotations
 import math
 
 import pytest
+from test_sim_metrics import _o
 
 from sim_harness.metrics import (
     SPL,
     SoftSPL,
-    SubtaskOutcome,
     aggregate,
     json_safe,
     outcome_from_row,
     subtask_row,
 )
-
-
-def _o(success, stopped, d, p, dtg, **kw) -> SubtaskOutcome:
-    base = dict(
-        episode_id="0",
-        scene_id="s",
-        index=0,
-        modality="object",
-        category="bed",
-        stopped=stopped,
-        success=success,
-        start_distance_m=d,
-        path_length_m=p,
-        end_distance_m=dtg,
-        steps=10,
-        agent=0,
-    )
-    return SubtaskOutcome(**{**base, **kw})
 
 
 def test_a_start_distance_under_one_metre_is_an_ordinary_ratio():
