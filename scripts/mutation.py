@@ -18,16 +18,29 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+MAPPING = [
+    "edge/mapping/tiles.py",
+    "edge/mapping/frame.py",
+    "edge/mapping/occupancy.py",
+    "edge/mapping/value_map.py",
+    "edge/mapping/goal_projector.py",
+    "edge/mapping/mapper.py",
+    "edge/mapping/peer.py",
+]
+# The core of issue 14: everything ``make mutation`` measures when no module is named.
 DEFAULT_MODULES = [
+    *MAPPING,
     "edge/decision/allocator.py",
     "edge/decision/scoring.py",
     "edge/decision/stop_gate.py",
+    "sim_harness/metrics.py",
     "sim_harness/episodes.py",
     "sim_harness/recording.py",
 ]
@@ -44,13 +57,33 @@ TESTS_FOR = {
         "tests/test_sim_episodes_metrics.py::test_unreadable_files",
     ],
     "sim_harness/recording.py": ["tests/test_recording.py"],
-    "sim_harness/metrics.py": ["tests/test_sim_episodes_metrics.py", "tests/test_sim_metrics.py"],
+    "sim_harness/metrics.py": [
+        "tests/test_sim_episodes_metrics.py",
+        "tests/test_sim_metrics.py",
+        "tests/test_metrics_branches.py",
+    ],
     "edge/mapping/": [
+        "tests/test_tiles.py",
         "tests/test_occupancy.py",
         "tests/test_value_map.py",
         "tests/test_goal_projector.py",
         "tests/test_mapper.py",
+        "tests/test_geometry.py",
+        "tests/test_checkpoint.py",
+        "tests/test_team_link.py",
+        "tests/test_mapping_cells.py",
+        "tests/test_projector_numbers.py",
+        "tests/test_tile_store_cells.py",
+        "tests/test_mapper_state.py",
     ],
+}
+
+
+# Selected tests that cannot check a mutant, deselected in every run (node id: why).
+NOT_UNDER_MUTMUT = {
+    # A timing benchmark run as a subprocess: mutmut's copy of the tree (mutants/) holds only the
+    # source paths and tests/, not bench/, and its assertions are on speed ratios, not on maps.
+    "tests/test_mapper.py::test_mapping_bench_prints_its_json_line": "benchmark subprocess",
 }
 
 
@@ -59,12 +92,28 @@ def default_tests(modules: list[str]) -> list[str]:
     return list(dict.fromkeys(tests)) or ["tests"]
 
 
+# Address space of mutmut and its mutant children: a mutant that loops allocating (e.g. a span
+# counter that never advances) fails with MemoryError, counted killed, instead of filling the machine.
+MEMORY_CAP = 6 << 30
+
+
+def _cap_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+
+
 KILLED = {"killed", "timeout", "segfault", "caught by type check"}
 SURVIVED = {"survived", "no tests", "suspicious"}
 
 
 def _toml_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
+
+
+def pytest_args() -> list[str]:
+    args = ["-p", "no:cacheprovider"]
+    for test in NOT_UNDER_MUTMUT:
+        args += ["--deselect", test]
+    return args
 
 
 def prepare(work: Path, modules: list[str], tests: list[str], resume: bool) -> None:
@@ -90,7 +139,7 @@ def prepare(work: Path, modules: list[str], tests: list[str], resume: bool) -> N
         f"source_paths = {_toml_list(sources)}\n"
         f"only_mutate = {_toml_list(modules)}\n"
         f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
-        'pytest_add_cli_args = ["-p", "no:cacheprovider"]\n'
+        f"pytest_add_cli_args = {_toml_list(pytest_args())}\n"
     )
     with (work / "pyproject.toml").open("a", encoding="utf-8") as f:
         f.write(config)
@@ -130,7 +179,9 @@ def run_module(work: Path, module: str, children: int, names: list[str] | None =
     log.write(f"\n=== {' '.join(cmd[:9])} ({len(targets)} targets)\n")
     log.flush()
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
-    proc = subprocess.run(cmd, cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env)
+    proc = subprocess.run(
+        cmd, cwd=work, stdout=log, stderr=subprocess.STDOUT, env=env, preexec_fn=_cap_memory
+    )
     if proc.returncode != 0:
         sys.exit(f"mutation: mutmut failed on {module} (exit {proc.returncode}); see {log.name}")
 
