@@ -83,6 +83,7 @@ GO1 = [
     ("nav.max_steps", 300),
     ("nav.max_wall_s", 600.0),
     ("scoring.gate_threshold", 0.60),
+    ("scoring.gate_veto", "judged"),
     ("vlm.timeout_s", 20.0),
     ("occupancy.publish_threshold", 1.5),
 ]
@@ -99,7 +100,17 @@ SIM_GOAT = [
     ("nav.max_steps", 500),
     ("nav.success_distance_m", 1.0),
     ("scoring.gate_threshold", 0.50),
+    ("scoring.gate_veto", "judged"),
+    ("nav.stop_distance_m", 0.6),
 ]
+
+
+def test_sim_goat_paper_restores_the_papers_decision_rules():
+    paper, sim = to_dict(load_profile("sim_goat_paper")), to_dict(load_profile("sim_goat"))
+    assert paper["scoring"]["gate_veto"] == "all" and paper["nav"]["stop_distance_m"] == 1.0
+    assert to_dict(EdgeConfig())["scoring"]["gate_veto"] == "all"  # the schema default is the paper's
+    changed = {(s, k) for s in sim for k in sim[s] if sim[s][k] != paper[s][k]}
+    assert changed == {("scoring", "gate_veto"), ("nav", "stop_distance_m")}
 
 
 def _get(cfg_dict: dict, key: str):
@@ -202,7 +213,8 @@ def test_every_field_documents_itself():
         ),
         (
             "extends: go2\n",
-            "config error: unknown profile 'go2': expected one of go1, sim_goat; did you mean 'go1'?",
+            "config error: unknown profile 'go2': expected one of go1, sim_goat, sim_goat_paper;"
+            " did you mean 'go1'?",
         ),
         ("extends: 3\n", "config error: extends = 3 (in {p}): expected a profile name"),
     ],

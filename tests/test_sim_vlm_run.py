@@ -51,8 +51,12 @@ def test_decision_and_detection_logs_carry_gate_judged_frontier_and_truth(vlm_ru
         assert 0.0 <= rec["gate"] <= 1.0 and rec["gate_threshold"] == 0.5
         assert rec["judged"] in rec["marked"] and len(rec["truth"]["d_goal"]) == len(rec["frontiers"])
         assert rec["gate_open"] == (rec["gate"] >= 0.5)
-        assert rec["scoring"] == ("vlm" if rec["gate_open"] else "vlm_gate_closed")
+        assert rec["scoring"] == ("vlm" if rec["gate_open"] else "vlm_judged_vetoed")  # sim_goat's veto
         assert sum(f["p_vlm"] for f in rec["frontiers"]) == pytest.approx(1.0)
+        judged = rec["frontiers"][rec["judged"]]
+        if not rec["gate_open"]:  # the frontier in view keeps only its UCB share; the others their blend
+            assert judged["s"] == pytest.approx(0.5 * judged["ucb_norm"])
+    assert {rec["gate_open"] for rec in decisions} == {True, False}  # both branches were exercised
     dets = _lines(vlm_run / "detections.jsonl")
     assert dets and all(d["confidence"] == 0.9 for d in dets)
     assert any(d["xy"] is not None and d["truth"]["d_goal_m"] == 0.0 for d in dets)

@@ -26,6 +26,7 @@ fmm:
   local_window_m: 12.0     # full-resolution planning in 240 x 240 cells, like the old fixed map
 scoring:
   gate_threshold: 0.60     # higher than sim: fewer false stops on the onboard detector
+  gate_veto: judged        # a closed gate vetoes the frontier in view, not the whole choice
 nav:
   max_steps: 300
   max_wall_s: 600.0

@@ -18,12 +18,13 @@ occupancy:
   obstacle_max_height_m: 1.50   # Stretch is 1.41 m tall
 scoring:
   gate_threshold: 0.50
+  gate_veto: judged        # a closed gate vetoes the frontier in view, not the whole choice (RESULTS, #13)
 nav:
   forward_m: 0.25
   turn_deg: 30.0
   max_steps: 500
   success_distance_m: 1.0
-  stop_distance_m: 1.0
+  stop_distance_m: 0.6     # 1.0 (the robot's) stops at the success radius: mapping error -> near misses
   robot_radius_m: 0.17
 perception:
   backend: oracle
