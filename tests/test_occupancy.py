@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import level_cfg, shoot, wall_ahead
+from helpers import ORIGIN, level_cfg, shoot, wall_ahead
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -212,3 +212,25 @@ def test_invariants_under_random_frames(seed, x, y, yaw, frames):
     assert not np.any(d.obstacle_mask() & ~d.explored)
     for key, tile in occ.store.tiles.items():  # no tile without an observed cell
         assert tile["explored"].any() or tile["visited"].any(), key
+
+
+@pytest.mark.parametrize("fill", [0.0, np.nan, 0.05])  # no data (0), NaN, below the minimum depth
+def test_a_frame_with_no_valid_depth_sees_nothing(fill):
+    cfg, _, proj, occ = _setup()
+    depth = np.full((cfg.camera.height, cfg.camera.width), fill, np.float32)
+    f = proj.project(depth, ORIGIN)
+    assert f.window == (0, 0, 0, 0) and f.visible.shape == (0, 0) and f.cone_conf.shape == (0, 0)
+    assert f.visible.dtype == bool and f.cone_conf.dtype == np.float32
+    assert f.n_projected == 0 and f.view is None
+    occ.integrate(f)
+    assert occ.bounds is None or occ.dense(GridSpec.from_config(cfg.map)).explored.sum() == 0
+
+
+def test_a_wall_half_a_metre_ahead_still_clears_the_cells_before_it():
+    cfg, grid, proj, occ = _setup()
+    depth, _ = shoot(cfg, [wall_ahead(0.52)])  # free range below 1 m: the view is small, not empty
+    f = proj.project(depth, ORIGIN)
+    r0, r1, c0, c1 = f.window
+    assert r1 > r0 and c1 > c0 and f.visible.any()
+    occ.integrate(f)
+    assert occ.dense(grid).logodds[_cell(grid, 0.3, 0.0)] == L_FREE
