@@ -14,18 +14,18 @@ from __future__ import annotations
 
 from typing import Any
 
-from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAnswer
+from edge.decision.judge import (
+    FrontierJudge,
+    JudgeAnswer,
+    JudgeRequest,
+    LateAnswer,
+    answer_from_json,
+    answer_to_json,
+)
 
 
 def _answer_json(answer: JudgeAnswer | None) -> dict | None:
-    if answer is None:
-        return None
-    return {
-        "p_vlm": list(answer.p_vlm),
-        "gate": answer.gate,
-        "source": answer.source,
-        "judged": answer.judged,
-    }
+    return None if answer is None else answer_to_json(answer)
 
 
 def answer_record(request: JudgeRequest, answer: JudgeAnswer | None, status: str, detail: Any) -> dict:
@@ -51,9 +51,7 @@ def late_record(late: LateAnswer) -> dict:
 
 
 def _answer_of(decision: int, a: dict | None) -> JudgeAnswer | None:
-    if a is None:
-        return None
-    return JudgeAnswer(decision, tuple(a["p_vlm"]), a["gate"], a["source"], a.get("judged"))
+    return None if a is None else answer_from_json(decision, a)
 
 
 class LoggedJudge:

@@ -64,6 +64,22 @@ class JudgeAnswer:
             )
 
 
+def answer_to_json(answer: JudgeAnswer) -> dict:
+    """The answer's fields as JSON (without its decision id, which each record keeps its own way):
+    the one encoding both recorders (the harness's JSONL and the runtime's MCAP) write."""
+    return {
+        "p_vlm": list(answer.p_vlm),
+        "gate": answer.gate,
+        "source": answer.source,
+        "judged": answer.judged,
+    }
+
+
+def answer_from_json(decision_id: int, a: dict) -> JudgeAnswer:
+    """The inverse of ``answer_to_json``; recordings made before ``judged`` existed read as None."""
+    return JudgeAnswer(decision_id, tuple(a["p_vlm"]), a["gate"], a["source"], a.get("judged"))
+
+
 @dataclass(frozen=True)
 class LateAnswer:
     """The outcome of a decision that went unanswered within its budget: the answer when it arrived

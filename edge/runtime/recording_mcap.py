@@ -45,7 +45,7 @@ import numpy as np
 from edge.config.loader import apply_overrides, to_dict
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
-from edge.decision.judge import JudgeAnswer
+from edge.decision.judge import answer_from_json, answer_to_json
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection
@@ -173,15 +173,7 @@ def vlm_to_json(rec: VLMAnswerRecord) -> dict[str, Any]:
     return {
         "decision_id": rec.decision_id,
         "stamp_ns": seconds_to_ns(rec.stamp),
-        "answer": None
-        if a is None
-        else {
-            "decision_id": a.decision_id,
-            "p_vlm": list(a.p_vlm),
-            "gate": a.gate,
-            "source": a.source,
-            "judged": a.judged,
-        },
+        "answer": None if a is None else {"decision_id": a.decision_id, **answer_to_json(a)},
         "status": rec.status,
         "detail": rec.detail,
         "late": rec.late,
@@ -190,11 +182,7 @@ def vlm_to_json(rec: VLMAnswerRecord) -> dict[str, Any]:
 
 def vlm_from_json(r: dict[str, Any]) -> VLMAnswerRecord:
     a = r["answer"]
-    answer = (
-        None
-        if a is None
-        else JudgeAnswer(int(a["decision_id"]), tuple(a["p_vlm"]), a["gate"], a["source"], a.get("judged"))
-    )
+    answer = None if a is None else answer_from_json(int(a["decision_id"]), a)
     return VLMAnswerRecord(
         int(r["decision_id"]),
         ns_to_seconds(int(r["stamp_ns"])),
