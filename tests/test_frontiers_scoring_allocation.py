@@ -11,7 +11,7 @@ from edge.config.schema import AllocatorConfig, BVMConfig, ScoringConfig
 from edge.decision.allocator import allocate, reidentify, separation_factors
 from edge.decision.frontiers import Frontier, extract_frontiers, frontier_mask
 from edge.decision.judge import JudgeAnswer
-from edge.decision.scoring import minmax, score_frontiers
+from edge.decision.scoring import minmax, rank_scale, score_frontiers
 
 ALLOC = AllocatorConfig()
 
@@ -290,6 +290,36 @@ def test_closed_gate_with_judged_veto_zeroes_only_the_frontier_in_view():
     )
     np.testing.assert_allclose(unknown.p_vlm, [0.0, 0.0, 0.0])
     assert unknown.source == "vlm_gate_closed"
+
+
+def test_minmax_p_vlm_puts_the_judges_ranking_on_the_ucb_scale():
+    fr = _frontiers(
+        [(0.5, 0.25), (0.9, 0.04), (0.2, 0.49), (0.5, 0.25)]
+    )  # ucb_norm 0.11/0.15, 0, 1, 0.11/0.15
+    ans = JudgeAnswer(3, (0.45, 0.35, 0.2, 0.0), gate=0.9, judged=1)  # frontier 3 unmarked
+    cfg = ScoringConfig(p_vlm_scale="minmax")
+    sc = score_frontiers(fr, ans, BVMConfig(), cfg)
+    np.testing.assert_allclose(sc.p_vlm, [1.0, 0.6, 0.0, 0.0])  # (p - 0.2) / 0.25 over the ranked three
+    u0 = 0.11 / 0.15
+    np.testing.assert_allclose(sc.s, [0.5 + 0.5 * u0, 0.3, 0.5, 0.5 * u0])
+    assert int(np.argmax(sc.s)) == 0
+    # With the raw softmax the UCB term's spread decides: frontier 2 (p 0.2, ucb 1) wins.
+    raw = score_frontiers(fr, ans, BVMConfig(), ScoringConfig())
+    np.testing.assert_allclose(raw.s, [0.225 + 0.5 * u0, 0.175, 0.6, 0.5 * u0])
+    assert int(np.argmax(raw.s)) == 2
+    # The gate vetoes before the scaling: the judged frontier is out of the ranking.
+    closed = score_frontiers(
+        fr,
+        JudgeAnswer(3, ans.p_vlm, 0.1, judged=0),
+        BVMConfig(),
+        ScoringConfig(p_vlm_scale="minmax", gate_veto="judged"),
+    )
+    np.testing.assert_allclose(closed.p_vlm, [0.0, 1.0, 0.0, 0.0])
+    # One ranked frontier, or ties, get 1; a closed gate under the paper's rule leaves zeros.
+    np.testing.assert_allclose(rank_scale(np.array([0.0, 0.4])), [0.0, 1.0])
+    np.testing.assert_allclose(rank_scale(np.array([0.5, 0.5, 0.0])), [1.0, 1.0, 0.0])
+    paper = score_frontiers(fr, JudgeAnswer(3, ans.p_vlm, 0.1, judged=0), BVMConfig(), cfg)
+    np.testing.assert_allclose(paper.p_vlm, [0.0, 0.0, 0.0, 0.0])
 
 
 def test_distance_weight_scales_scores_by_path_distance():

@@ -124,6 +124,12 @@ class ScoringConfig:
         " in view whose direction the gate was asked about",
         choices=("all", "judged"),
     )
+    p_vlm_scale: str = param(
+        "raw",
+        "how p_VLM enters the blend: the judge's 'raw' softmax (the paper), or 'minmax' over the frontiers"
+        " it ranked (p > 0 after the gate), on the same [0, 1] scale as the min-max normalised UCB term",
+        choices=("raw", "minmax"),
+    )
     distance_weight: float = param(
         0.0,
         "lambda: s *= 1 - lambda * (path distance, min-max normalised over the frontiers); 0: the paper's"

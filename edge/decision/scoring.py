@@ -1,9 +1,12 @@
 """Frontier scores: UCB on the value map (Eq. 2), blended with the judge (Eq. 3), and the is-worth gate.
 
-Two departures from the paper, both off by default (``scoring.gate_veto: all``,
-``scoring.distance_weight: 0``): the gate asks whether the direction in view is worth pursuing, so a
-closed gate can veto that frontier only (``judged``) instead of discarding the whole frontier
-choice; and a path-distance term makes a far frontier pay for the walk, which the UCB ranking
+Three departures from the paper, all off by default (``scoring.gate_veto: all``,
+``scoring.p_vlm_scale: raw``, ``scoring.distance_weight: 0``): the gate asks whether the direction in
+view is worth pursuing, so a closed gate can veto that frontier only (``judged``) instead of
+discarding the whole frontier choice; Eq. 3 blends a min-max normalised UCB term, spread over [0, 1],
+with a raw softmax whose top letters differ by a few tenths, so at w = 0.5 the UCB term decides most
+choices; ``minmax`` puts the judge's ranking on the same scale, which makes w the weight it claims
+to be; and a path-distance term makes a far frontier pay for the walk, which the UCB ranking
 alone ignores (nearest-frontier exploration beat it without one); it scales scores down so they stay
 non-negative for the allocator's multiplicative penalty and hysteresis.
 """
@@ -41,6 +44,18 @@ def minmax(x: np.ndarray) -> np.ndarray:
     return (x - lo) / (hi - lo)
 
 
+def rank_scale(p: np.ndarray) -> np.ndarray:
+    """Min-max over the frontiers the judge ranked (p > 0): its favourite gets 1, its least favoured
+    0; one ranked frontier, or ties, get 1; unranked and vetoed frontiers stay at 0."""
+    ranked = p > 0.0
+    if not ranked.any():
+        return p
+    out = np.zeros_like(p)
+    lo, hi = float(p[ranked].min()), float(p[ranked].max())
+    out[ranked] = 1.0 if hi - lo <= 1e-12 else (p[ranked] - lo) / (hi - lo)
+    return out
+
+
 def score_frontiers(
     frontiers: list[Frontier],
     answer: JudgeAnswer | None,
@@ -72,5 +87,7 @@ def score_frontiers(
         else:
             p = np.zeros_like(p)
             source = "vlm_gate_closed"
+    if cfg.p_vlm_scale == "minmax":
+        p = rank_scale(p)
     s = ((1.0 - cfg.w) * p + cfg.w * un) * near
     return Scores(u, un, p, s, answer.gate, gate_open, source)
