@@ -84,6 +84,7 @@ GO1 = [
     ("nav.max_wall_s", 600.0),
     ("scoring.gate_threshold", 0.60),
     ("scoring.gate_veto", "judged"),
+    ("scoring.p_vlm_scale", "minmax"),
     ("vlm.timeout_s", 20.0),
     ("occupancy.publish_threshold", 1.5),
 ]
@@ -101,6 +102,7 @@ SIM_GOAT = [
     ("nav.success_distance_m", 1.0),
     ("scoring.gate_threshold", 0.50),
     ("scoring.gate_veto", "judged"),
+    ("scoring.p_vlm_scale", "minmax"),
     ("nav.stop_distance_m", 0.6),
 ]
 
@@ -108,9 +110,11 @@ SIM_GOAT = [
 def test_sim_goat_paper_restores_the_papers_decision_rules():
     paper, sim = to_dict(load_profile("sim_goat_paper")), to_dict(load_profile("sim_goat"))
     assert paper["scoring"]["gate_veto"] == "all" and paper["nav"]["stop_distance_m"] == 1.0
-    assert to_dict(EdgeConfig())["scoring"]["gate_veto"] == "all"  # the schema default is the paper's
+    assert paper["scoring"]["p_vlm_scale"] == "raw"
+    default = to_dict(EdgeConfig())["scoring"]  # the schema defaults are the paper's
+    assert default["gate_veto"] == "all" and default["p_vlm_scale"] == "raw"
     changed = {(s, k) for s in sim for k in sim[s] if sim[s][k] != paper[s][k]}
-    assert changed == {("scoring", "gate_veto"), ("nav", "stop_distance_m")}
+    assert changed == {("scoring", "gate_veto"), ("scoring", "p_vlm_scale"), ("nav", "stop_distance_m")}
 
 
 def _get(cfg_dict: dict, key: str):

@@ -27,6 +27,7 @@ fmm:
 scoring:
   gate_threshold: 0.60     # higher than sim: fewer false stops on the onboard detector
   gate_veto: judged        # a closed gate vetoes the frontier in view, not the whole choice
+  p_vlm_scale: minmax      # the judge's ranking on the UCB term's [0, 1] scale
 nav:
   max_steps: 300
   max_wall_s: 600.0

@@ -1,7 +1,9 @@
 # sim_goat with the paper's decision rules, to reproduce its configuration: a closed is-worth gate
-# zeroes the whole frontier choice, and the agent stops at the robot's 1.0 m.
+# zeroes the whole frontier choice, the judge's raw softmax enters the blend, and the agent stops at the
+# robot's 1.0 m.
 extends: sim_goat
 scoring:
   gate_veto: all
+  p_vlm_scale: raw
 nav:
   stop_distance_m: 1.0
