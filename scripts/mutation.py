@@ -75,6 +75,7 @@ TESTS_FOR = {
         "tests/test_projector_numbers.py",
         "tests/test_tile_store_cells.py",
         "tests/test_mapper_state.py",
+        "tests/test_frame_visibility.py",
     ],
 }
 
