@@ -11,7 +11,7 @@ import pytest
 from helpers import level_cfg, shoot, wall_ahead
 
 from edge.geometry.transforms import Pose2D
-from edge.mapping.frame import FrameProjector, cone_confidence
+from edge.mapping.frame import FrameProjector, MapGeometry, cone_confidence, intrinsics_from_config
 
 D = 2.02
 RES = 0.05
@@ -101,3 +101,55 @@ def test_depth_exactly_at_the_minimum_counts(depth_m, seen):
         np.full((cfg.camera.height, cfg.camera.width), depth_m, np.float32), Pose2D(1.0, 2.0, 0.3)
     )
     assert bool(f.used.any()) is seen and bool(f.visible.any()) is seen
+
+
+@pytest.mark.parametrize(
+    "pose", [Pose2D(3.37, -2.11, 1.2), Pose2D(-1.33, 4.41, math.pi), Pose2D(0.71, -0.93, -2.3)]
+)
+def test_obstacle_cells_hold_the_wall_face(pose):
+    """Every obstacle cell contains a point of the wall's face (the line D ahead of the camera), so
+    its centre is within half a cell diagonal of that line, at any fractional robot position."""
+    cfg = level_cfg()
+    f = FrameProjector(cfg).project(shoot(cfg, [wall_ahead(D)])[0], pose)
+    rows, cols = f.obstacle_cells
+    assert rows.size > 100
+    dx, dy = (cols + 0.5) * RES - pose.x, (rows + 0.5) * RES - pose.y
+    ahead = math.cos(pose.yaw) * dx + math.sin(pose.yaw) * dy
+    assert np.abs(ahead - D).max() <= RES * math.sqrt(0.5) + 1e-4
+
+
+def test_mapping_range_caps_the_free_range_and_obstacles():
+    """occupancy.vision_range_cells * resolution below the depth limit: a wall beyond it is not an
+    obstacle, and the view stops at the range."""
+    cfg = level_cfg(**{"occupancy.vision_range_cells": 30})  # 1.5 m at 5 cm, depth limit 5 m
+    proj = FrameProjector(cfg)
+    assert proj.max_range == pytest.approx(1.5)
+    f = proj.project(shoot(cfg, [wall_ahead(D)])[0], Pose2D(0.0, 0.0, 0.0))
+    assert f.obstacle_cells[0].size == 0
+    r0, _, c0, _ = f.window
+    rows, cols = np.nonzero(f.visible)
+    reach = np.hypot((cols + c0 + 0.5) * RES, (rows + r0 + 0.5) * RES)
+    assert 1.45 < reach.max() <= 1.5 + 0.5 * RES + 1e-6
+
+
+def test_map_limit_is_half_the_extent_each_way_and_its_edges():
+    geo = MapGeometry.from_config(level_cfg(**{"map.max_extent_m": 30.0}).map)
+    assert geo.limit == (-300, 300, -300, 300)  # 30 m / 2 / 0.05 m
+    rows = np.array([-301, -300, 0, 299, 300, 0, 0, 0, 0])
+    cols = np.array([0, 0, 0, 0, 0, -301, -300, 299, 300])
+    np.testing.assert_array_equal(
+        geo.inside(rows, cols), [False, True, True, True, False, False, True, True, False]
+    )
+
+
+def test_explicit_intrinsics_fill_in_from_the_hfov():
+    cfg = level_cfg()
+    w, h = cfg.camera.width, cfg.camera.height
+    base = intrinsics_from_config(cfg)
+    assert (base.cx, base.cy) == ((w - 1) / 2.0, (h - 1) / 2.0)
+    only_fx = intrinsics_from_config(level_cfg(**{"camera.fx": 300.0}))
+    assert (only_fx.fx, only_fx.fy, only_fx.cx, only_fx.cy) == (300.0, 300.0, base.cx, base.cy)
+    full = intrinsics_from_config(
+        level_cfg(**{"camera.fx": 300.0, "camera.fy": 310.0, "camera.cx": 200.0, "camera.cy": 110.0})
+    )
+    assert (full.fx, full.fy, full.cx, full.cy) == (300.0, 310.0, 200.0, 110.0)
