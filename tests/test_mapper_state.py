@@ -67,6 +67,7 @@ def test_a_bad_checkpoint_is_named_exactly(change, message):
 
 def test_an_import_restores_the_version_and_replaces_every_tile():
     meta, arrays = _state()
+    assert meta["limit"] == [-2000, 2000, -2000, 2000]  # the 200 m extent at 5 cm, for a reader's checks
     assert meta["stores"]["occupancy"]["layers"] == ["explored", "logodds", "visited"]
     assert meta["stores"]["goals"] == {"tiles": 0, "layers": ["evidence"]}
     target = _mapped(detect=True)  # holds goal evidence the state does not
