@@ -94,7 +94,9 @@ def _run(cfg, judge, box=None, steps=2):
 
 
 def _cfg(**extra):
-    return make_cfg("go1", **{"vlm.late_answers": "apply", **extra})
+    # The scores below are worked with the judge's raw softmax (the paper's blend); how a late answer
+    # is carried over does not depend on the scale, which test_frontiers_scoring_allocation covers.
+    return make_cfg("go1", **{"vlm.late_answers": "apply", "scoring.p_vlm_scale": "raw", **extra})
 
 
 def test_a_late_answer_re_scores_and_re_allocates_at_the_next_step():
