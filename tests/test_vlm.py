@@ -303,6 +303,7 @@ def test_agent_uses_the_vlm_answer_in_its_trace():
                 "camera.height": 240,
                 "camera.hfov_deg": 87.0,
                 "camera.depth_downsample": 2,
+                "scoring.p_vlm_scale": "raw",  # the trace then holds the judge's softmax itself
             },
         )
         judge = VLMJudge(cfg)
