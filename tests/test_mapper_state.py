@@ -230,3 +230,26 @@ def test_a_delta_with_evidence_gives_the_peers_candidates():
     quiet.apply_tiles(karr2, layers2)
     assert not quiet.stores["goals"].tiles and quiet.candidate_cells()[0].size == 0 and quiet.version == 2
     assert quiet.window(m.bounds).mu.tolist() == m.window(m.bounds).mu.tolist()
+
+
+def test_an_update_marks_where_the_robot_stands_and_the_window_shows_it():
+    m = Mapper(CFG)
+    assert m.last_frame is None  # nothing seen yet
+    pose = Pose2D(1.03, -0.52, 0.4)
+    m.update(shoot(CFG, [wall_ahead(4.02)], pose)[0], pose)
+    w = m.window((-40, 40, -40, 40))
+    r, c = w.grid.world_to_cell(pose.x, pose.y)
+    assert w.visited[int(r), int(c)]  # the footprint disk (robot radius 0.32 m)
+    r2, c2 = w.grid.world_to_cell(pose.x - 1.0, pose.y)
+    assert not w.visited[int(r2), int(c2)]
+    assert int(w.visited.sum()) == pytest.approx(np.pi * (0.32 / 0.05) ** 2, rel=0.2)
+
+
+def test_explicit_intrinsics_reach_the_projector():
+    from edge.geometry.intrinsics import Intrinsics
+
+    cam = CFG.camera
+    intr = Intrinsics(cam.width, cam.height, 250.0, 250.0, cam.width / 2 - 20.0, cam.height / 2)
+    m = Mapper(CFG, intr)
+    assert m.projector.intr == intr.downsampled(cam.depth_downsample)
+    assert Mapper(CFG).projector.intr != m.projector.intr
