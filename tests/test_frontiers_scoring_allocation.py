@@ -337,6 +337,8 @@ def test_distance_weight_scales_scores_by_path_distance():
     assert int(np.argmax(score_frontiers(fr, None, BVMConfig(), ScoringConfig()).s)) == 2
     one = score_frontiers(fr[:1], None, BVMConfig(), cfg)
     np.testing.assert_allclose(one.s, [0.6])  # a lone frontier: a uniform factor, still chosen
+    full = score_frontiers(fr, None, BVMConfig(), ScoringConfig(distance_weight=1.0))
+    np.testing.assert_allclose(full.s, [0.11 / 0.15, 0.0, 0.0])  # lambda 1: the farthest scores nothing
 
 
 def test_judge_answer_judged_must_index_a_frontier():
