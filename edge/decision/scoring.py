@@ -51,8 +51,7 @@ def rank_scale(p: np.ndarray) -> np.ndarray:
     if not ranked.any():
         return p
     out = np.zeros_like(p)
-    lo, hi = float(p[ranked].min()), float(p[ranked].max())
-    out[ranked] = 1.0 if hi - lo <= 1e-12 else (p[ranked] - lo) / (hi - lo)
+    out[ranked] = minmax(p[ranked])
     return out
 
 
