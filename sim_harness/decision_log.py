@@ -2,7 +2,8 @@
 
 Per run directory:
 - ``decisions.jsonl``: one line per frontier decision of every agent: pose, frontiers (map-frame
-  position, the judge's probability, UCB, score), the gate score and threshold, the marked
+  position, the judge's probability, UCB, score, the value map's mean and variance at
+  the anchor, the planned path length), the gate score and threshold, the marked
   frontiers and the one the gate judged (the marked frontier nearest the heading), the choice,
   the answer status; and ``truth``: the geodesic distance to the goal from each frontier and
   from the robot.
@@ -199,6 +200,9 @@ class RunLog:
                     "p_vlm": None if p_raw is None else p_raw[k],
                     "ucb_norm": f.get("ucb_norm"),
                     "s": f.get("s"),
+                    "mu": f.get("mu"),
+                    "var": f.get("var"),
+                    "path_m": None if f.get("dist") is None else f["dist"] * agent.grid.resolution,
                 }
                 for k, f in enumerate(fr)
             ],

@@ -5,8 +5,10 @@ and the calibration tool reads both the run and its recording."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
+import numpy as np
 import pytest
 
 from calibration.gate import main as calibrate
@@ -53,6 +55,13 @@ def test_decision_and_detection_logs_carry_gate_judged_frontier_and_truth(vlm_ru
         assert rec["gate_open"] == (rec["gate"] >= 0.5)
         assert rec["scoring"] == ("vlm" if rec["gate_open"] else "vlm_judged_vetoed")  # sim_goat's veto
         assert sum(f["p_vlm"] for f in rec["frontiers"]) == pytest.approx(1.0)
+        # the value map's statistics and path lengths, enough to recompute the UCB term offline
+        fr = rec["frontiers"]
+        assert all(0.0 <= f["mu"] <= 1.0 and f["var"] > 0.0 and f["path_m"] >= 0.0 for f in fr)
+        u = np.array([f["mu"] + 1.7 * math.sqrt(f["var"]) for f in fr])
+        span = u.max() - u.min()
+        want = np.ones_like(u) if span <= 1e-12 else (u - u.min()) / span
+        np.testing.assert_allclose([f["ucb_norm"] for f in fr], want, atol=1e-9)
         judged = rec["frontiers"][rec["judged"]]
         if not rec["gate_open"]:  # the frontier in view keeps only its UCB share; the others their blend
             assert judged["s"] == pytest.approx(0.5 * judged["ucb_norm"])

@@ -174,6 +174,23 @@ class NavConfig:
     recovery_turn_deg: float = param(
         360.0, "recovery from being stuck: rotate in place this far to re-map, then re-plan", lo=0, hi=720
     )
+    shuttle_window_steps: int = param(
+        24,
+        "shuttle detector: moving back and forth between two spots over this many steps while motion is"
+        " wanted gives up the target at once (0: off)",
+        lo=0,
+        hi=10000,
+    )
+    shuttle_min_trips: int = param(
+        3, "shuttle detector: moves between the two spots that make a shuttle", lo=2, hi=1000
+    )
+    goal_hold_steps: int = param(
+        50,
+        "shuttling or stuck twice on the way to a goal candidate: explore this many steps before trying it"
+        " again",
+        lo=0,
+        hi=100000,
+    )
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,9 @@ The agent never pushes against a wall: a FORWARD whose landing would put the foo
 known obstacle (mapped, or where an earlier FORWARD was blocked) is replaced by a turn; a blocked
 FORWARD marks the cells ahead and drops the cached distance field; and a stuck detector (no
 progress over ``nav.stuck_window_steps`` while motion is wanted) rotates in place to re-map, then
-re-plans without the target it was stuck on. The trace records each of these.
+re-plans without the target it was stuck on; moving back and forth between two spots
+(``oscillation``) gives the target up at once (goal candidates: for ``nav.goal_hold_steps``).
+The trace records each of these.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from edge.decision.goals import Goal, GoalSession
 from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAnswer, NoJudge
 from edge.decision.late import LatePending, carry_over
 from edge.decision.memory import MemoryEntry, ObjectMemory
+from edge.decision.oscillation import shuttle_trips
 from edge.decision.planner import FMMPlanner, PlanResult, dilation_radius_cells
 from edge.decision.scoring import score_frontiers
 from edge.decision.shared_map import MapCrop, SharedMap
@@ -103,6 +106,7 @@ class _State:
     memory_target: MemoryEntry | None = None
     goal_index: int = 0
     matches: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)  # x, y, match score
+    goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
 
 
 def _point(cell: Cell) -> Rect:
@@ -164,6 +168,8 @@ class Agent:
         self._frontier_half = max(1, round(cfg.decision.frontier_window_m / 2 / res))
         # Stuck detector: poses while motion was wanted; turns left in a recovery rotation.
         self._progress: deque[tuple[float, float]] = deque(maxlen=cfg.nav.stuck_window_steps)
+        # Shuttle detector (``oscillation``): the same poses, over a shorter window.
+        self._positions: deque[tuple[float, float]] = deque(maxlen=max(1, cfg.nav.shuttle_window_steps))
         self._recovery_left = 0
         self._recoveries = 0
         self._veto: tuple[tuple[float, float], float] | None = None  # (where, the heading chosen instead)
@@ -197,6 +203,7 @@ class Agent:
         self._guide = None
         self._window = None
         self._progress.clear()
+        self._positions.clear()
         self._recovery_left = 0
         self._stuck_on = None
 
@@ -271,9 +278,10 @@ class Agent:
             action = self._return_inside(pose, shared, trace)
         else:
             action = None
-            if shared.has_goal_candidates():
+            held = self._goal_held(trace)  # neither the candidates nor a memory of the goal, for now
+            if shared.has_goal_candidates() and not held:
                 action = self._drive_to_goal(start, pose, shared, trace)
-            if action is None and self.memory is not None:
+            if action is None and self.memory is not None and not held:
                 action = self._drive_to_memory(start, pose, shared, trace)
             if action is None:
                 action = self._explore(start, obs, shared, peer_targets, trace)
@@ -841,25 +849,23 @@ class Agent:
         if trace.get("nothing_to_explore"):
             return action  # no motion wanted this step (but an alternation with one is no progress)
         self._progress.append((pose.x, pose.y))
+        self._positions.append((pose.x, pose.y))
+        if self._shuttled(trace):
+            return Action.TURN_LEFT  # the target is given up: look around, decide afresh next step
         if len(self._progress) < self._progress.maxlen:
             return action
         moved = max(math.hypot(x - pose.x, y - pose.y) for x, y in self._progress)
         if moved >= nav.stuck_min_progress_m:
             return action
         self._progress.clear()
+        self._positions.clear()
         self._recoveries += 1
         st = self.state
         dropped = None
         # The first recovery keeps the target (a tight spot: re-map and re-plan); stuck again on
-        # the same one, it is dropped for this goal.
-        same = st.target is not None and self._stuck_on == st.target.cell
-        if same and st.target.kind in ("frontier", "revisit"):
-            st.blacklist.append(st.target.cell)
-            dropped = list(st.target.cell)
-            st.target = None
-        if same and st.target is not None and st.target.kind == "memory" and st.memory_target is not None:
-            self.memory.forget(st.memory_target)
-            st.memory_target = None
+        # the same one, it is given up for this goal (a goal candidate: for a while).
+        if st.target is not None and self._stuck_on == st.target.cell:
+            dropped = self._give_up_target()
         self._stuck_on = None if st.target is None else st.target.cell
         self._recovery_left = round(nav.recovery_turn_deg / nav.turn_deg)
         trace["recovery"] = {
@@ -873,6 +879,60 @@ class Agent:
             self.planner.reset()
             return action
         return self._recovery_turn(trace)
+
+    def _shuttled(self, trace) -> bool:
+        """Moving back and forth between two spots: give the target up now (see ``oscillation``)."""
+        nav = self.cfg.nav
+        if nav.shuttle_window_steps == 0 or len(self._positions) < self._positions.maxlen:
+            return False
+        # Two positions closer than 0.4 of a FORWARD are one spot: turning in place keeps the
+        # position, and a step that moved that little was blocked.
+        trips = shuttle_trips(self._positions, 0.4 * nav.forward_m)
+        if trips < nav.shuttle_min_trips:
+            return False
+        self._positions.clear()
+        self._progress.clear()
+        self._recoveries += 1
+        kind = None if self.state.target is None else self.state.target.kind
+        trace["shuttle"] = {
+            "trips": trips,
+            "window_steps": nav.shuttle_window_steps,
+            "target_kind": kind,
+            "dropped_target": self._give_up_target(),
+            "count": self._recoveries,
+        }
+        trace["mode"] = "shuttle"
+        return True
+
+    def _give_up_target(self) -> list[int] | None:
+        """Drop the current target for this goal: a frontier is blacklisted, a memory forgotten, and
+        goal candidates are not driven to for ``nav.goal_hold_steps`` (explore meanwhile: the
+        map around them, or the way there, changes). Returns the cell given up."""
+        st = self.state
+        target = st.target
+        if target is None:
+            return None
+        if target.kind in ("frontier", "revisit"):
+            st.blacklist.append(target.cell)
+        elif target.kind == "memory":
+            if st.memory_target is not None:
+                self.memory.forget(st.memory_target)
+                st.memory_target = None
+        elif target.kind == "goal":
+            st.goal_hold_until = st.session.steps + 1 + self.cfg.nav.goal_hold_steps  # after this turn
+        st.target = None
+        st.force_eval = "target given up"
+        self.planner.reset()
+        return list(target.cell)
+
+    def _goal_held(self, trace) -> bool:
+        st = self.state
+        if st.goal_hold_until is None or st.session.steps >= st.goal_hold_until:
+            return False
+        trace["goal_held"] = (
+            f"shuttled or stuck on the way to the goal: exploring until step {st.goal_hold_until}"
+        )
+        return True
 
     def _recovery_turn(self, trace) -> Action:
         """One turn of the recovery rotation; the last one re-plans from scratch."""
