@@ -2,8 +2,10 @@
 
 Per run directory:
 - ``decisions.jsonl``: one line per frontier decision of every agent: pose, frontiers (map-frame
-  position, the judge's probability, UCB, score, the value map's mean and variance at
-  the anchor, the planned path length), the gate score and threshold, the marked
+  position, the judge's probability, UCB, score, the value map's mean and variance averaged
+  over the disk of ``frontier_stat_radius_px`` at the anchor, and ``path_m``, the reach
+  field's geodesic distance: unknown cells counted free, block-quantised on a coarse field),
+  the gate score and threshold, the marked
   frontiers and the one the gate judged (the marked frontier nearest the heading), the choice,
   the answer status; and ``truth``: the geodesic distance to the goal from each frontier and
   from the robot.

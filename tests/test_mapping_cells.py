@@ -10,6 +10,8 @@ import math
 import numpy as np
 import pytest
 from helpers import level_cfg
+from hypothesis import given
+from hypothesis import strategies as st
 
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
@@ -18,6 +20,7 @@ from edge.mapping.occupancy import (
     OccupancyGrid,
     OccupancyWindow,
     cells_ahead,
+    cells_swept,
     fuse_occupancy,
     fuse_occupancy_windows,
     ros_occupancy_values,
@@ -111,6 +114,49 @@ def test_cells_ahead_are_clipped_to_a_window():
     assert _cells(rows, cols) == {(0, 1), (1, 1)}  # global (-1, 1) and (0, 1), as window cells
     empty = LATTICE.window(0, 0, -10, 10)  # no rows: holds no cell at all
     assert cells_ahead(empty, Pose2D(0.1, 0.1, 0.0), 0.5, 0.5, 0.5)[0].size == 0
+
+
+# --- cells swept ---------------------------------------------------------------------------
+
+
+def test_cells_swept_along_a_segment_by_hand():
+    # From the centre of cell (0, 0) to that of (0, 2), radius 0.6: the three cells on the way
+    # and their neighbours above and below (0.5 away), one more at each end (0.5 beyond it), not
+    # the diagonals past the ends (0.71).
+    rows, cols = cells_swept(LATTICE, 0.25, 0.25, 1.25, 0.25, 0.6)
+    assert _cells(rows, cols) == {(r, c) for r in (-1, 0, 1) for c in (0, 1, 2)} | {(0, -1), (0, 3)}
+    rows, cols = cells_swept(LATTICE, 0.25, 0.25, 0.25, 0.25, 0.6)  # ends coincide: a disk
+    assert _cells(rows, cols) == {(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)}
+
+
+def _segment_distance(px, py, x0, y0, x1, y1):
+    """Point to segment, the other way round: perpendicular foot if it falls inside, else an end."""
+    lx, ly = x1 - x0, y1 - y0
+    length = math.hypot(lx, ly)
+    ends = min(math.hypot(px - x0, py - y0), math.hypot(px - x1, py - y1))
+    if length == 0.0:
+        return ends
+    along = ((px - x0) * lx + (py - y0) * ly) / length
+    if 0.0 <= along <= length:
+        return abs((px - x0) * ly - (py - y0) * lx) / length
+    return ends
+
+
+@given(
+    ends=st.lists(st.floats(-3, 3), min_size=4, max_size=4),
+    radius=st.floats(0.0, 1.5),
+)
+def test_cells_swept_are_exactly_the_cells_within_the_radius_of_the_segment(ends, radius):
+    x0, y0, x1, y1 = ends
+
+    def distance(cell):
+        return _segment_distance((cell[1] + 0.5) * 0.5, (cell[0] + 0.5) * 0.5, x0, y0, x1, y1)
+
+    # A centre on the boundary is in or out by rounding: either answer is right.
+    clear = {(r, c) for r in range(-12, 12) for c in range(-12, 12) if abs(distance((r, c)) - radius) >= 1e-9}
+    got = _cells(*cells_swept(LATTICE, x0, y0, x1, y1, radius))
+    assert got & clear == {cell for cell in clear if distance(cell) < radius}
+    assert all(distance(cell) <= radius + 1e-9 for cell in got)
 
 
 # --- fusion and publishing -----------------------------------------------------------------

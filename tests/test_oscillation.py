@@ -31,7 +31,23 @@ def test_trips_are_the_moves_between_two_spots():
     assert shuttle_trips([A, (0.03, 0.02), B, (0.27, -0.04), A], 0.1) == 2
     # Beyond the tolerance it is another spot.
     assert shuttle_trips([A, (0.11, 0.0), B], 0.1) == 0
-    assert shuttle_trips([A, (0.1, 0.0)], 0.1) == 0  # within (<=): one spot
+    assert shuttle_trips([A, (0.1, 0.0)], 0.1) == 0  # closer than 2 tol: one spot jittering
+    # Two tight spots 0.15 m apart (2 tol is 0.2) are one spot: a shuffle, not a shuttle.
+    assert shuttle_trips([A, (0.15, 0.0)] * 6, 0.1) == 0
+    assert shuttle_trips([A, (0.2, 0.0)] * 6, 0.1) == 11
+    # A partial step, then turning in place with 5 mm of jitter: no trips to count.
+    turn = [(0.10 + 0.005 * (-1) ** i, 0.005 * (i % 3 - 1)) for i in range(22)]
+    assert shuttle_trips([A, A, *turn], 0.1) == 0
+
+
+@given(
+    cloud=st.lists(st.tuples(st.floats(-0.07, 0.07), st.floats(-0.07, 0.07)), min_size=2, max_size=40),
+    dx=st.floats(-50, 50),
+)
+def test_jitter_within_the_tolerance_never_counts_as_a_shuttle(cloud, dx):
+    """A cloud narrower than 2 tol (here at most 0.198 m across with tol 0.1) is one spot: the
+    order of its points, however they flap between halves, makes no trips."""
+    assert shuttle_trips([(dx + x, y) for x, y in cloud], 0.1) == 0
 
 
 @given(

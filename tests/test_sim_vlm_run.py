@@ -5,7 +5,6 @@ and the calibration tool reads both the run and its recording."""
 from __future__ import annotations
 
 import json
-import math
 import shutil
 
 import numpy as np
@@ -13,11 +12,16 @@ import pytest
 
 from calibration.gate import main as calibrate
 from edge.cli import main as edge_main
+from edge.config import load_profile
+from edge.decision.scoring import minmax
+from edge.mapping.value_map import ucb
 from sim_harness.cli import BUNDLED_EPISODES, main
 from sim_harness.episodes import load_episodes
 from sim_harness.frames import hab_to_map_xy
 from sim_harness.recording import replay
 from tests.helpers import reseal
+
+BETA = load_profile("sim_goat").bvm.beta  # the run's profile
 
 
 @pytest.fixture(scope="module")
@@ -58,10 +62,8 @@ def test_decision_and_detection_logs_carry_gate_judged_frontier_and_truth(vlm_ru
         # the value map's statistics and path lengths, enough to recompute the UCB term offline
         fr = rec["frontiers"]
         assert all(0.0 <= f["mu"] <= 1.0 and f["var"] > 0.0 and f["path_m"] >= 0.0 for f in fr)
-        u = np.array([f["mu"] + 1.7 * math.sqrt(f["var"]) for f in fr])
-        span = u.max() - u.min()
-        want = np.ones_like(u) if span <= 1e-12 else (u - u.min()) / span
-        np.testing.assert_allclose([f["ucb_norm"] for f in fr], want, atol=1e-9)
+        u = ucb([f["mu"] for f in fr], [f["var"] for f in fr], BETA)
+        np.testing.assert_allclose([f["ucb_norm"] for f in fr], minmax(u), atol=1e-9)
         judged = rec["frontiers"][rec["judged"]]
         if not rec["gate_open"]:  # the frontier in view keeps only its UCB share; the others their blend
             assert judged["s"] == pytest.approx(0.5 * judged["ucb_norm"])

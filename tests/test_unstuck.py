@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
-from helpers import closed_loop, level_cfg, make_cfg
+from helpers import closed_loop, level_cfg, make_cfg, shoot
 
-from edge.decision.actions import Action
+from edge.decision.actions import Action, wrap_angle
 from edge.decision.agent import Agent, Observation
 from edge.decision.goals import Goal
 from edge.decision.planner import FMMPlanner
@@ -175,3 +175,44 @@ def test_short_term_goals_keep_the_footprint_off_visible_obstacles():
     assert plan.reached and closest > 3.4
     plan, closest = walk(FMMPlanner(5, 3, 1, 1))
     assert plan.reached and closest < 3.4
+
+
+def test_collision_marks_never_seal_the_way_the_body_came_in():
+    """A doorway the body only just fits: from the spot inside it every FORWARD is blocked but the
+    one back the way it came. The marks the blocked ones lay (a footprint wide, ahead) cover the
+    way back as well; where the body has been no mark counts, so the agent still gets out (before,
+    it turned on that spot for the rest of its life: whole chains of subtasks in the bundled set
+    ended with the budget spent and the robot where it had started them)."""
+    cfg = level_cfg(**{"nav.stuck_window_steps": 400, "nav.shuttle_window_steps": 0})
+    agent = Agent(cfg)
+    agent.start_goal(UNICORN, 0.0)
+    turn = math.radians(cfg.nav.turn_deg)
+    outside, inside = Pose2D(-0.25, 0.0, 0.0), Pose2D(0.0, 0.0, 0.0)
+
+    def see(pose, t, forward_before=False):
+        if forward_before:
+            agent._last_action = Action.FORWARD  # imposed: what the agent would have sent
+        return agent.step(Observation(shoot(cfg, [], pose)[0], pose, 0.5 * t))
+
+    see(outside, 0)
+    see(inside, 1, forward_before=True)  # it came in from the west
+    n = round(2 * math.pi / turn)
+    for k in range(1, n):  # every other heading was tried and blocked: a mark ahead of each
+        see(Pose2D(0.0, 0.0, k * turn), 1 + k, forward_before=True)
+    # The marks alone would refuse the way back: one lies within the footprint's clearance of it.
+    marks = agent._collisions.read((-20, 20, -20, 20))["on"]
+    rows, cols = np.nonzero(marks)
+    x, y = agent.grid.lattice_to_world(rows - 20, cols - 20)
+    clear = cfg.nav.robot_radius_m - cfg.map.resolution_m * math.sqrt(0.5)
+    back = [(-0.5 * cfg.nav.forward_m, 0.0), (-cfg.nav.forward_m, 0.0)]
+    assert min(np.hypot(x - bx, y - by).min() for bx, by in back) < clear
+
+    pose, t = Pose2D(0.0, 0.0, 0.0), n + 1
+    while (pose.x, pose.y) == (0.0, 0.0) and t < n + 60:
+        res = see(pose, t)
+        t += 1
+        if res.action == Action.FORWARD and abs(wrap_angle(pose.yaw - math.pi)) < turn / 2:
+            pose = pose.compose_forward(cfg.nav.forward_m)  # the only way out
+        elif res.action in (Action.TURN_LEFT, Action.TURN_RIGHT):
+            pose = Pose2D(pose.x, pose.y, pose.yaw + (turn if res.action == Action.TURN_LEFT else -turn))
+    assert math.hypot(pose.x - outside.x, pose.y - outside.y) < 1e-6, f"still inside after {t - n - 1} steps"

@@ -182,12 +182,16 @@ class NavConfig:
         hi=10000,
     )
     shuttle_min_trips: int = param(
-        3, "shuttle detector: moves between the two spots that make a shuttle", lo=2, hi=1000
+        3,
+        "shuttle detector: moves between the two spots that make a shuttle (2 would be backing out of"
+        " a dead end)",
+        lo=3,
+        hi=1000,
     )
     goal_hold_steps: int = param(
         50,
-        "shuttling or stuck twice on the way to a goal candidate: explore this many steps before trying it"
-        " again",
+        "shuttling or stuck twice on the way to a goal candidate: drive to no candidate for this many"
+        " steps (a stuck recovery's rotation counts), exploring, then try again",
         lo=0,
         hi=100000,
     )

@@ -19,7 +19,8 @@ bounding box and retried on the whole explored area when they find nothing.
 
 The agent never pushes against a wall: a FORWARD whose landing would put the footprint into a
 known obstacle (mapped, or where an earlier FORWARD was blocked) is replaced by a turn; a blocked
-FORWARD marks the cells ahead and drops the cached distance field; and a stuck detector (no
+FORWARD marks the cells ahead (but not where the body has been) and drops the cached distance
+field; and a stuck detector (no
 progress over ``nav.stuck_window_steps`` while motion is wanted) rotates in place to re-map, then
 re-plans without the target it was stuck on; moving back and forth between two spots
 (``oscillation``) gives the target up at once (goal candidates: for ``nav.goal_hold_steps``).
@@ -56,7 +57,7 @@ from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
 from edge.mapping.mapper import Mapper, MappingReport
-from edge.mapping.occupancy import cells_ahead
+from edge.mapping.occupancy import cells_ahead, cells_swept
 from edge.mapping.tiles import Layer, Rect, TileStore, grow, intersect, union
 
 Cell = tuple[int, int]
@@ -152,6 +153,11 @@ class Agent:
         # Where FORWARD was blocked though the camera saw nothing: this agent's own obstacles, kept
         # out of the shared map and forgotten around it when they box the agent in.
         self._collisions = self._bool_store()
+        # Where the body has been (cells within the radius of every segment it moved along): no
+        # collision mark there can be right. Marks laid from one spot in a tight place (a doorway
+        # the body only just fits) otherwise cover the way it came in as well, and every FORWARD
+        # from that spot is refused for the rest of the agent's life.
+        self._swept = self._bool_store()
         self._last_pose: Pose2D | None = None
         # The planner calls a goal set reached within its stop threshold, and cells are coarse: grow
         # the candidates by less than the stop distance so that "reached" means within it.
@@ -226,6 +232,7 @@ class Agent:
             self._blocked = moved < self.cfg.nav.collision_threshold_m
             if self._blocked:
                 self._mark_collision(obs.pose)
+        self._mark_swept(self._last_pose, obs.pose)
         detections = None if obs.goal_detections is None else list(obs.goal_detections)
         report = self.mapper.update(obs.depth, obs.pose, obs.relevance, detections, obs.object_detections)
         if self.memory is not None and self.state is not None:
@@ -566,8 +573,27 @@ class Agent:
         ``limit``) the cells beyond the hard limit."""
         out = crop.obstacle | crop.outside if limit else crop.obstacle.copy()
         if self._has_collisions():
-            out |= self._collisions.read(crop.grid.bounds)["on"]
+            bounds = crop.grid.bounds
+            out |= self._collisions.read(bounds)["on"] & ~self._swept.read(bounds)["on"]
         return out
+
+    def _mark_swept(self, last: Pose2D | None, pose: Pose2D) -> None:
+        """The body covered the segment from the last pose to this one (just this spot at first)."""
+        if last is not None and (last.x, last.y) == (pose.x, pose.y) and self._swept.tiles:
+            return  # turning in place: nothing new
+        jump = last is not None and math.hypot(pose.x - last.x, pose.y - last.y) > 2 * self.cfg.nav.forward_m
+        a = pose if last is None or jump else last  # a jump (relocalised): only where it is now
+        rows, cols = cells_swept(self.grid, a.x, a.y, pose.x, pose.y, self.cfg.nav.robot_radius_m)
+        rect = _cells_rect(rows, cols)
+        w = self._swept.read(rect)
+        i, j = rows - rect[0], cols - rect[2]
+        new = ~w["on"][i, j]
+        if not new.any():
+            return
+        w["on"][i, j] = True
+        self._swept.write(rect, w, w["on"])
+        if self._has_collisions() and self._collisions.read(rect)["on"][i[new], j[new]].any():
+            self.planner.reset()  # a mark there stopped counting: a reused distance field is stale
 
     def _mark_collision(self, pose: Pose2D) -> None:
         r = self.cfg.nav.robot_radius_m
@@ -885,8 +911,9 @@ class Agent:
         nav = self.cfg.nav
         if nav.shuttle_window_steps == 0 or len(self._positions) < self._positions.maxlen:
             return False
-        # Two positions closer than 0.4 of a FORWARD are one spot: turning in place keeps the
-        # position, and a step that moved that little was blocked.
+        # A spot is 0.4 of a FORWARD across: turning in place keeps the position up to odometry
+        # jitter, and two spots a shuttle moves between are at least 0.8 of a FORWARD apart (a
+        # blocked FORWARD that moved less is the stuck detector's case).
         trips = shuttle_trips(self._positions, 0.4 * nav.forward_m)
         if trips < nav.shuttle_min_trips:
             return False
@@ -907,7 +934,10 @@ class Agent:
     def _give_up_target(self) -> list[int] | None:
         """Drop the current target for this goal: a frontier is blacklisted, a memory forgotten, and
         goal candidates are not driven to for ``nav.goal_hold_steps`` (explore meanwhile: the
-        map around them, or the way there, changes). Returns the cell given up."""
+        map around them, or the way there, changes). The hold covers every candidate, not just
+        this one: the others are mostly cells of the same detection cluster. ``_stuck_on`` is
+        kept, so a candidate given up once and stuck on again after the hold is given up at
+        once. Returns the cell given up."""
         st = self.state
         target = st.target
         if target is None:

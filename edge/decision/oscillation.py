@@ -15,18 +15,27 @@ from collections.abc import Sequence
 
 def shuttle_trips(positions: Sequence[tuple[float, float]], tol_m: float) -> int:
     """How many times ``positions`` (oldest first) moved between exactly two spots; 0 when they
-    visit one spot or more than two. Positions within ``tol_m`` of a spot's first position are
-    that spot (turning in place keeps the position; odometry noise moves it a little)."""
-    spots: list[tuple[float, float]] = []
+    visit one spot or more than two.
+
+    The spots are the two positions farthest apart, and every position must lie within ``tol_m``
+    of the nearer one. They must also be at least ``2 * tol_m`` apart: a cloud that small is one
+    spot jittering (a legged robot's trunk sway and odometry noise while it turns in place), and
+    labelling its halves would count flapping labels as trips."""
+    pts = list(positions)
+    if len(pts) < 2:
+        return 0
+    # The farthest pair, from two sweeps (exact for two tight clusters, which is all that counts).
+    b = max(pts, key=lambda p: math.dist(p, pts[0]))
+    a = max(pts, key=lambda p: math.dist(p, b))
+    if math.dist(a, b) < 2.0 * tol_m:
+        return 0
     trips, last = 0, None
-    for x, y in positions:
-        k = next((i for i, (sx, sy) in enumerate(spots) if math.hypot(x - sx, y - sy) <= tol_m), None)
-        if k is None:
-            if len(spots) == 2:
-                return 0
-            spots.append((x, y))
-            k = len(spots) - 1
+    for p in pts:
+        da, db = math.dist(p, a), math.dist(p, b)
+        if min(da, db) > tol_m:
+            return 0  # a third spot: going somewhere
+        k = 0 if da <= db else 1
         if last is not None and k != last:
             trips += 1
         last = k
-    return trips if len(spots) == 2 else 0
+    return trips

@@ -198,6 +198,21 @@ def cells_ahead(grid: GridSpec, pose: Pose2D, start_m: float, depth_m: float, ha
     return rows[ok], cols[ok]
 
 
+def cells_swept(lattice: GridSpec, x0: float, y0: float, x1: float, y1: float, radius_m: float):
+    """(rows, cols) of the lattice cells whose centres lie within ``radius_m`` of the segment from
+    (x0, y0) to (x1, y1): what a disk of that radius covers moving along it (one disk when the
+    ends coincide)."""
+    r0, c0 = lattice.world_to_lattice(min(x0, x1) - radius_m, min(y0, y1) - radius_m)
+    r1, c1 = lattice.world_to_lattice(max(x0, x1) + radius_m, max(y0, y1) + radius_m)
+    rows, cols = np.mgrid[int(r0) : int(r1) + 1, int(c0) : int(c1) + 1]
+    x, y = lattice.lattice_to_world(rows, cols)
+    dx, dy = x1 - x0, y1 - y0
+    length2 = dx * dx + dy * dy
+    t = np.zeros_like(x) if length2 == 0.0 else np.clip(((x - x0) * dx + (y - y0) * dy) / length2, 0.0, 1.0)
+    inside = np.hypot(x - (x0 + t * dx), y - (y0 + t * dy)) <= radius_m
+    return rows[inside], cols[inside]
+
+
 def fuse_occupancy_windows(windows: list[OccupancyWindow]) -> OccupancyWindow:
     """The paper's merge on one window: max of the log-odds over the agents that observed a cell
     (an unexplored 0 must not hide a peer's free evidence), union of explored and visited."""
