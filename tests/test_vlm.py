@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import subprocess
@@ -21,7 +22,7 @@ from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.vlm.breaker import CircuitBreaker
 from edge.vlm.judge import VLMJudge
-from edge.vlm.markers import egocentric, project
+from edge.vlm.markers import egocentric, pick_marked, project
 from edge.vlm.protocol import BadAnswer, letter_probabilities, yes_probability
 
 
@@ -363,3 +364,27 @@ def test_vlm_bench_prints_its_json_line():
     assert line["decision_overhead_ms_median"] > 0 and line["baseline_jpeg_frame_ms_median"] > 0
     ratio = line["decision_overhead_ms_median"] / line["baseline_jpeg_frame_ms_median"]
     assert line["ratio_to_jpeg"] == pytest.approx(ratio, rel=0.02, abs=0.01)  # the ratio of the medians
+
+
+def test_markers_letter_the_highest_ucb_or_the_nearest_frontiers():
+    """Six frontiers; UCB falls with the index (mu 0.5, var 0.5 - 0.05 i) and distance rises with
+    it except that frontier 5 is the nearest: 'ucb' letters 0-3, 'nearest' 5, 0, 1, 2 (in index order)."""
+    cfg = make_cfg("sim_goat")
+    fr = [Frontier((240, 250 + 10 * i), 20, 0.5, 0.5 - 0.05 * i, 30.0 + i) for i in range(6)]
+    fr[5] = dataclasses.replace(fr[5], distance_cells=10.0)
+    req = dataclasses.replace(_request(cfg, n=6), frontiers=tuple(fr))
+    assert pick_marked(req, 1.7) == [0, 1, 2, 3]
+    assert pick_marked(req, 1.7, by="nearest") == [0, 1, 2, 5]
+    tie = dataclasses.replace(req, frontiers=tuple(dataclasses.replace(f, distance_cells=5.0) for f in fr))
+    assert pick_marked(tie, 1.7, by="nearest") == [0, 1, 2, 3]  # ties: lower index
+    with pytest.raises(ValueError, match="by must be 'ucb' or 'nearest', got 'far'"):
+        pick_marked(req, 1.7, by="far")
+
+
+def test_the_judge_sends_the_markers_the_config_names():
+    with FakeVLM() as srv:
+        cfg = _cfg(srv.url, **{"vlm.markers": "nearest"})
+        fr = [Frontier((240, 250 + 10 * i), 20, 0.5, 0.5 - 0.05 * i, 30.0 - i) for i in range(6)]
+        req = dataclasses.replace(_request(cfg, n=6), frontiers=tuple(fr))
+        assert VLMJudge(cfg).prepare(req).marked == [2, 3, 4, 5]
+        assert VLMJudge(_cfg(srv.url)).prepare(req).marked == [0, 1, 2, 3]

@@ -463,6 +463,12 @@ class VLMConfig:
     decision_budget_s: float = param(
         30.0, "longest a decision waits for the chain; later answers are dropped", lo=0.0, hi=600
     )
+    markers: str = param(
+        "ucb",
+        "which (up to four) frontiers the judge sees lettered: the highest UCB on the value map (the"
+        " paper's salient frontiers), or the 'nearest' by geodesic distance",
+        choices=("ucb", "nearest"),
+    )
     late_answers: str = param(
         "drop",
         "an answer that comes after the decision budget: drop it, or apply it at the first step after it"

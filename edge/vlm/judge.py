@@ -202,7 +202,7 @@ class VLMJudge:
     def prepare(self, request: JudgeRequest) -> PreparedDecision:
         """Client-side work before any call: markers, images, request bodies (benchmarked)."""
         v = self.v
-        marked = pick_marked(request, self.cfg.bvm.beta)
+        marked = pick_marked(request, self.cfg.bvm.beta, by=self.cfg.vlm.markers)
         letters = list(LETTERS[: len(marked)])
         ego, _ = egocentric(request, marked)
         topo = top_down(request, marked)

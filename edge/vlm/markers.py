@@ -16,10 +16,16 @@ LETTERS = "ABCD"
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def pick_marked(request: JudgeRequest, beta: float = 1.7, k: int = 4) -> list[int]:
-    """Up to four salient frontiers: the highest UCB on the value map (ties: lower index)."""
-    ucb = [f.mu + beta * math.sqrt(max(f.var, 0.0)) for f in request.frontiers]
-    order = sorted(range(len(ucb)), key=lambda i: (-ucb[i], i))
+def pick_marked(request: JudgeRequest, beta: float = 1.7, k: int = 4, by: str = "ucb") -> list[int]:
+    """Up to four frontiers to letter: the highest UCB on the value map (``by="ucb"``, the paper's
+    salient frontiers) or the nearest by geodesic distance (``"nearest"``); ties: lower index."""
+    if by == "nearest":
+        key = [f.distance_cells for f in request.frontiers]
+    elif by == "ucb":
+        key = [-(f.mu + beta * math.sqrt(max(f.var, 0.0))) for f in request.frontiers]
+    else:
+        raise ValueError(f"pick_marked: by must be 'ucb' or 'nearest', got {by!r}")
+    order = sorted(range(len(key)), key=lambda i: (key[i], i))
     return sorted(order[:k])
 
 
