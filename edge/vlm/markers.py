@@ -10,6 +10,7 @@ import numpy as np
 
 from edge.decision.judge import JudgeRequest
 from edge.geometry.transforms import Pose2D, camera_world_pose
+from edge.mapping.value_map import ucb
 from edge.vlm.prompts import as_written
 
 LETTERS = "ABCD"
@@ -22,7 +23,8 @@ def pick_marked(request: JudgeRequest, beta: float = 1.7, k: int = 4, by: str = 
     if by == "nearest":
         key = [f.distance_cells for f in request.frontiers]
     elif by == "ucb":
-        key = [-(f.mu + beta * math.sqrt(max(f.var, 0.0))) for f in request.frontiers]
+        fr = request.frontiers
+        key = list(-ucb([f.mu for f in fr], np.maximum([f.var for f in fr], 0.0), beta))
     else:
         raise ValueError(f"pick_marked: by must be 'ucb' or 'nearest', got {by!r}")
     order = sorted(range(len(key)), key=lambda i: (key[i], i))
