@@ -9,6 +9,9 @@ Per run directory:
   frontiers and the one the gate judged (the marked frontier nearest the heading), the choice,
   the answer status; and ``truth``: the geodesic distance to the goal from each frontier and
   from the robot.
+- ``confirms.jsonl`` (``vlm.confirm_stops``): one line per stop confirmation: where, P(Yes),
+  the threshold, the outcome (confirmed, refused, unanswered), and ``truth``: the candidate's
+  distance to the nearest goal instance.
 - ``detections.jsonl``: one line per goal detection on detector steps: confidence, label, the
   projector's verdict, where its projection landed (projected even below the confidence
   threshold, so a threshold can be tuned from the log), and ``truth``: its distance to the
@@ -30,12 +33,15 @@ from typing import Any
 import cv2
 import numpy as np
 
+from calibration.labels import landed_on_goal
 from edge.config.schema import EdgeConfig
 from edge.mapping.goal_projector import check_detection
 from edge.vlm.markers import judged_frontier
 from sim_harness.sim_vlm import SubtaskTruth
 
 ANSWERED = ("vlm", "vlm_gate_closed", "vlm_judged_vetoed")
+LOGS = ("decisions", "detections", "confirms")  # NAME.jsonl in the run directory, in episode order
+LOG_FILES = (*(f"{n}.jsonl" for n in LOGS), "sim_vlm_counts.jsonl")  # what resume and merge reorder
 
 
 def _finite(x: float) -> float | None:
@@ -92,7 +98,7 @@ class RunLog:
         self.cfg, self.vlm = cfg, vlm
         self.counts: Counter[str] = Counter()
         self.waits: list[float] = []  # how long each decision waited for the judge (vlm.latency_clock)
-        kept = {"decisions": [], "detections": []}
+        kept: dict[str, list[dict]] = {name: [] for name in LOGS}
         if keep is not None:
             for name in kept:
                 recs = _read_jsonl(out_dir / f"{name}.jsonl")
@@ -102,12 +108,13 @@ class RunLog:
                     rec.get("asked", False), rec.get("status"), rec.get("scoring"), rec.get("vlm_wait_s")
                 )
             self.counts["detections"] += len(kept["detections"])
-        self._decisions = (out_dir / "decisions.jsonl").open("w", encoding="utf-8")
-        self._detections = (out_dir / "detections.jsonl").open("w", encoding="utf-8")
-        for rec in kept["decisions"]:
-            self._write(self._decisions, rec)
-        for rec in kept["detections"]:
-            self._write(self._detections, rec)
+            for rec in kept["confirms"]:
+                self._count_confirm(rec)
+        self.files: dict[str, Any] = {}
+        for name in LOGS:
+            self.files[name] = (out_dir / f"{name}.jsonl").open("w", encoding="utf-8")
+            for rec in kept[name]:
+                self._write(self.files[name], rec)
         self._projector = dataclasses.replace(cfg.projector, confidence_threshold=0.0)
         self._sim = None
         self._position = -1
@@ -123,11 +130,14 @@ class RunLog:
         b = sim.backend
         field = b.view_point_field(subtask.instances)
         self._subtask = subtask
+        instances = subtask.instances
         self._truth = SubtaskTruth(
             self._position,
             subtask.category,
             lambda x, y: geodesic_near(b, field, x, y),
             room_lookup(getattr(b, "scene", None)),
+            lambda x, y: min((b.distance_to_instance(x, y, g) for g in instances), default=math.inf),
+            f"{sim.episode.scene_id}/{sim.episode.episode_id}/{self._position}",
         )
         if self.vlm is not None:
             self.vlm.begin_subtask(self._truth)
@@ -142,17 +152,21 @@ class RunLog:
             trace = res.trace or {}
             if "late_vlm" in trace:
                 self.counts[f"late:{trace['late_vlm']['outcome']}"] += 1
+            if "confirm" in trace:
+                rec = self._confirm(base, i, trace)
+                self._count_confirm(rec)
+                self._write(self.files["confirms"], rec)
             ev = trace.get("eval")
             if ev and ev.get("frontiers"):
                 judged = team.judged[i][-1] if team.judged[i] else None
-                self._write(self._decisions, self._decision(base, i, agent, obs, trace, ev, judged))
+                self._write(self.files["decisions"], self._decision(base, i, agent, obs, trace, ev, judged))
             if obs.goal_detections:
                 for rec in self._detections_of(base, i, agent, obs, trace):
-                    self._write(self._detections, rec)
+                    self._write(self.files["detections"], rec)
 
     def close(self) -> None:
-        self._decisions.close()
-        self._detections.close()
+        for f in self.files.values():
+            f.close()
 
     # --- records -------------------------------------------------------------------------------
 
@@ -266,6 +280,27 @@ class RunLog:
             if scoring in ANSWERED:
                 self.counts["answered"] += 1
 
+    def _confirm(self, base, i, trace) -> dict[str, Any]:
+        """A stop confirmation, with its candidate's distance to the goal (ground truth)."""
+        c, t = trace["confirm"], self._truth
+        d = None if t is None or t.on_goal is None else _finite(t.on_goal(*c["xy"]))
+        return {
+            **base,
+            "goal": trace.get("goal"),
+            "agent": i,
+            "step": trace.get("step"),
+            **c,
+            "threshold": self.cfg.vlm.confirm_threshold,
+            "truth": {"d_goal_m": d},
+        }
+
+    def _count_confirm(self, rec: dict) -> None:
+        outcome = rec["outcome"]
+        self.counts[f"confirm:{outcome}"] += 1
+        d = (rec.get("truth") or {}).get("d_goal_m")
+        if outcome in ("confirmed", "refused") and "truth" in rec:
+            self.counts[f"confirm:{outcome}:on_goal_{landed_on_goal(d)}"] += 1
+
     @staticmethod
     def _write(f, rec: dict) -> None:
         f.write(json.dumps(rec) + "\n")
@@ -288,6 +323,20 @@ class RunLog:
             "wait_s": _wait_summary(self.waits),
             "detections_logged": c["detections"],
         }
+        asked = sum(c[f"confirm:{k}"] for k in ("confirmed", "refused", "unanswered"))
+        if asked or c["confirm:skipped"]:
+            right = c["confirm:confirmed:on_goal_True"] + c["confirm:refused:on_goal_False"]
+            judged = right + c["confirm:confirmed:on_goal_False"] + c["confirm:refused:on_goal_True"]
+            out["confirm"] = {
+                "asked": asked,
+                "confirmed": c["confirm:confirmed"],
+                "refused": c["confirm:refused"],
+                "unanswered": c["confirm:unanswered"],
+                "skipped_few_steps_left": c["confirm:skipped"],
+                "refused_on_goal": c["confirm:refused:on_goal_True"],
+                "confirmed_off_goal": c["confirm:confirmed:on_goal_False"],
+                "right_share": right / judged if judged else None,
+            }
         stats = getattr(self.vlm, "stats", None)
         if stats is not None and stats() is not None:
             out["sim_vlm"] = stats()

@@ -6,11 +6,11 @@ which shard it is, how many episodes the whole selection holds and a digest of t
 (``shard``), and its own episodes with their subtask counts (``shard_episodes``).
 
 ``merge`` takes one result directory per shard and writes one directory whose ``subtasks.csv``,
-``decisions.jsonl``, ``detections.jsonl`` and ``metrics.json`` are those of a single run over the
-whole selection: the episodes put back in the selection's order and every aggregate recomputed
-from the merged subtask rows with ``metrics.aggregate``. It refuses, with one line, shards of
-different runs (naming the option that differs), a shard given twice or missing, and an
-episode missing, cut short or present twice.
+decision logs (``decisions.jsonl``, ``detections.jsonl``, ``confirms.jsonl``) and ``metrics.json``
+are those of a single run over the whole selection: the episodes put back in the selection's order
+and every aggregate recomputed from the merged subtask rows with ``metrics.aggregate``. It refuses,
+with one line, shards of different runs (naming the option that differs), a shard given twice or
+missing, and an episode missing, cut short or present twice.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import shutil
 from collections import Counter
 from pathlib import Path
 
+from sim_harness.decision_log import LOG_FILES
 from sim_harness.episodes import Episode
 from sim_harness.metrics import SubtaskOutcome, outcome_from_row
 
@@ -219,7 +220,7 @@ def merge(dirs: list[Path], out: Path) -> dict:
                 outcomes.append(o)
     finally:
         results.close()
-    for name in ("decisions.jsonl", "detections.jsonl", "sim_vlm_counts.jsonl"):
+    for name in LOG_FILES:
         lines = {s.index: s.log_lines(name) for s in shards}
         if name == "sim_vlm_counts.jsonl" and not any((s.path / name).is_file() for s in shards):
             continue

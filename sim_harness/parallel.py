@@ -6,10 +6,10 @@ for ``--vlm sim``, its own simulated VLM server (the simulated model answers as 
 the prompt, so every server answers alike). A job names an episode by (scene id, episode id); the
 worker runs it with ``runner.run_episode`` exactly as the serial loop does, draws the episode's
 picture itself, and hands back one JSON text: the subtask outcomes, the error if any, the episode's
-``decisions.jsonl`` / ``detections.jsonl`` lines as written text, and the counts behind the run's
-decision summary. Nothing else crosses the process boundary, in either direction: no objects, no
-pickled state. ``runner.run`` puts the records back in episode order, so the files are those of a
-serial run.
+decision-log lines (``decisions``, ``detections``, ``confirms``) as written text, and the counts
+behind the run's decision summary. Nothing else crosses the process boundary, in either direction:
+no objects, no pickled state. ``runner.run`` puts the records back in episode order, so the files
+are those of a serial run.
 
 Workers ignore SIGINT: Ctrl-C reaches the parent, which keeps every finished episode and ends the
 workers. A worker that dies (killed, out of memory) breaks the pool: its episode and those not yet
@@ -33,7 +33,7 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from sim_harness.decision_log import RunLog
+from sim_harness.decision_log import LOGS, RunLog
 from sim_harness.episodes import Episode
 from sim_harness.metrics import SubtaskOutcome
 
@@ -47,11 +47,11 @@ class _BufferedRunLog(RunLog):
         with tempfile.TemporaryDirectory() as d:
             super().__init__(Path(d), cfg, vlm)
             self.close()
-        self._decisions, self._detections = io.StringIO(), io.StringIO()
+        self.files = {name: io.StringIO() for name in LOGS}
 
-    def take(self) -> tuple[str, str, dict, list[float]]:
-        out = (self._decisions.getvalue(), self._detections.getvalue(), dict(self.counts), self.waits)
-        self._decisions, self._detections = io.StringIO(), io.StringIO()
+    def take(self) -> tuple[dict[str, str], dict, list[float]]:
+        out = ({n: f.getvalue() for n, f in self.files.items()}, dict(self.counts), self.waits)
+        self.files = {name: io.StringIO() for name in LOGS}
         self.counts, self.waits = Counter(), []
         return out
 
@@ -98,7 +98,7 @@ def run_job(job: str) -> str:
     log = run_episode(
         ep, w["backend"], w["cfg"], w["opts"], None, w["perception"], observer=w["runlog"], record_errors=True
     )
-    decisions, detections, counts, waits = w["runlog"].take()
+    logs, counts, waits = w["runlog"].take()
     if w["pictures"]:
         episode_picture_for(w["backend"], log, w["out"], spec["short"])
     return json.dumps(
@@ -106,8 +106,7 @@ def run_job(job: str) -> str:
             "error": log.error,
             "trace": log.trace,
             "outcomes": [dataclasses.asdict(o) for o in log.outcomes],
-            "decisions": decisions,
-            "detections": detections,
+            "logs": logs,
             "counts": counts,
             "waits": waits,
             "vlm_counts": {} if vlm_model is None else dict(vlm_model.stats),
@@ -129,13 +128,10 @@ def failed_record(ep: Episode, message: str, trace: str = "") -> dict:
 
 def absorb(runlog: RunLog, record: dict) -> None:
     """A worker's decision-log lines and counts into the run's own log (in episode order)."""
-    for f, text in (
-        (runlog._decisions, record.get("decisions", "")),
-        (runlog._detections, record.get("detections", "")),
-    ):
+    for name, text in record.get("logs", {}).items():
         if text:
-            f.write(text)
-            f.flush()
+            runlog.files[name].write(text)
+            runlog.files[name].flush()
     runlog.counts.update(record.get("counts", {}))
     runlog.waits.extend(float(v) for v in record.get("waits", []))
 

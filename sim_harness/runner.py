@@ -33,6 +33,7 @@ from edge.decision.actions import Action
 from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
 from sim_harness.backend import Backend
+from sim_harness.decision_log import LOG_FILES
 from sim_harness.episodes import Episode, Subtask
 from sim_harness.metrics import (
     CSV_FIELDS,
@@ -414,7 +415,7 @@ def _in_episode_order(out_dir: Path, episodes: list[Episode], outcomes: list, er
     ordered = sorted(outcomes, key=lambda o: rank(o.scene_id, o.episode_id))
     if any(a is not b for a, b in zip(ordered, outcomes, strict=True)):
         write_rows(out_dir / "subtasks.csv", ordered)
-    for name in ("decisions.jsonl", "detections.jsonl", "sim_vlm_counts.jsonl"):
+    for name in LOG_FILES:
         path = out_dir / name
         if not path.is_file():
             continue

@@ -19,11 +19,16 @@ takes the ground truth of the current subtask from the harness in-process (it is
   softmax(u / T)[best], so T (the noise temperature) is solved per decision to make that
   ``choice_top1`` with four frontiers (a model that knows with probability s and guesses otherwise:
   1/k + s (1 - 1/k) with k marked), unless ``choice_temperature`` fixes T.
+- **confirm** (is the candidate at marker A the goal, asked before a STOP with
+  ``vlm.confirm_stops``): the truth is whether A lies within ``calibration.labels.ON_GOAL_M`` of a
+  goal instance; the same latent model as the gate at ``confirm_accuracy`` (default: the gate's),
+  except that ``confirm_persistence`` of the noise variance is drawn once per 1 m cell of the place
+  in the subtask, so asking again at the same look-alike repeats much of the mistake.
 - **caption** and **frontier** (explore vs revisit) answer plausibly; they only reach the trace.
 - **latency** per stage: 0, a fixed number of seconds, or ``paper`` (log-normal fits to the paper's
   per-stage median and P90: caption 0.94/1.15 s, gate 0.14/0.16, frontier 0.18/0.25, select
-  0.24/0.38), times ``latency_scale``; ``timeout_rate`` holds a request past any client deadline,
-  ``error_rate`` answers HTTP 500.
+  0.24/0.38; confirm as the gate), times ``latency_scale``; ``timeout_rate`` holds a request
+  past any client deadline, ``error_rate`` answers HTTP 500.
 - **clock**: ``sim`` (the default) does not sleep: it answers at once and reports the latency it
   drew in the completion's ``simulated_latency_s`` (a held request reports ``hang_s``), and the
   harness runs the judge on the simulated clock (``vlm.latency_clock: simulated``): which answers
@@ -51,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from calibration.labels import best_index, leads_towards
+from calibration.labels import best_index, landed_on_goal, leads_towards
 from edge.config.schema import EdgeConfig
 from edge.geometry.transforms import Pose2D
 from edge.vlm import prompts
@@ -63,12 +68,14 @@ STAGE_OF_SYSTEM = {
     prompts.GATE_SYSTEM: "gate",
     prompts.FRONTIER_SYSTEM: "frontier",
     prompts.SELECT_SYSTEM: "select",
+    prompts.CONFIRM_SYSTEM: "confirm",
 }
 PAPER_LATENCY = {  # stage: (median, P90) seconds, paper Table "Per-stage VLM latency"
     "caption": (0.940, 1.15),
     "gate": (0.140, 0.16),
     "frontier": (0.180, 0.25),
     "select": (0.240, 0.38),
+    "confirm": (0.140, 0.16),  # not in the paper: a Yes/No on the view, timed like the gate
 }
 QUALITY = {  # named presets; "modest" is the default
     "chance": {"gate_accuracy": 0.5, "choice_top1": 0.25},
@@ -87,6 +94,8 @@ class SimVLMParams:
     gate_bias: float = 0.0
     choice_top1: float = 0.50
     choice_temperature: float | None = None
+    confirm_accuracy: float | None = None  # None: the gate's accuracy
+    confirm_persistence: float = 0.5
     latency: str = "0"  # seconds per stage, or "paper"
     latency_scale: float = 1.0
     timeout_rate: float = 0.0
@@ -102,6 +111,7 @@ class SimVLMParams:
             "gate_calibration": (0.0, 100.0),
             "gate_bias": (-20.0, 20.0),
             "choice_top1": (0.25, 1.0),
+            "confirm_persistence": (0.0, 1.0),
             "latency_scale": (0.0, 100.0),
             "timeout_rate": (0.0, 1.0),
             "error_rate": (0.0, 1.0),
@@ -111,6 +121,10 @@ class SimVLMParams:
             v = getattr(self, name)
             if not lo <= v <= hi:
                 raise ValueError(f"--vlm sim: {name} must be in [{lo}, {hi}], got {v!r}")
+        if self.confirm_accuracy is not None and not 0.5 <= self.confirm_accuracy <= 0.999:
+            raise ValueError(
+                f"--vlm sim: confirm_accuracy must be in [0.5, 0.999], got {self.confirm_accuracy!r}"
+            )
         if self.choice_temperature is not None and not self.choice_temperature > 0:
             raise ValueError(f"--vlm sim: choice_temperature must be > 0, got {self.choice_temperature!r}")
         if self.latency != "paper":
@@ -122,6 +136,10 @@ class SimVLMParams:
                 raise ValueError(f"--vlm sim: latency must be 'paper' or seconds >= 0, got {self.latency!r}")
         if self.clock not in ("sim", "wall"):
             raise ValueError(f"--vlm sim: clock must be sim or wall, got {self.clock!r}")
+
+    @property
+    def confirm_acc(self) -> float:
+        return self.gate_accuracy if self.confirm_accuracy is None else self.confirm_accuracy
 
     @classmethod
     def parse(cls, text: str) -> SimVLMParams:
@@ -146,7 +164,7 @@ class SimVLMParams:
                 values[key] = raw
             elif key == "seed":
                 values[key] = _number(key, raw, int)
-            elif key == "choice_temperature":
+            elif key in ("choice_temperature", "confirm_accuracy"):
                 values[key] = None if raw == "none" else _number(key, raw, float)
             else:
                 values[key] = _number(key, raw, float)
@@ -158,6 +176,7 @@ class SimVLMParams:
         return (
             f"SIMULATED VLM (gate accuracy {self.gate_accuracy:.2f}, calibration {self.gate_calibration:g}, "
             f"bias {self.gate_bias:g}; choice names the geodesic best of 4 {self.choice_top1:.2f} ({t}); "
+            f"stop confirmation accuracy {self.confirm_acc:.2f}, persistence {self.confirm_persistence:g}; "
             f"latency {lat} x{self.latency_scale:g}; timeouts {self.timeout_rate:.2f}, "
             f"errors {self.error_rate:.2f}; {self.clock} clock; seed {self.seed})"
         )
@@ -181,6 +200,8 @@ class SubtaskTruth:
     category: str
     distance: Any  # (x, y) -> geodesic metres to where the subtask succeeds; inf if unreachable
     room: Any = None  # (x, y) -> room name or None
+    on_goal: Any = None  # (x, y) -> metres to the nearest goal instance (the confirm stage's truth)
+    key: str = ""  # names the subtask (scene, episode, place): seeds the confirm stage's persistent error
 
 
 # --- the model ---------------------------------------------------------------------------------
@@ -234,11 +255,34 @@ def normal_ppf(p: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def gate_probability(truth: bool, p: SimVLMParams, rng: np.random.Generator) -> float:
-    m = normal_ppf(p.gate_accuracy)
-    z = (m if truth else -m) + float(rng.standard_normal())
+def yes_probability(truth: bool, accuracy: float, noise: float, p: SimVLMParams) -> float:
+    """P(Yes) from the latent z = t m + noise (noise ~ N(0, 1)), m = Phi^-1(accuracy)."""
+    m = normal_ppf(accuracy)
+    z = (m if truth else -m) + noise
     logit = p.gate_calibration * 2.0 * m * z + p.gate_bias
     return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, logit))))
+
+
+def gate_probability(truth: bool, p: SimVLMParams, rng: np.random.Generator) -> float:
+    return yes_probability(truth, p.gate_accuracy, float(rng.standard_normal()), p)
+
+
+CONFIRM_PLACE_M = 1.0  # the confirm stage's persistent error is one draw per cell of this size
+
+
+def confirm_probability(truth: bool, p: SimVLMParams, place_noise: float, rng: np.random.Generator) -> float:
+    """The confirm stage's P(Yes): the same latent model as the gate, with the noise split into a
+    part drawn once per place (a look-alike a VLM mistakes from one view it tends to mistake from
+    the next: ``confirm_persistence`` of the variance) and a part drawn per call."""
+    rho = p.confirm_persistence
+    noise = math.sqrt(rho) * place_noise + math.sqrt(1.0 - rho) * float(rng.standard_normal())
+    return yes_probability(truth, p.confirm_acc, noise, p)
+
+
+def place_noise(seed: int, key: str, x: float, y: float) -> float:
+    """The persistent N(0, 1) draw of the place (x, y) in subtask ``key``."""
+    cell = (math.floor(x / CONFIRM_PLACE_M), math.floor(y / CONFIRM_PLACE_M))
+    return float(request_rng(seed, "confirm-place", f"{key}\n{cell}").standard_normal())
 
 
 def target_top1(top1_at_four: float, k: int) -> float:
@@ -356,6 +400,15 @@ class SimModel:
             p_yes = 0.8
             return completion(self.p.model, self._yes_no(p_yes, rng), None, top)
         xy = [(x, y) for _, x, y in prompt.markers]
+        if st == "confirm":
+            if grounded and truth.on_goal is not None:
+                x, y = xy[0]
+                on = landed_on_goal(truth.on_goal(x, y))
+                pr = confirm_probability(on, self.p, place_noise(self.p.seed, truth.key, x, y), rng)
+                self._count(f"confirm:truth_{on}", f"confirm:right_{(pr >= 0.5) == on}")
+            else:
+                pr = 0.5
+            return completion(self.p.model, self._yes_no(pr, rng), None, top)
         dist = [truth.distance(x, y) for x, y in xy] if grounded else []
         if st == "gate":
             if grounded:
@@ -491,6 +544,8 @@ class SimVLM:
         out["gate_right_share"] = s.get("gate:right_True", 0) / gate_n if gate_n else None
         k4 = s.get("select:k4_best_True", 0) + s.get("select:k4_best_False", 0)
         out["choice_best_share_k4"] = s.get("select:k4_best_True", 0) / k4 if k4 else None
+        cn = s.get("confirm:right_True", 0) + s.get("confirm:right_False", 0)
+        out["confirm_right_share"] = s.get("confirm:right_True", 0) / cn if cn else None
         return out
 
     # --- HTTP ----------------------------------------------------------------------------------

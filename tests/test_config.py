@@ -110,11 +110,17 @@ SIM_GOAT = [
 def test_sim_goat_paper_restores_the_papers_decision_rules():
     paper, sim = to_dict(load_profile("sim_goat_paper")), to_dict(load_profile("sim_goat"))
     assert paper["scoring"]["gate_veto"] == "all" and paper["nav"]["stop_distance_m"] == 1.0
-    assert paper["scoring"]["p_vlm_scale"] == "raw"
-    default = to_dict(EdgeConfig())["scoring"]  # the schema defaults are the paper's
-    assert default["gate_veto"] == "all" and default["p_vlm_scale"] == "raw"
+    assert paper["scoring"]["p_vlm_scale"] == "raw" and paper["vlm"]["confirm_stops"] is False
+    default = to_dict(EdgeConfig())  # the schema defaults are the paper's
+    assert default["scoring"]["gate_veto"] == "all" and default["scoring"]["p_vlm_scale"] == "raw"
+    assert default["vlm"]["confirm_stops"] is False
     changed = {(s, k) for s in sim for k in sim[s] if sim[s][k] != paper[s][k]}
-    assert changed == {("scoring", "gate_veto"), ("scoring", "p_vlm_scale"), ("nav", "stop_distance_m")}
+    assert changed == {
+        ("scoring", "gate_veto"),
+        ("scoring", "p_vlm_scale"),
+        ("nav", "stop_distance_m"),
+        ("vlm", "confirm_stops"),
+    }
 
 
 def _get(cfg_dict: dict, key: str):
@@ -191,6 +197,10 @@ def test_every_field_documents_itself():
             "config error: nav.max_wall_s = 0 (in {p}): expected a number >= 1, or .inf or null for no limit",
         ),
         ("bvm:\n  betta: 1.7\n", "config error: unknown key 'bvm.betta' (in {p}); did you mean 'bvm.beta'?"),
+        (
+            "vlm:\n  confirm_threshold: 1.5\n",
+            "config error: vlm.confirm_threshold = 1.5 (in {p}): expected a number in [0, 1]",
+        ),
         (
             "bvm:\n  hysteresis: 1.5\n",
             "config error: unknown key 'bvm.hysteresis' (in {p}); did you mean 'allocator.hysteresis'?",

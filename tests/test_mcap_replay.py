@@ -54,13 +54,18 @@ class SeededJudge:
         self.rng = np.random.default_rng(seed)
 
     def judge(self, request):
+        if request.purpose == "confirm":  # vlm.confirm_stops: P(Yes), no frontiers
+            return JudgeAnswer(request.decision_id, (), float(self.rng.uniform(0.2, 1.0)))
         p = self.rng.dirichlet(np.ones(len(request.frontiers)))
         return JudgeAnswer(request.decision_id, tuple(float(v) for v in p), float(self.rng.uniform(0.6, 1.0)))
 
 
-def _record_sim(path: Path, judge=None, max_steps: int = 20) -> None:
+def _record_sim(path: Path, judge=None, max_steps: int = 20, confirm: bool = False) -> None:
     cfg = load_file(DATA / "sim_replay.yaml")
-    cfg = dataclasses.replace(cfg, vlm=dataclasses.replace(cfg.vlm, enabled=judge is not None))
+    vlm = dataclasses.replace(
+        cfg.vlm, enabled=judge is not None, confirm_stops=confirm, confirm_min_budget_left=0.0
+    )
+    cfg = dataclasses.replace(cfg, vlm=vlm)
     episode = load_episodes(str(BUNDLED_EPISODES))[0]
     episode = dataclasses.replace(episode, subtasks=episode.subtasks[:2])
     sim = EpisodeSim(episode, BuiltinBackend(cfg, str(BUNDLED_SCENES)), cfg, RunOptions(max_steps=max_steps))
@@ -108,6 +113,23 @@ def test_replay_uses_the_recorded_vlm_answers(tmp_path):
 
     _rewrite(tmp_path / "vlm", tmp_path / "flat", cfg.ros.vlm_topic, flatten)
     assert not replay(tmp_path / "flat").identical
+
+
+def test_replay_uses_the_recorded_stop_confirmations(tmp_path):
+    _record_sim(tmp_path / "confirm", judge=SeededJudge(3), max_steps=200, confirm=True)
+    rec = read_recording(tmp_path / "confirm")
+    confirms = [v for v in rec.vlm if v.answer is not None and v.answer.p_vlm == ()]
+    assert confirms and rec.config.vlm.confirm_stops  # stops were asked about, and recorded
+    report = replay(tmp_path / "confirm")
+    assert report.identical, report.mismatches
+
+    def refuse(r):  # every confirmation a firm No: the recorded STOPs no longer happen
+        if r["answer"] is not None and r["answer"]["p_vlm"] == []:
+            r["answer"]["gate"] = 0.0
+        return r
+
+    _rewrite(tmp_path / "confirm", tmp_path / "refused", rec.config.ros.vlm_topic, refuse)
+    assert not replay(tmp_path / "refused").identical
 
 
 def test_a_changed_recorded_action_is_reported(tmp_path, capsys):

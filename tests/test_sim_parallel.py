@@ -25,6 +25,7 @@ FILES = (
     "run.json",
     "decisions.jsonl",
     "detections.jsonl",
+    "confirms.jsonl",
     "sim_vlm_counts.jsonl",
 )
 ROOT = Path(__file__).resolve().parents[1]

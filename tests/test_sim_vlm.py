@@ -3,6 +3,7 @@ over real HTTP (answers, logprobs as vLLM sends them, grounding, latency, faults
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -24,9 +25,11 @@ from sim_harness.sim_vlm import (
     SimVLMParams,
     SubtaskTruth,
     choice_beliefs,
+    confirm_probability,
     fit_temperature,
     gate_probability,
     open_vlm,
+    place_noise,
     target_top1,
     utilities,
 )
@@ -254,3 +257,110 @@ def test_a_stage_cut_by_the_deadline_is_late_and_never_opens_the_breaker():
         assert judge.breaker.state == "closed" and "breaker_open" not in statuses
         assert statuses.count("ok") >= 2  # the selection fits the budget (a busy machine may delay one)
         judge.close()
+
+
+# --- the stop confirmation (vlm.confirm_stops) -------------------------------------------------
+
+
+def test_confirm_accuracy_and_persistence_by_sampling():
+    rng = np.random.default_rng(4)
+    truth = rng.random(6000) < 0.5
+    for rho in (0.0, 0.5, 1.0):
+        p = SimVLMParams(confirm_persistence=rho)
+        places = rng.standard_normal(truth.size)
+        first = np.array(
+            [confirm_probability(bool(t), p, e, rng) for t, e in zip(truth, places, strict=True)]
+        )
+        again = np.array(
+            [confirm_probability(bool(t), p, e, rng) for t, e in zip(truth, places, strict=True)]
+        )
+        # Every ask alone is right the gate's 70 % of the time, whatever the persistence...
+        assert np.mean((first >= 0.5) == truth) == pytest.approx(0.70, abs=0.02)
+        # ...and a second ask at the same place repeats the first one's mistake more often the more
+        # of the noise belongs to the place: independent 0.3 * 0.3 = 0.09; all of it: 0.3.
+        both_wrong = np.mean(((first >= 0.5) != truth) & ((again >= 0.5) != truth))
+        expected = {0.0: 0.09, 1.0: 0.30}.get(rho)
+        if expected is not None:
+            assert both_wrong == pytest.approx(expected, abs=0.02)
+        else:
+            assert 0.12 < both_wrong < 0.25
+    assert SimVLMParams(gate_accuracy=0.85).confirm_acc == 0.85  # follows the gate unless set
+    assert SimVLMParams(confirm_accuracy=0.6).confirm_acc == 0.6
+    # One place draw per 1 m cell and subtask, the same on every call.
+    assert place_noise(0, "s/e/1", 2.1, 3.9) == place_noise(0, "s/e/1", 2.9, 3.1)
+    assert place_noise(0, "s/e/1", 2.1, 3.9) != place_noise(0, "s/e/2", 2.1, 3.9)
+    with pytest.raises(ValueError, match=r"confirm_persistence must be in \[0.0, 1.0\], got 2.0"):
+        SimVLMParams.parse("confirm_persistence=2")
+    with pytest.raises(ValueError, match=r"confirm_accuracy must be in \[0.5, 0.999\], got 0.2"):
+        SimVLMParams.parse("confirm_accuracy=0.2")
+    assert "stop confirmation accuracy 0.70, persistence 0.5" in SimVLMParams().summary()
+
+
+def _confirm_request(cfg, xy, decision_id=1, goal_index=0):
+    return JudgeRequest(
+        decision_id=decision_id,
+        agent=0,
+        step=10,
+        goal=Goal("object", "stove"),
+        pose=Pose2D(4.0, 0.0, 0.0),
+        frontiers=(),
+        frontier_xy=(xy,),
+        rgb=np.full((cfg.camera.height, cfg.camera.width, 3), 100, np.uint8),
+        goal_index=goal_index,
+        steps_left=100,
+        camera=(intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)),
+        purpose="confirm",
+    )
+
+
+def _confirm_truth():
+    # The stove's footprint is the point (5, 0): within 0.5 m of it is on the goal.
+    return SubtaskTruth(
+        0, "stove", lambda x, y: math.hypot(x - 5.0, y), None, lambda x, y: math.hypot(x - 5.0, y), "k"
+    )
+
+
+def test_confirm_is_one_yes_no_call_on_the_real_client():
+    with SimVLM(SimVLMParams(gate_accuracy=0.999)) as vlm:
+        vlm.begin_subtask(_confirm_truth())
+        cfg = vlm.configure(_cfg("unused"))
+        judge = VLMJudge(cfg)
+        body = judge.prepare_confirm(_confirm_request(cfg, (5.2, 0.1)))
+        assert body["messages"][0]["content"] == prompts.CONFIRM_SYSTEM
+        assert "A at (5.20, 0.10)" in body["messages"][1]["content"][0]["text"]
+        on = judge.judge(_confirm_request(cfg, (5.2, 0.1)))
+        assert judge.last_status == "ok" and on.p_vlm == () and on.gate > 0.9 and on.judged is None
+        off = judge.judge(_confirm_request(cfg, (2.0, 1.5), decision_id=2))  # a look-alike 3 m away
+        assert off.gate < 0.1
+        judge.close()
+        s = vlm.stats()
+        assert s["counts"]["confirm:truth_True"] == s["counts"]["confirm:truth_False"] == 1
+        assert s["confirm_right_share"] == 1.0 and "select:requests" not in s["counts"]
+        # Without the place truth (a harness that gives none) the server cannot tell: 0.5.
+        vlm.begin_subtask(_truth())
+        judge = VLMJudge(cfg)
+        assert judge.judge(_confirm_request(cfg, (5.2, 0.1), decision_id=3)).gate == pytest.approx(0.5)
+        judge.close()
+
+
+def test_a_late_or_failed_confirm_is_no_answer():
+    # The paper's gate latency (~0.14 s) does not fit a 0.1 s budget: late, never applied later.
+    with SimVLM(SimVLMParams(latency="paper")) as vlm:
+        vlm.begin_subtask(_confirm_truth())
+        cfg = vlm.configure(_cfg("unused", **{"vlm.decision_budget_s": 0.1, "vlm.late_answers": "apply"}))
+        judge = VLMJudge(cfg)
+        assert judge.judge(_confirm_request(cfg, (5.2, 0.1))) is None and judge.last_status == "late"
+        assert judge.late_answer(10.0) is None
+        assert judge.last_detail["latency_s"]["confirm"] > 0.1
+        judge.close()
+    with SimVLM(SimVLMParams(error_rate=1.0)) as vlm:
+        cfg = vlm.configure(_cfg("unused"))
+        judge = VLMJudge(cfg)
+        assert judge.judge(_confirm_request(cfg, (5.2, 0.1))) is None
+        assert judge.last_status == "failed:http_500"
+        judge.close()
+    cfg = _cfg("http://127.0.0.1:9")
+    judge = VLMJudge(cfg)
+    with pytest.raises(ValueError, match=r"needs the candidate's position in frontier_xy\[0\]"):
+        judge._confirm(dataclasses.replace(_confirm_request(cfg, (1.0, 1.0)), frontier_xy=()))
+    judge.close()

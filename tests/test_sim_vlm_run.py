@@ -4,6 +4,7 @@ and the calibration tool reads both the run and its recording."""
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 
@@ -75,7 +76,11 @@ def test_decision_and_detection_logs_carry_gate_judged_frontier_and_truth(vlm_ru
 
 def test_replay_with_the_recorded_answers_is_identical(vlm_run):
     events = _lines(vlm_run / "recording" / "events.jsonl")
-    assert sum("judge" in e for e in events) == len(_lines(vlm_run / "decisions.jsonl"))
+    answers = [a for e in events for rec in e.get("judge", []) for a in rec]
+    frontier_answers = [a for a in answers if a["n_frontiers"] > 0]  # the rest: stop confirmations
+    assert len(frontier_answers) == len(_lines(vlm_run / "decisions.jsonl"))
+    asked = [c for c in _lines(vlm_run / "confirms.jsonl") if c["outcome"] != "skipped"]
+    assert len(answers) - len(frontier_answers) == len(asked)
     report = replay(vlm_run / "recording")
     assert report.identical, report.mismatches
 
@@ -137,3 +142,39 @@ def test_team_takes_one_judge_per_agent():
 
     with pytest.raises(ValueError, match="1 judges for 2 agents"):
         Team(load_profile("sim_goat"), 2, judges=[None])
+
+
+def test_stop_confirmations_are_logged_with_truth_and_replay_identically(tmp_path):
+    overlay = tmp_path / "confirm.yaml"
+    overlay.write_text("extends: sim_goat\nvlm:\n  confirm_stops: true\n")
+    out = tmp_path / "run"
+    args = ["run", "--limit", "1", "--max-steps", "80", "--vlm", "sim:seed=2,gate_accuracy=0.999"]
+    args += ["--perception-model", "ideal", "--profile", str(overlay), "--record", "--out", str(out)]
+    assert main(args) == 0
+    confirms = _lines(out / "confirms.jsonl")
+    assert confirms  # the ideal detector reaches goals: every STOP was asked about first
+    m = json.loads((out / "metrics.json").read_text())
+    c = m["vlm_decisions"]["confirm"]
+    asked = [r for r in confirms if r["outcome"] != "skipped"]
+    assert c["asked"] == len(asked) == c["confirmed"] + c["refused"] + c["unanswered"] > 0
+    assert c["skipped_few_steps_left"] == len(confirms) - len(asked)
+    for rec in asked:
+        assert rec["threshold"] == 0.5
+        assert rec["outcome"] == ("confirmed" if rec["p_yes"] >= 0.5 else "refused")
+        assert rec["truth"]["d_goal_m"] is not None
+    for rec in confirms:
+        if rec["outcome"] == "skipped":  # under 0.3 of the 80-step budget left: no question asked
+            assert rec["steps_left"] < 0.3 * 80 and "p_yes" not in rec
+    # A 0.999-accurate judge confirms the stops on the goal and refuses the others.
+    assert c["right_share"] == 1.0
+    assert m["vlm_decisions"]["sim_vlm"]["confirm_right_share"] == 1.0
+    # Every STOP was confirmed first or came too late in the budget to ask (none went unanswered
+    # at latency 0).
+    rows = list(csv.DictReader((out / "subtasks.csv").open()))
+    stopped = sum(r["stopped"] == "True" for r in rows)
+    assert c["unanswered"] == 0 and c["confirmed"] + c["skipped_few_steps_left"] == stopped > 0
+    events = _lines(out / "recording" / "events.jsonl")
+    answers = [a for e in events for rec in e.get("judge", []) for a in rec]
+    assert sum(a["n_frontiers"] == 0 for a in answers) == len(asked)  # confirmations are recorded
+    report = replay(out / "recording")
+    assert report.identical, report.mismatches

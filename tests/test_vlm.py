@@ -388,3 +388,26 @@ def test_the_judge_sends_the_markers_the_config_names():
         req = dataclasses.replace(_request(cfg, n=6), frontiers=tuple(fr))
         assert VLMJudge(cfg).prepare(req).marked == [2, 3, 4, 5]
         assert VLMJudge(_cfg(srv.url)).prepare(req).marked == [0, 1, 2, 3]
+
+
+def test_stop_confirmation_on_the_wall_clock():
+    """One Yes/No call (``vlm.confirm_stops``) with the view and marker A; on the wall clock it is
+    cut at the decision budget like any other call, and the agent then stops as without it."""
+    with FakeVLM() as srv:
+        cfg = _cfg(srv.url, **{"vlm.decision_budget_s": 0.3})
+        judge = VLMJudge(cfg)
+        req = dataclasses.replace(_request(cfg), frontiers=(), frontier_xy=((1.5, 0.2),), purpose="confirm")
+        ans = judge.judge(req)
+        p_yes = math.exp(-0.2) / (math.exp(-0.2) + math.exp(-1.8))  # the fake's Yes/No logprobs
+        assert judge.last_status == "ok" and ans.p_vlm == () and ans.gate == pytest.approx(p_yes)
+        (sent,) = srv.requests
+        body = sent["body"]
+        assert body["messages"][0]["content"].startswith("The robot is about to stop")
+        text = body["messages"][1]["content"][0]["text"]
+        assert "A at (1.50, 0.20)" in text and "Is the object at marker A the target?" in text
+        assert [c["type"] for c in body["messages"][1]["content"]] == ["text", "image_url"]
+        srv.plan["gate"].append("delay:1.0")  # the confirmation shares the gate's Yes/No shape
+        t0 = time.monotonic()
+        assert judge.judge(dataclasses.replace(req, decision_id=2)) is None
+        assert judge.last_status == "late" and time.monotonic() - t0 < 0.8
+        judge.close()

@@ -469,6 +469,25 @@ class VLMConfig:
         " paper's salient frontiers), or the 'nearest' by geodesic distance",
         choices=("ucb", "nearest"),
     )
+    confirm_stops: bool = param(
+        False,
+        "before a STOP that DistGate allows, ask the VLM whether the candidate in view is the goal (one"
+        " Yes/No call within the decision budget); No holds that spot off, unanswered stops as before",
+    )
+    confirm_threshold: float = param(0.5, "confirm_stops: P(Yes) below this refuses the stop", lo=0, hi=1)
+    confirm_hold_steps: int = param(
+        50, "confirm_stops: a refused spot is not driven to for this many steps", lo=0, hi=100000
+    )
+    confirm_min_budget_left: float = param(
+        0.3,
+        "confirm_stops: with less than this share of the goal's step budget left, stop without asking (a"
+        " refusal this late mostly ends in an exhausted budget, a sure failure)",
+        lo=0,
+        hi=1,
+    )
+    confirm_radius_m: float = param(
+        1.0, "confirm_stops: goal candidates this close to a refused spot are held off with it", lo=0, hi=10
+    )
     late_answers: str = param(
         "drop",
         "an answer that comes after the decision budget: drop it, or apply it at the first step after it"

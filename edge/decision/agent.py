@@ -5,7 +5,8 @@ observation stamps, and all state lives on the instance (nothing at class level)
 
 Per step: map the frame; then on the shared map
 1. goal candidates (depth-backed detections) -> drive to the nearest reachable one, STOP within
-   the stop distance, subject to DistGate;
+   the stop distance, subject to DistGate and, with ``vlm.confirm_stops``, to the judge's Yes (a
+   No holds the spot off for a while: ``confirm``);
 2. else a remembered sighting that matches the goal -> drive there (object memory);
 3. else explore: every Delta steps (or when the target is reached, vanished or unreachable)
    extract frontiers, score them (UCB ⊕ judge), allocate with the peers' targets, and follow the
@@ -41,6 +42,7 @@ from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action, action_towards, wrap_angle
 from edge.decision.allocator import allocate, reidentify
 from edge.decision.coarse import CoarseField, CoarseTiles
+from edge.decision.confirm import Refusal, away_from, held_spots
 from edge.decision.frontiers import Frontier, extract_frontiers, frontier_mask
 from edge.decision.goals import Goal, GoalSession
 from edge.decision.judge import FrontierJudge, JudgeAnswer, JudgeRequest, LateAnswer, NoJudge
@@ -55,7 +57,7 @@ from edge.geometry.grid import dilate_disk
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
-from edge.mapping.goal_projector import GoalDetection
+from edge.mapping.goal_projector import GoalDetection, nearest_cell
 from edge.mapping.mapper import Mapper, MappingReport
 from edge.mapping.occupancy import cells_ahead, cells_swept
 from edge.mapping.tiles import Layer, Rect, TileStore, grow, intersect, union
@@ -108,6 +110,7 @@ class _State:
     goal_index: int = 0
     matches: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)  # x, y, match score
     goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
+    refused: list[Refusal] = dataclasses.field(default_factory=list)  # stops the judge said No to
 
 
 def _point(cell: Cell) -> Rect:
@@ -185,6 +188,8 @@ class Agent:
         self._late_pending: LatePending | None = None
         self._late_now: tuple[LateAnswer, LatePending] | None = None
         self.late_counts: Counter[str] = Counter()
+        self.confirm_counts: Counter[str] = Counter()  # stop confirmations: confirmed, refused, unanswered
+        self._obs: Observation | None = None
 
     def _bool_store(self) -> TileStore:
         return TileStore(self.geometry.tile, {"on": Layer(np.bool_, False)}, self.geometry.limit)
@@ -271,8 +276,10 @@ class Agent:
             trace["status"] = f"budget_exhausted:{why}"
             return self._finish(None, f"budget_exhausted:{why}", trace)
         self._late_now = self._poll_late(obs.stamp, trace)
+        self._obs = obs
         start = tuple(int(v) for v in self.grid.world_to_lattice(pose.x, pose.y))
-        near = shared.nearest_candidate(pose.x, pose.y)
+        cands = self._candidates(shared)
+        near = nearest_cell(cands, self.grid, pose.x, pose.y)
         trace["proj_dist"] = None if near is None else near[2]
         if self._last_report is not None and self._last_report.projections:
             trace["detections"] = [p.reason for p in self._last_report.projections]
@@ -286,8 +293,8 @@ class Agent:
         else:
             action = None
             held = self._goal_held(trace)  # neither the candidates nor a memory of the goal, for now
-            if shared.has_goal_candidates() and not held:
-                action = self._drive_to_goal(start, pose, shared, trace)
+            if cands[0].size and not held:
+                action = self._drive_to_goal(start, pose, shared, cands, trace)
             if action is None and self.memory is not None and not held:
                 action = self._drive_to_memory(start, pose, shared, trace)
             if action is None:
@@ -298,25 +305,32 @@ class Agent:
 
     # --- modes -----------------------------------------------------------------------------
 
-    def _drive_to_goal(self, start, pose, shared: SharedMap, trace) -> Action | None:
-        rows, cols = shared.goal_candidate_cells()
+    def _drive_to_goal(self, start, pose, shared: SharedMap, cands, trace) -> Action | None:
+        rows, cols = cands
         goal_rect = grow(_cells_rect(rows, cols), self._stop_cells)
+        spots = held_spots(self.state.refused, self.state.session.steps)
 
         def goal_mask(crop: MapCrop) -> np.ndarray:
-            return dilate_disk(crop.goal_candidates, self._stop_cells)
+            g = crop.goal_candidates
+            if spots:
+                g = g & away_from(*crop.grid.cell_to_world(*np.indices(g.shape)), spots, self._confirm_r)
+            return dilate_disk(g, self._stop_cells)
 
         key = b"goal" + np.stack([rows, cols]).tobytes()
         plan = self._plan(start, goal_rect, goal_mask, key, shared, trace)
         if not plan.reachable:
             trace["goal_unreachable"] = True
             return None
-        near = shared.nearest_candidate(pose.x, pose.y)
+        near = nearest_cell(cands, self.grid, pose.x, pose.y)
         self.state.target = _Target(
             tuple(int(v) for v in self.grid.world_to_lattice(near[0], near[1])), "goal"
         )
         trace["mode"] = "goal"
         if plan.reached and near is not None and near[2] <= self.cfg.nav.stop_distance_m:
-            return self._propose_stop(trace, trace["proj_dist"])
+            action = self._propose_stop(trace, trace["proj_dist"])
+            if action == Action.STOP and not self._confirmed(near, trace):
+                return None  # refused: explore (or drive to another candidate) this step
+            return action
         bearing = math.atan2(near[1] - pose.y, near[0] - pose.x)
         if plan.stg is None or plan.stg == start:
             # At the planner's goal but not yet within the stop distance: face the goal and close in
@@ -641,8 +655,6 @@ class Agent:
         """(answer or None, why there is none). The judge returns within its own budget."""
         if isinstance(self.judge, NoJudge):
             return None, "no_judge"
-        self.decisions += 1
-        st = self.state
         xs, ys = self.grid.lattice_to_world(
             [f.anchor[0] for f in frontiers], [f.anchor[1] for f in frontiers]
         )
@@ -652,22 +664,13 @@ class Agent:
             if self._last_report is None
             else tuple(d.label for d, p in self._last_report.others if p.accepted and d.label)
         )
-        request = JudgeRequest(
-            decision_id=self.decisions,
-            agent=self.id,
-            step=st.session.steps,
-            goal=st.session.goal,
-            pose=obs.pose,
-            frontiers=tuple(frontiers),
-            frontier_xy=tuple(zip(map(float, xs), map(float, ys), strict=True)),
-            rgb=obs.rgb,
-            goal_index=st.goal_index,
-            steps_left=st.session.max_steps - st.session.steps,
+        request = self._judge_request(
+            obs,
+            frontiers,
+            zip(map(float, xs), map(float, ys), strict=True),
             occupancy=occupancy,
             grid=crop.grid,
-            camera=(self._intrinsics, CameraMount.from_config(self.cfg.camera)),
             detections=labels,
-            stamp=obs.stamp,
         )
         answer = self.judge.judge(request)
         if answer is None:
@@ -675,6 +678,26 @@ class Agent:
         if answer.decision_id != request.decision_id:
             return None, "stale"  # an answer to an earlier decision is never applied to this one
         return answer, ""
+
+    def _judge_request(self, obs: Observation, frontiers, frontier_xy, **extra) -> JudgeRequest:
+        """A question for the judge under the next decision id, with what every question carries."""
+        self.decisions += 1
+        st = self.state
+        return JudgeRequest(
+            decision_id=self.decisions,
+            agent=self.id,
+            step=st.session.steps,
+            goal=st.session.goal,
+            pose=obs.pose,
+            frontiers=tuple(frontiers),
+            frontier_xy=tuple(frontier_xy),
+            rgb=obs.rgb,
+            goal_index=st.goal_index,
+            steps_left=st.session.max_steps - st.session.steps,
+            camera=(self._intrinsics, CameraMount.from_config(self.cfg.camera)),
+            stamp=obs.stamp,
+            **extra,
+        )
 
     def _plan(
         self, start: Cell, goal_rect: Rect, goal_mask, key: bytes, shared: SharedMap, trace
@@ -988,6 +1011,54 @@ class Agent:
         if gate.allowed:
             return Action.STOP
         return Action.FORWARD if self.cfg.stop_gate.rejected_action == "forward" else Action.TURN_LEFT
+
+    # --- stop confirmation (vlm.confirm_stops) --------------------------------------------------
+
+    @property
+    def _confirm_r(self) -> float:
+        return self.cfg.vlm.confirm_radius_m
+
+    def _candidates(self, shared: SharedMap) -> tuple[np.ndarray, np.ndarray]:
+        """The shared map's goal candidates without those near a spot whose stop was refused."""
+        rows, cols = shared.goal_candidate_cells()
+        spots = held_spots(self.state.refused, self.state.session.steps)
+        if not spots or rows.size == 0:
+            return rows, cols
+        keep = away_from(*self.grid.lattice_to_world(rows, cols), spots, self._confirm_r)
+        return rows[keep], cols[keep]
+
+    def _confirmed(self, near: tuple[float, float, float], trace) -> bool:
+        """Ask the judge whether the candidate about to be stopped at is the goal. No answer (no
+        judge, late, failed) stops as without the check, and so does a goal with less than
+        ``vlm.confirm_min_budget_left`` of its step budget left; a No holds the spot off for
+        ``vlm.confirm_hold_steps`` and re-plans."""
+        v, st, obs = self.cfg.vlm, self.state, self._obs
+        if not v.confirm_stops or isinstance(self.judge, NoJudge):
+            return True
+        steps_left = st.session.max_steps - st.session.steps
+        if steps_left < v.confirm_min_budget_left * st.session.max_steps:
+            trace["confirm"] = {"xy": [near[0], near[1]], "outcome": "skipped", "steps_left": steps_left}
+            self.confirm_counts["skipped"] += 1
+            return True
+        request = self._judge_request(obs, (), [(near[0], near[1])], purpose="confirm")
+        answer = self.judge.judge(request)
+        rec: dict[str, Any] = {"decision": self.decisions, "xy": [near[0], near[1]]}
+        trace["confirm"] = rec
+        if answer is None or answer.decision_id != request.decision_id or answer.gate is None:
+            rec["status"] = getattr(self.judge, "last_status", "no_answer") if answer is None else "stale"
+            rec["outcome"] = "unanswered"
+            self.confirm_counts["unanswered"] += 1
+            return True
+        rec["p_yes"] = answer.gate
+        ok = answer.gate >= v.confirm_threshold
+        rec["outcome"] = "confirmed" if ok else "refused"
+        self.confirm_counts[rec["outcome"]] += 1
+        if not ok:
+            st.refused.append(Refusal(near[0], near[1], st.session.steps + 1 + v.confirm_hold_steps))
+            st.target = None
+            st.force_eval = "stop refused"
+            self.planner.reset()
+        return ok
 
     # --- late judge answers -------------------------------------------------------------------
 

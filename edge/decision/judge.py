@@ -2,9 +2,11 @@
 
 A judge may answer a decision with per-frontier probabilities and an is-worth gate score, or
 not at all. It must return at once (the control loop never waits); an answer that belongs to an
-earlier decision must not be returned for a later one. A judge may also offer ``late_answer(now)``:
-an answer that missed its decision's budget, delivered (once) at the first step after it arrived, for
-the agent to apply if the frontiers it judged still exist (``vlm.late_answers: apply``).
+earlier decision must not be returned for a later one. A judge may also offer
+``late_answer(now)``: an answer that missed its decision's budget, delivered (once) at the first
+step after it arrived, for the agent to apply if the frontiers it judged still exist
+(``vlm.late_answers: apply``). A request with ``purpose`` "confirm" asks instead whether the goal
+candidate about to be stopped at is the goal (the answer's ``gate``; never answered late).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ class JudgeRequest:
     camera: tuple[Intrinsics, CameraMount] | None = None
     detections: tuple[str, ...] = ()  # labels the detector reported in this view
     stamp: float = 0.0  # the observation's stamp (the simulated clock of a lockstep run)
+    # "explore": judge the frontiers. "confirm": is the goal candidate at frontier_xy[0] (no
+    # frontiers) the goal? The answer's gate is P(Yes), its p_vlm empty (``vlm.confirm_stops``).
+    purpose: str = "explore"
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from edge.config.schema import EdgeConfig
 from edge.decision.agent import Agent, Observation, StepResult
 from edge.demo.boxworld import Box, move, render
@@ -33,7 +35,7 @@ def drive(
     cfg: EdgeConfig,
     boxes: list[Box],
     pose: Pose2D,
-    goal_id: int,
+    goal_id: int | tuple[int, ...],
     max_steps: int,
     label: str = "goal",
     others: list[tuple[int, str]] = (),
@@ -42,14 +44,16 @@ def drive(
     keep_observations: bool = False,
     invisible: list[Box] = (),
 ) -> LoopRecord:
-    """Until STOP, an exhausted budget or ``max_steps``. ``relevance``: (goal in view, not in view).
-    ``invisible``: boxes that block motion but that the camera does not see (glass, a black sofa)."""
+    """Until STOP, an exhausted budget or ``max_steps``. ``goal_id``: the box reported as the goal,
+    or several (one detection of them all: look-alikes the detector takes for the goal).
+    ``relevance``: (goal in view, not in view). ``invisible``: boxes that block motion but that the
+    camera does not see (glass, a black sofa)."""
     intr, mount = intrinsics_from_config(cfg), CameraMount.from_config(cfg.camera)
     min_area = cfg.perception.min_mask_area_px
     rec = LoopRecord(poses=[pose], stamp=t0)
     for t in range(max_steps):
         depth, ids = render(boxes, intr, mount, pose, max_range=cfg.camera.max_depth_m + 3.0)
-        seen = ids == goal_id
+        seen = np.isin(ids, goal_id)
         visible = int(seen.sum()) >= min_area
         dets, objs = None, ()
         if t % cfg.nav.detector_interval_steps == 0:

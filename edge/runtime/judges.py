@@ -59,7 +59,8 @@ class RecordingJudge:
 
 class ReplayJudge:
     """Answers each decision with the recorded answer of the same decision id (a recorded
-    "no answer" stays no answer, with its recorded status)."""
+    "no answer" stays no answer, with its recorded status; an answer for a different number of
+    frontiers, once the replay has diverged, is no answer: ``replay_mismatch``)."""
 
     name = "replay"
 
@@ -82,6 +83,11 @@ class ReplayJudge:
         rec = self.records.get(request.decision_id)
         if rec is None:
             self.last_status, self.last_detail = "replay_missing", None
+            return None
+        if rec.answer is not None and len(rec.answer.p_vlm) != len(request.frontiers):
+            # The replay has left the recorded run (a recorded answer to another question): no
+            # answer, and the actions that follow show where it went.
+            self.last_status, self.last_detail = "replay_mismatch", None
             return None
         self.last_status, self.last_detail = rec.status, rec.detail
         return rec.answer

@@ -14,6 +14,9 @@ running up to ``vlm.late_max_age_s`` after the decision; ``late_answer(now)`` ha
 the last unanswered decision to the agent, once, at the first step after it arrived (the decision
 itself never waits past its budget). A newer decision supersedes an older pending one.
 
+Stop confirmation (``vlm.confirm_stops``): a request with ``purpose`` "confirm" is one Yes/No call
+(``prompts.CONFIRM_SYSTEM``) within the same budget, never answered late.
+
 Clocks (``vlm.latency_clock``): ``wall`` puts deadlines on the wall clock (the robot).
 ``simulated`` (lockstep simulation with the SIMULATED VLM, which answers at once and reports the
 latency it drew in ``simulated_latency_s``) runs budgets, retries, the breaker and late arrivals on
@@ -131,6 +134,8 @@ class VLMJudge:
     def judge(self, request: JudgeRequest) -> JudgeAnswer | None:
         self.last_detail = None
         self._now = request.stamp
+        if request.purpose == "confirm":
+            return self._confirm(request)
         if self._pending is not None:  # a newer decision: the older answer would be stale
             self._pending = None
             self.late_counts["superseded"] += 1
@@ -258,6 +263,61 @@ class VLMJudge:
         }
         return PreparedDecision({s: bodies[s] for s in self.stages}, marked, letters)
 
+    def prepare_confirm(self, request: JudgeRequest) -> dict:
+        """The confirmation call: the view with the candidate lettered A, the goal photo if any."""
+        v = self.v
+        ego, _ = egocentric(request, [0])
+        view = [] if ego is None else [image_url(ego, v.image_max_side, v.jpeg_quality)]
+        goal_img = (
+            []
+            if request.goal.image is None
+            else [image_url(request.goal.image, v.image_max_side, v.jpeg_quality)]
+        )
+        hdr = prompts.header(
+            request.goal,
+            request.goal_index,
+            request.steps_left,
+            request.pose,
+            [("A", request.frontier_xy[0])],
+        )
+        return chat_body(
+            v.model,
+            prompts.CONFIRM_SYSTEM,
+            hdr + prompts.confirm_user(request.goal),
+            view + goal_img,
+            v.max_tokens_classify,
+            v.top_logprobs,
+        )
+
+    def _confirm(self, request: JudgeRequest) -> JudgeAnswer | None:
+        """One Yes/No call within the decision budget; no answer (late, failed, breaker open) is
+        None, and the agent stops as it would without the check."""
+        if not request.frontier_xy:
+            raise ValueError("a confirm request needs the candidate's position in frontier_xy[0]")
+        if self.breaker.state == "open":
+            self.last_status = "breaker_open"
+            return None
+        try:
+            body = self.prepare_confirm(request)
+            budget = self.v.decision_budget_s
+            deadline = None if self.simulated else self.clock() + budget
+            kind, value, source, latency = self._stage("confirm", body, [], deadline)
+        except Exception as exc:  # never let the VLM take the control loop down
+            log.exception("vlm confirm failed unexpectedly")
+            self.last_status = f"error:{type(exc).__name__}"
+            return None
+        if kind == "ok" and latency > budget:
+            kind = "late"
+        self.last_detail = {
+            "latency_s": {"confirm": latency},
+            "sources": {"confirm": source} if source else {},
+        }
+        if kind != "ok":
+            self.last_status = "late" if kind == "late" else f"failed:{kind}"
+            return None
+        self.last_status = "ok"
+        return JudgeAnswer(request.decision_id, (), float(value), "vlm")
+
     def run_chain(self, request: JudgeRequest, deadline: float) -> ChainResult:
         prep = self.prepare(request)
         result = ChainResult(marked=prep.marked)
@@ -327,7 +387,7 @@ class VLMJudge:
                 elapsed = self.clock() - t0
             if stage == "caption":
                 value, source = message_text(resp).strip(), ""
-            elif stage in ("gate", "frontier"):
+            elif stage in ("gate", "frontier", "confirm"):
                 value, source = yes_probability(resp)
             else:
                 value, source = letter_probabilities(resp, letters)

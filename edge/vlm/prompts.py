@@ -1,4 +1,5 @@
-"""The four-stage prompt chain (paper Appendix "VLM Prompt Templates"), written from its descriptions.
+"""The four-stage prompt chain (paper Appendix "VLM Prompt Templates"), written from its descriptions,
+and the stop confirmation (``CONFIRM_SYSTEM``: not in the paper; ``vlm.confirm_stops``).
 
 Every prompt starts with the GOAT context header (subtask index, goal, modality, remaining budget),
 followed by the robot's pose and each marker's map-frame position in metres: a spatial VLM can
@@ -132,6 +133,15 @@ SELECT_SYSTEM = (
 )
 
 
+CONFIRM_SYSTEM = (
+    "The robot is about to stop because its detector reports the target in front of it, at marker A. "
+    "Look at the object at marker A. Answer Yes only if it is the target itself (for a goal photo: the same "
+    "object, not just the same kind; for a description: the object described). Answer No if it is a "
+    "different object, another instance that does not match, or nothing. "
+    "Output ONLY: Yes or No. Nothing else."
+)
+
+
 def gate_user(goal: Goal, detections: tuple[str, ...]) -> str:
     seen = ", ".join(sorted(set(detections))) or "none"
     return (
@@ -148,6 +158,10 @@ def select_user(goal: Goal, letters: list[str]) -> str:
         f"Markers: {', '.join(letters)}. Which marker should the robot go to? "
         f"Answer with one of {'/'.join(letters)}."
     )
+
+
+def confirm_user(goal: Goal) -> str:
+    return f"- Target of navigation: {goal_text(goal)}\n- Is the object at marker A the target?\nDecision:"
 
 
 def caption_user(goal: Goal) -> str:

@@ -44,3 +44,4 @@ perception:
 vlm:
   timeout_s: 20.0          # the paper's per-call HTTP timeout; a call never outlives the decision budget
   decision_budget_s: 0.35  # fits the 2 Hz loop: a later answer is dropped and the step uses UCB alone
+  confirm_stops: true      # one Yes/No (~0.14 s on the paper's server) before a STOP (RESULTS, #13)

@@ -16,6 +16,8 @@ camera:
 occupancy:
   obstacle_min_height_m: 0.10
   obstacle_max_height_m: 1.50   # Stretch is 1.41 m tall
+vlm:
+  confirm_stops: true      # ask the judge before a STOP, refuse look-alikes (RESULTS, #13); not in the paper
 scoring:
   gate_threshold: 0.50
   gate_veto: judged        # a closed gate vetoes the frontier in view, not the whole choice (RESULTS, #13)

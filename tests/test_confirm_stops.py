@@ -1,0 +1,156 @@
+"""Stop confirmation (``vlm.confirm_stops``): the judge is asked before a STOP; a No holds that spot
+off and the robot goes on to the real goal; no answer stops as without the check."""
+
+from __future__ import annotations
+
+import math
+from itertools import pairwise
+
+import numpy as np
+import pytest
+from helpers import make_cfg
+from hypothesis import given, settings
+from hypothesis import strategies as hs
+
+from edge.decision.actions import Action
+from edge.decision.agent import Agent
+from edge.decision.confirm import Refusal, away_from, held_spots
+from edge.decision.goals import Goal
+from edge.decision.judge import JudgeAnswer
+from edge.demo.box_loop import drive
+from edge.demo.boxworld import Box
+from edge.demo.flat_demo import GOAL_ID, box_distance, flat_scene
+from edge.geometry.transforms import Pose2D
+
+START = Pose2D(-3.0, -0.5, 0.0)
+LOOKALIKE = Box(-1.8, -1.4, 0.0, -1.3, -0.9, 0.9, id=9, label="chair")  # in the first room, in view at once
+
+
+def _chair():
+    return next(b for b in flat_scene() if b.id == GOAL_ID)
+
+
+class ConfirmJudge:
+    """Answers stop confirmations from the box world's truth (Yes within 0.5 m of the chair), or
+    with ``fixed``; frontier decisions get no answer (UCB alone)."""
+
+    def __init__(self, fixed=None):
+        self.fixed, self.asked = fixed, []
+        self.last_status = "idle"
+
+    def judge(self, request):
+        if request.purpose != "confirm":
+            self.last_status = "late"
+            return None
+        self.asked.append(request)
+        x, y = request.frontier_xy[0]
+        on = box_distance(_chair(), x, y) <= 0.5
+        if self.fixed == "none":
+            self.last_status = "late"
+            return None
+        p = self.fixed if self.fixed is not None else (0.9 if on else 0.1)
+        self.last_status = "ok"
+        return JudgeAnswer(request.decision_id, (), p)
+
+
+def _run(judge, confirm=True, steps=400, **extra):
+    cfg = make_cfg("sim_goat", **{"vlm.confirm_stops": confirm, **extra})
+    agent = Agent(cfg, judge=judge)
+    agent.start_goal(Goal("object", "chair"), 0.0)
+    rec = drive(agent, cfg, [*flat_scene(), LOOKALIKE], START, (GOAL_ID, LOOKALIKE.id), steps, label="chair")
+    return agent, rec
+
+
+def test_a_refused_look_alike_is_left_for_the_real_goal():
+    judge = ConfirmJudge()
+    agent, rec = _run(judge)
+    last, pose = rec.results[-1], rec.poses[-1]
+    assert last.action == Action.STOP
+    assert box_distance(_chair(), pose.x, pose.y) <= 1.0  # at the real chair
+    confirms = [r.trace["confirm"] for r in rec.results if "confirm" in r.trace]
+    # Refused at the look-alike (again each time its hold of 50 steps ran out and it was still the
+    # nearest candidate), confirmed at the chair.
+    outcomes = [c["outcome"] for c in confirms]
+    assert outcomes[-1] == "confirmed" and set(outcomes[:-1]) == {"refused"} and len(outcomes) >= 2
+    for c in confirms[:-1]:
+        assert box_distance(LOOKALIKE, *c["xy"]) <= 0.3 and c["p_yes"] == 0.1
+    steps = [r.trace["step"] for r in rec.results if "confirm" in r.trace]
+    assert all(b - a > 50 for a, b in pairwise(steps[:-1]))  # refusals: once a hold ends
+    assert (
+        last.trace["confirm"]["p_yes"] == 0.9 and box_distance(_chair(), *last.trace["confirm"]["xy"]) <= 0.3
+    )
+    assert dict(agent.confirm_counts) == {"refused": len(outcomes) - 1, "confirmed": 1}
+    # The step of a refusal neither stops nor keeps driving to the look-alike's cells.
+    k = next(i for i, r in enumerate(rec.results) if "confirm" in r.trace)
+    assert rec.results[k].trace["mode"] != "goal" and rec.results[k].action != Action.STOP
+
+
+def test_without_the_check_it_stops_at_the_look_alike():
+    judge = ConfirmJudge()
+    _, rec = _run(judge, confirm=False)
+    pose = rec.poses[-1]
+    assert rec.results[-1].action == Action.STOP and box_distance(LOOKALIKE, pose.x, pose.y) <= 1.0
+    assert judge.asked == [] and all("confirm" not in r.trace for r in rec.results)
+
+
+def test_no_answer_stops_as_without_the_check():
+    judge = ConfirmJudge(fixed="none")
+    agent, rec = _run(judge)
+    pose, last = rec.poses[-1], rec.results[-1]
+    assert last.action == Action.STOP and box_distance(LOOKALIKE, pose.x, pose.y) <= 1.0
+    assert last.trace["confirm"] == {
+        "decision": agent.decisions,
+        "xy": last.trace["confirm"]["xy"],
+        "status": "late",
+        "outcome": "unanswered",
+    }
+    assert len(judge.asked) == 1 and judge.asked[0].frontiers == () and judge.asked[0].rgb is None
+
+
+def test_the_threshold_decides_and_a_refusal_expires():
+    # P(Yes) 0.4 everywhere: refused at 0.5, confirmed at 0.3.
+    _, rec = _run(ConfirmJudge(fixed=0.4), **{"vlm.confirm_threshold": 0.3})
+    assert rec.results[-1].trace["confirm"]["outcome"] == "confirmed"
+    # Refused everywhere with a short hold: the look-alike is asked about again once the hold ends.
+    judge = ConfirmJudge(fixed=0.4)
+    agent, rec = _run(judge, steps=200, **{"vlm.confirm_hold_steps": 10})
+    steps = [r.trace["step"] for r in rec.results if "confirm" in r.trace]
+    near_lookalike = [box_distance(LOOKALIKE, *r.frontier_xy[0]) <= 0.3 for r in judge.asked]
+    assert sum(near_lookalike) >= 2 and all(b - a > 10 for a, b in pairwise(steps))
+    assert rec.results[-1].action != Action.STOP and agent.confirm_counts["refused"] == len(steps)
+
+
+def test_with_few_steps_left_it_stops_without_asking():
+    judge = ConfirmJudge()
+    agent, rec = _run(judge, **{"vlm.confirm_min_budget_left": 1.0})
+    last, pose = rec.results[-1], rec.poses[-1]
+    assert last.action == Action.STOP and box_distance(LOOKALIKE, pose.x, pose.y) <= 1.0
+    assert (
+        last.trace["confirm"]["outcome"] == "skipped"
+        and last.trace["confirm"]["steps_left"] == 500 - last.trace["step"]
+    )
+    assert judge.asked == [] and dict(agent.confirm_counts) == {"skipped": 1}
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    hs.lists(hs.tuples(hs.floats(-5, 5), hs.floats(-5, 5), hs.integers(0, 100)), max_size=4),
+    hs.integers(0, 100),
+    hs.floats(0.0, 2.0),
+    hs.floats(-6, 6),
+    hs.floats(-6, 6),
+)
+def test_held_spots_and_away_from(refusals, step, radius, x, y):
+    rs = [Refusal(a, b, u) for a, b, u in refusals]
+    spots = held_spots(rs, step)
+    assert spots == [(r.x, r.y) for r in rs if step < r.until_step]
+    keep = bool(away_from(np.array([x]), np.array([y]), spots, radius)[0])
+    assert keep == all(math.hypot(x - sx, y - sy) > radius for sx, sy in spots)
+
+
+def test_away_from_by_hand():
+    xs, ys = np.array([[0.0, 1.0], [2.0, 3.0]]), np.zeros((2, 2))
+    np.testing.assert_array_equal(away_from(xs, ys, [(0.0, 0.0)], 1.0), [[False, False], [True, True]])
+    np.testing.assert_array_equal(away_from(xs, ys, [], 1.0), np.ones((2, 2), bool))
+    with pytest.raises(ValueError):
+        away_from(np.zeros(2), np.zeros(3), [(0.0, 0.0)], 1.0)
