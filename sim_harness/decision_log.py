@@ -158,7 +158,9 @@ class RunLog:
                 self._write(self.files["confirms"], rec)
             ev = trace.get("eval")
             if ev and ev.get("frontiers"):
-                judged = team.judged[i][-1] if team.judged[i] else None
+                # The step's last record of a frontier decision (not a stop confirmation's).
+                frontier_recs = [r for r in team.judged[i] if r.get("n_frontiers") != 0]
+                judged = frontier_recs[-1] if frontier_recs else None
                 self._write(self.files["decisions"], self._decision(base, i, agent, obs, trace, ev, judged))
             if obs.goal_detections:
                 for rec in self._detections_of(base, i, agent, obs, trace):

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as hs
 
 from edge.decision.actions import Action
-from edge.decision.agent import Agent
+from edge.decision.agent import Agent, Observation
 from edge.decision.confirm import Refusal, away_from, held_spots
 from edge.decision.goals import Goal
 from edge.decision.judge import JudgeAnswer
@@ -154,3 +154,24 @@ def test_away_from_by_hand():
     np.testing.assert_array_equal(away_from(xs, ys, [], 1.0), np.ones((2, 2), bool))
     with pytest.raises(ValueError):
         away_from(np.zeros(2), np.zeros(3), [(0.0, 0.0)], 1.0)
+
+
+@pytest.mark.parametrize(
+    ("p_yes", "asked_before", "expected"),
+    [(0.9, False, "STOP"), (0.1, False, "TURN_LEFT"), (0.9, True, "TURN_LEFT")],
+)
+def test_a_stop_with_nothing_left_to_explore_is_confirmed_too(p_yes, asked_before, expected):
+    """The DistGate fallback when no frontier is left asks like any other stop, and never asks a
+    second question in a step whose stop was just refused."""
+    judge = ConfirmJudge(fixed=p_yes)
+    cfg = make_cfg("sim_goat")
+    agent = Agent(cfg, judge=judge)
+    agent.start_goal(Goal("object", "chair"), 0.0)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    agent._obs = Observation(np.zeros((4, 4), np.float32), pose, 0.0)
+    cell = agent.grid.world_to_lattice(1.0, 0.0)
+    agent._candidates = lambda shared: (np.atleast_1d(cell[0]), np.atleast_1d(cell[1]))
+    trace = {"confirm": {"outcome": "refused"}} if asked_before else {}
+    assert agent._stop_nothing_left(pose, None, trace).name == expected
+    assert trace["proj_dist"] == pytest.approx(1.0, abs=0.05) and trace["stop_gate"]["allowed"]
+    assert len(judge.asked) == (0 if asked_before else 1)

@@ -382,7 +382,7 @@ class Agent:
                 self._evaluate(start, obs, shared, peer_targets, due, trace, late)
             if st.target is None:
                 trace["nothing_to_explore"] = True
-                return self._propose_stop(trace, trace["proj_dist"])
+                return self._stop_nothing_left(obs.pose, shared, trace)
             cell = st.target.cell
 
             def goal_mask(crop: MapCrop, cell=cell) -> np.ndarray:
@@ -1003,6 +1003,21 @@ class Agent:
         near = [m for x, y, m in self.state.matches if p and math.hypot(x - p.x, y - p.y) <= limit]
         return max(near) if near else None
 
+    def _stop_nothing_left(self, pose: Pose2D, shared: SharedMap, trace) -> Action:
+        """Nothing left to explore: STOP subject to DistGate and, near a candidate, to the judge's
+        Yes like any other stop (never a second question in a step that was just refused)."""
+        near = nearest_cell(self._candidates(shared), self.grid, pose.x, pose.y)
+        trace["proj_dist"] = None if near is None else near[2]
+        action = self._propose_stop(trace, trace["proj_dist"])
+        if action != Action.STOP or near is None:
+            return action
+        if "confirm" in trace or not self._confirmed(near, trace):
+            return self._rejected_action()
+        return action
+
+    def _rejected_action(self) -> Action:
+        return Action.FORWARD if self.cfg.stop_gate.rejected_action == "forward" else Action.TURN_LEFT
+
     def _propose_stop(self, trace, proj_dist: float | None) -> Action:
         gate = check_stop(
             proj_dist, self.cfg.stop_gate, self._match_near(), self.cfg.perception.match_threshold
@@ -1010,7 +1025,7 @@ class Agent:
         trace["stop_gate"] = {"allowed": gate.allowed, "reason": gate.reason}
         if gate.allowed:
             return Action.STOP
-        return Action.FORWARD if self.cfg.stop_gate.rejected_action == "forward" else Action.TURN_LEFT
+        return self._rejected_action()
 
     # --- stop confirmation (vlm.confirm_stops) --------------------------------------------------
 
@@ -1045,7 +1060,10 @@ class Agent:
         rec: dict[str, Any] = {"decision": self.decisions, "xy": [near[0], near[1]]}
         trace["confirm"] = rec
         if answer is None or answer.decision_id != request.decision_id or answer.gate is None:
-            rec["status"] = getattr(self.judge, "last_status", "no_answer") if answer is None else "stale"
+            if answer is None:
+                rec["status"] = getattr(self.judge, "last_status", "no_answer")
+            else:
+                rec["status"] = "stale" if answer.decision_id != request.decision_id else "no_gate"
             rec["outcome"] = "unanswered"
             self.confirm_counts["unanswered"] += 1
             return True
