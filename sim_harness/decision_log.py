@@ -63,6 +63,11 @@ def geodesic_near(backend, field, x: float, y: float, reach_m: float = 0.3) -> f
     return math.inf
 
 
+def instance_distance(backend, instances):
+    """(x, y) -> Euclidean metres to the nearest of the goal's instances (inf without any)."""
+    return lambda x, y: min((backend.distance_to_instance(x, y, g) for g in instances), default=math.inf)
+
+
 def room_lookup(scene):
     """(x, y) -> the name of the scene room containing the point, or None."""
     if scene is None or not getattr(scene, "rooms", None):
@@ -130,13 +135,12 @@ class RunLog:
         b = sim.backend
         field = b.view_point_field(subtask.instances)
         self._subtask = subtask
-        instances = subtask.instances
         self._truth = SubtaskTruth(
             self._position,
             subtask.category,
             lambda x, y: geodesic_near(b, field, x, y),
             room_lookup(getattr(b, "scene", None)),
-            lambda x, y: min((b.distance_to_instance(x, y, g) for g in instances), default=math.inf),
+            instance_distance(b, subtask.instances),
             f"{sim.episode.scene_id}/{sim.episode.episode_id}/{self._position}",
         )
         if self.vlm is not None:
@@ -238,7 +242,7 @@ class RunLog:
             return
         threshold = self.cfg.projector.confidence_threshold
         instances = () if self._subtask is None else self._subtask.instances
-        backend = self._sim.backend
+        to_goal = instance_distance(self._sim.backend, instances)
         # The frame's view on the tiled map, as the mapper checked the detection against it.
         rect = frame.view[0] if frame.view is not None else (0, 0, 0, 0)
         explored = mapper.occupancy.window(rect).explored
@@ -256,7 +260,7 @@ class RunLog:
             if proj.accepted:
                 wx, wy = agent.grid.cell_to_world(proj.rows, proj.cols)
                 xy = [float(np.median(wx)), float(np.median(wy))]
-                d_goal = min((backend.distance_to_instance(*xy, g) for g in instances), default=math.inf)
+                d_goal = to_goal(*xy)
             self.counts["detections"] += 1
             yield {
                 **base,

@@ -148,6 +148,10 @@ class ReplayJudge:
                 f"{self.where}: agent {self.agent} decision {request.decision_id} judged "
                 f"{len(request.frontiers)} frontiers, the recording {rec['n_frontiers']}"
             )
+            # An answer to another question (the replay diverged): no answer, as the runtime's
+            # replay judge does, rather than one that cannot fit this decision's frontiers.
+            self.last_status, self.last_detail = "replay_mismatch", None
+            return None
         self.last_status, self.last_detail = rec["status"], rec["detail"]
         return _answer_of(request.decision_id, rec["answer"])
 

@@ -5,6 +5,7 @@ and the calibration tool reads both the run and its recording."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import shutil
 
@@ -178,3 +179,38 @@ def test_stop_confirmations_are_logged_with_truth_and_replay_identically(tmp_pat
     assert sum(a["n_frontiers"] == 0 for a in answers) == len(asked)  # confirmations are recorded
     report = replay(out / "recording")
     assert report.identical, report.mismatches
+
+
+def test_both_replay_judges_give_no_answer_to_a_question_the_recording_answered_differently():
+    """Once a replay diverges, a recorded confirmation (no frontiers) can meet a frontier decision
+    under the same id: neither replay judge hands it over (it could not fit), the harness's names it."""
+    from edge.decision.frontiers import Frontier
+    from edge.decision.goals import Goal
+    from edge.decision.judge import JudgeAnswer, JudgeRequest, answer_to_json
+    from edge.geometry.transforms import Pose2D
+    from edge.runtime.interfaces import VLMAnswerRecord
+    from edge.runtime.judges import ReplayJudge as RuntimeReplay
+    from sim_harness.judge_record import ReplayJudge as HarnessReplay
+
+    confirm = JudgeAnswer(5, (), 0.9)
+    fr = tuple(Frontier((i, i), 10, 0.5, 0.5, 3.0) for i in range(3))
+    req = JudgeRequest(5, 0, 1, Goal("object", "bed"), Pose2D(0, 0, 0), fr, ((0, 0),) * 3, None)
+    harness = HarnessReplay(0)
+    harness.expect(
+        [
+            {
+                "decision": 5,
+                "n_frontiers": 0,
+                "status": "ok",
+                "detail": None,
+                "answer": answer_to_json(confirm),
+            }
+        ],
+        "step 7",
+    )
+    assert harness.judge(req) is None and harness.last_status == "replay_mismatch"
+    assert harness.drain() == ["step 7: agent 0 decision 5 judged 3 frontiers, the recording 0"]
+    runtime = RuntimeReplay([VLMAnswerRecord(5, 0.0, confirm, "ok", None)])
+    assert runtime.judge(req) is None and runtime.last_status == "replay_mismatch"
+    # The same record answers the question it was recorded for.
+    assert runtime.judge(dataclasses.replace(req, frontiers=(), purpose="confirm")) == confirm

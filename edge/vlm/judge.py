@@ -220,11 +220,7 @@ class VLMJudge:
             request.pose,
             [(c, request.frontier_xy[i]) for c, i in zip(letters, marked, strict=True)],
         )
-        goal_img = (
-            []
-            if request.goal.image is None
-            else [image_url(request.goal.image, v.image_max_side, v.jpeg_quality)]
-        )
+        goal_img = self._goal_images(request)
         view = [ego_url] if ego_url else []
         k, gen = v.max_tokens_classify, v.max_tokens_generate
         bodies = {
@@ -263,16 +259,18 @@ class VLMJudge:
         }
         return PreparedDecision({s: bodies[s] for s in self.stages}, marked, letters)
 
+    def _goal_images(self, request: JudgeRequest) -> list[str]:
+        """The goal photo as a data URL for an image goal, else nothing."""
+        if request.goal.image is None:
+            return []
+        return [image_url(request.goal.image, self.v.image_max_side, self.v.jpeg_quality)]
+
     def prepare_confirm(self, request: JudgeRequest) -> dict:
         """The confirmation call: the view with the candidate lettered A, the goal photo if any."""
         v = self.v
         ego, _ = egocentric(request, [0])
         view = [] if ego is None else [image_url(ego, v.image_max_side, v.jpeg_quality)]
-        goal_img = (
-            []
-            if request.goal.image is None
-            else [image_url(request.goal.image, v.image_max_side, v.jpeg_quality)]
-        )
+        goal_img = self._goal_images(request)
         hdr = prompts.header(
             request.goal,
             request.goal_index,
