@@ -103,6 +103,32 @@ def label_detections(
     return out, counts
 
 
+def label_confirms(records: Iterable[dict], operator, on_goal_m: float | None) -> tuple[list[Labelled], dict]:
+    """Answered stop confirmations, labelled by whether the candidate asked about was on the goal.
+    A robot log is labelled from the operator's positions only: its own accepted STOPs were decided
+    by these very answers, so labelling by them would call every Yes right."""
+    out: list[Labelled] = []
+    counts = {"confirmations": 0, "unanswered": 0, "no_truth": 0}
+    for rec in records:
+        counts["confirmations"] += 1
+        p = rec.get("p_yes")
+        if p is None:  # skipped with few steps left, or no answer in time
+            counts["unanswered"] += 1
+            continue
+        truth = rec.get("truth")
+        if truth is not None:
+            positive = landed_on_goal(truth.get("d_goal_m"), ON_GOAL_M if on_goal_m is None else on_goal_m)
+        else:
+            g = goal_position(rec, {}, operator)
+            if g is None:
+                counts["no_truth"] += 1
+                continue
+            d = math.hypot(rec["xy"][0] - g[0], rec["xy"][1] - g[1])
+            positive = landed_on_goal(d, ON_GOAL_POINT_M if on_goal_m is None else on_goal_m)
+        out.append(Labelled(float(p), positive, rec["where"]))
+    return out, counts
+
+
 # --- sweeps ------------------------------------------------------------------------------------
 
 
@@ -189,14 +215,16 @@ def at(rows: list[dict], t: float) -> dict:
     return min(rows, key=lambda r: abs(r["threshold"] - t))
 
 
-def tradeoff(outcomes: list[dict]) -> list[dict]:
-    """Runs grouped by their gate threshold (runs at one threshold are pooled by subtask count).
-    Raises when the groups did not run the same subtasks: a trade-off compares like with like."""
+def tradeoff(outcomes: list[dict], key: str = "gate_threshold") -> list[dict]:
+    """Runs grouped by the threshold ``key`` they ran at (``gate_threshold`` or
+    ``confirm_threshold``; runs at one threshold are pooled by subtask count). Raises when the
+    groups did not run the same subtasks: a trade-off compares like with like."""
+    what = key.split("_")[0]
     groups: dict[float, list[dict]] = {}
     for o in outcomes:
-        if o.get("gate_threshold") is None:
-            raise CalibrationError(f"{o['where']}: run.gate_threshold missing (rerun with this sim_harness)")
-        groups.setdefault(round(float(o["gate_threshold"]), 4), []).append(o)
+        if o.get(key) is None:
+            raise CalibrationError(f"{o['where']}: run.{key} missing (rerun with this sim_harness)")
+        groups.setdefault(round(float(o[key]), 4), []).append(o)
     sets = {t: sorted(k for o in g for k in o["subtasks"]) for t, g in groups.items()}
     ref_t = min(sets)
     for t, keys in sets.items():
@@ -204,7 +232,7 @@ def tradeoff(outcomes: list[dict]) -> list[dict]:
             a = groups[ref_t][0]["where"]
             b = groups[t][0]["where"]
             raise CalibrationError(
-                f"mixed goals: {b} (gate {t:.2f}) and {a} (gate {ref_t:.2f}) ran different subtasks; "
+                f"mixed goals: {b} ({what} {t:.2f}) and {a} ({what} {ref_t:.2f}) ran different subtasks; "
                 "compare runs of the same episodes"
             )
     table = []
@@ -212,12 +240,12 @@ def tradeoff(outcomes: list[dict]) -> list[dict]:
         g = groups[t]
         n = sum(o["n_subtasks"] or 0 for o in g)
 
-        def pooled(key, g=g, n=n):
-            return sum((o[key] or 0.0) * (o["n_subtasks"] or 0) for o in g) / n if n else math.nan
+        def pooled(name, g=g, n=n):
+            return sum((o[name] or 0.0) * (o["n_subtasks"] or 0) for o in g) / n if n else math.nan
 
         table.append(
             {
-                "gate_threshold": t,
+                key: t,
                 "runs": len(g),
                 "n_subtasks": n,
                 "subtask_sr": pooled("subtask_sr"),

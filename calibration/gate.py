@@ -1,16 +1,19 @@
-"""Tune the is-worth gate threshold (and the detector confidence threshold) from logged runs.
+"""Tune the is-worth gate threshold (and the detector and stop-confirmation thresholds) from logged runs.
 
     python -m calibration.gate --runs DIR [DIR ...] --out DIR [--goals goals.yaml] [--criterion youden]
-    python -m calibration.gate sweep --thresholds 0.4,0.5,0.6,0.7 [--out DIR] -- <sim_harness run args>
+    python -m calibration.gate sweep --thresholds 0.4,0.5,0.6,0.7 [--param gate|confirm] [--out DIR] \
+        -- <sim_harness run args>
 
 The first form labels every gate decision by whether the frontier it judged led towards the goal
 (simulator truth; on the robot, the goal position the run confirmed or the operator's YAML), sweeps
 the threshold over [0, 1], marks 0.50 and 0.60, recommends one by the stated criterion and writes
 ``OUT/gate.yaml`` (a config overlay ``edge config check`` accepts), ``OUT/pr_curve.png``,
 ``OUT/gate_report.json``; with logged detections also the detector confidence threshold
-(``OUT/detector_curve.png``), and with runs at several thresholds ``OUT/tradeoff.png``. The second
-form runs the harness once per threshold and tabulates SR, SPL and the failure split, then analyses
-the runs it made.
+(``OUT/detector_curve.png``), with logged stop confirmations (``vlm.confirm_stops``) also
+``vlm.confirm_threshold`` (``OUT/confirm_curve.png``), and with runs at several thresholds
+``OUT/tradeoff.png``. The second form runs the harness once per threshold (the gate's, or with
+``--param confirm`` the confirmation's) and tabulates SR, SPL and the failure split, then analyses
+the runs it made. Robot logs are ``edge run --record`` MCAP recordings (``mcap_run.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from calibration.readers import CalibrationError, open_run
 from edge.config.loader import ConfigError, load, load_file, profile_names, to_yaml
 
 DETECTOR_CRITERION = "f05"
+CONFIRM_CRITERION = "precision:0.9"
 
 
 # --- analyse -----------------------------------------------------------------------------------
@@ -82,11 +86,12 @@ def analyse(
     criterion: str = "youden",
     extends: str = "go1",
     on_goal_m: float | None = None,
+    confirm_criterion: str = CONFIRM_CRITERION,
 ) -> dict[str, Any]:
     if extends not in profile_names():
         raise CalibrationError(f"--extends must be one of {', '.join(profile_names())}, got {extends!r}")
     goals = load_goals(goals_file)
-    gate_items, det_items, outcomes, per_run = [], [], [], []
+    gate_items, det_items, confirm_items, outcomes, per_run = [], [], [], [], []
     for path in runs:
         run = open_run(path)
         decisions = list(run.decisions())
@@ -97,12 +102,14 @@ def analyse(
         operator = _operator_for(run, decisions, goals, goals_file)
         items, counts = analysis.label_gate(decisions, confirmed, operator, source)
         dets, dcounts = analysis.label_detections(run.detections(), confirmed, operator, on_goal_m)
+        asks, ccounts = analysis.label_confirms(run.confirmations(), operator, on_goal_m)
         gate_items += items
         det_items += dets
+        confirm_items += asks
         o = run.outcome()
         if o is not None:
             outcomes.append(o)
-        per_run.append({"run": str(run.path), "reader": type(run).__name__, **counts, **dcounts})
+        per_run.append({"run": str(run.path), "reader": type(run).__name__, **counts, **dcounts, **ccounts})
     out.mkdir(parents=True, exist_ok=True)
     rows = analysis.sweep(gate_items)
     tau, why = analysis.recommend(rows, criterion)
@@ -123,9 +130,11 @@ def analyse(
     }
     overlay: dict[str, Any] = {"scoring": {"gate_threshold": tau}}
     report["detector"] = _detector(det_items, out, overlay)
-    if len({o["gate_threshold"] for o in outcomes}) >= 2:
-        table = analysis.tradeoff(outcomes)
-        plots.tradeoff_figure(out / "tradeoff.png", table)
+    report["confirm"] = _confirm(confirm_items, out, overlay, confirm_criterion)
+    key = _varied(outcomes)
+    if key is not None:
+        table = analysis.tradeoff(outcomes, key)
+        plots.tradeoff_figure(out / "tradeoff.png", table, key)
         report["tradeoff"] = table
     _write_overlay(out / "gate.yaml", extends, overlay, report, runs)
     (out / "gate_report.json").write_text(json.dumps(report, indent=1) + "\n")
@@ -152,6 +161,40 @@ def _detector(items: list, out: Path, overlay: dict) -> dict[str, Any]:
     return {"n": len(items), "positives": pos, "criterion": why, "recommended": t, "at": analysis.at(rows, t)}
 
 
+def _confirm(items: list, out: Path, overlay: dict, criterion: str) -> dict[str, Any]:
+    """The stop confirmation's threshold (``vlm.confirm_threshold``), from the answered questions."""
+    if not items:
+        return {
+            "n": 0,
+            "note": "no answered stop confirmations (vlm.confirm_stops off, or a robot log without --goals)",
+        }
+    pos = sum(i.positive for i in items)
+    if pos in (0, len(items)):
+        return {"n": len(items), "note": "confirmations need both labels (on the goal and off it) to tune"}
+    rows = analysis.sweep(items)
+    t, why = analysis.recommend(rows, criterion)
+    marks = {"0.50": 0.5, f"rec {t:.2f}": t}
+    plots.pr_figure(out / "confirm_curve.png", rows, marks, "stop confirmation")
+    overlay["vlm"] = {"confirm_threshold": t}
+    return {
+        "n": len(items),
+        "positives": pos,
+        "label": "the candidate asked about was on the goal",
+        "criterion": why,
+        "recommended": t,
+        "at": {k: analysis.at(rows, v) for k, v in marks.items()},
+        "curve": rows,
+    }
+
+
+def _varied(outcomes: list[dict]) -> str | None:
+    """The threshold the runs differ in (the gate's first), if they differ in one."""
+    for key in ("gate_threshold", "confirm_threshold"):
+        if len({o.get(key) for o in outcomes}) >= 2:
+            return key
+    return None
+
+
 def _write_overlay(path: Path, extends: str, overlay: dict, report: dict, runs: list[str]) -> None:
     g = report["gate"]
     rec = g["at"][f"rec {g['recommended']:.2f}"]
@@ -163,6 +206,9 @@ def _write_overlay(path: Path, extends: str, overlay: dict, report: dict, runs: 
     if "recommended" in report["detector"]:
         d = report["detector"]
         lines.append(f"# Detector ({d['n']} projected detections): {d['criterion']}.")
+    if "recommended" in report["confirm"]:
+        c = report["confirm"]
+        lines.append(f"# Stop confirmation ({c['n']} answered questions): {c['criterion']}.")
     body = yaml.safe_dump({"extends": extends, **overlay}, sort_keys=False)
     path.write_text("\n".join(lines) + "\n" + body)
     try:
@@ -195,12 +241,24 @@ def print_report(report: dict, out: Path) -> None:
         )
     else:
         print(f"detector: {d['note']}")
-    for row in report.get("tradeoff", []):
+    c = report["confirm"]
+    if "recommended" in c:
+        r = c["at"][f"rec {c['recommended']:.2f}"]
         print(
-            f"  gate {row['gate_threshold']:.2f}: SR {row['subtask_sr']:.3f}, false stops "
+            f"stop confirmation: {c['n']} answered questions ({c['positives']} on the goal); recommended "
+            f"threshold {c['recommended']:.2f} (precision {_p(r['precision'])}, recall {_p(r['recall'])}): "
+            f"{c['criterion']}"
+        )
+    else:
+        print(f"stop confirmation: {c['note']}")
+    for row in report.get("tradeoff", []):
+        key = next(k for k in row if k.endswith("_threshold"))
+        print(
+            f"  {key.split('_')[0]} {row[key]:.2f}: SR {row['subtask_sr']:.3f}, false stops "
             f"{row['false_stop_rate']:.3f}, budget exhausted {row['budget_exhausted_rate']:.3f} of subtasks"
         )
-    extra = ", tradeoff.png" if "tradeoff" in report else ""
+    extra = ", confirm_curve.png" if "recommended" in c else ""
+    extra += ", tradeoff.png" if "tradeoff" in report else ""
     print(f"wrote {out / 'gate.yaml'}, {out / 'pr_curve.png'}, {out / 'gate_report.json'}{extra}")
 
 
@@ -230,10 +288,17 @@ def _without(args: list[str], name: str) -> list[str]:
     return out
 
 
-def sweep(thresholds: list[float], out: Path, harness_args: list[str]) -> list[dict]:
+SWEPT = {  # --param NAME: (config section, key, run directory prefix)
+    "gate": ("scoring", "gate_threshold", "tau"),
+    "confirm": ("vlm", "confirm_threshold", "confirm"),
+}
+
+
+def sweep(thresholds: list[float], out: Path, harness_args: list[str], param: str = "gate") -> list[dict]:
+    section, key, prefix = SWEPT[param]
     if _option(harness_args, "--vlm") is None:
         raise CalibrationError(
-            "sweep: the harness arguments have no --vlm, so the gate has nothing to gate "
+            f"sweep: the harness arguments have no --vlm, so the {param} threshold has nothing to act on "
             "(add e.g. -- --vlm sim --limit 5)"
         )
     profile = _option(harness_args, "--profile") or "sim_goat"
@@ -241,16 +306,17 @@ def sweep(thresholds: list[float], out: Path, harness_args: list[str]) -> list[d
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for t in thresholds:
-        run_dir = out / f"tau_{t:.2f}"
+        run_dir = out / f"{prefix}_{t:.2f}"
         run_dir.mkdir(parents=True, exist_ok=True)
         overlay = run_dir / "profile.yaml"
         if profile in profile_names():
-            overlay.write_text(f"extends: {profile}\nscoring:\n  gate_threshold: {t}\n")
+            doc: dict[str, Any] = {"extends": profile, section: {key: t}}
         else:
-            cfg = load(profile)
-            doc = yaml.safe_load(to_yaml(cfg))
-            doc["scoring"]["gate_threshold"] = t
-            overlay.write_text(yaml.safe_dump(doc, sort_keys=False))
+            doc = yaml.safe_load(to_yaml(load(profile)))
+            doc[section][key] = t
+        if param == "confirm":
+            doc.setdefault("vlm", {})["confirm_stops"] = True  # the threshold acts only when asked
+        overlay.write_text(yaml.safe_dump(doc, sort_keys=False))
         cmd = [
             sys.executable,
             "-m",
@@ -262,14 +328,15 @@ def sweep(thresholds: list[float], out: Path, harness_args: list[str]) -> list[d
             "--out",
             str(run_dir),
         ]
-        print(f"sweep: gate {t:.2f}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+        print(f"sweep: {param} {t:.2f}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
         done = subprocess.run(cmd, check=False)
         if done.returncode != 0:
-            raise CalibrationError(f"sweep: the harness run at gate {t:.2f} failed (exit {done.returncode})")
+            why = f"exit {done.returncode}"
+            raise CalibrationError(f"sweep: the harness run at {param} {t:.2f} failed ({why})")
         m = json.loads((run_dir / "metrics.json").read_text())
         rows.append(
             {
-                "gate_threshold": t,
+                key: t,
                 "subtask_sr": m["subtask_sr"],
                 "spl": m["spl"],
                 "false_stop_share": m["false_stop_share"],
@@ -289,11 +356,13 @@ def sweep(thresholds: list[float], out: Path, harness_args: list[str]) -> list[d
 
 
 def print_sweep(rows: list[dict], out: Path) -> None:
-    print(f"sweep of the gate threshold: {rows[0]['vlm']}")
-    print("  gate  subtask SR  SPL    false-stop share  budget-exhausted share  subtasks")
+    key = next(k for k in rows[0] if k.endswith("_threshold"))
+    name = key.split("_")[0]
+    print(f"sweep of the {name} threshold: {rows[0]['vlm']}")
+    print(f"  {name:<7} subtask SR  SPL    false-stop share  budget-exhausted share  subtasks")
     for r in rows:
         print(
-            f"  {r['gate_threshold']:.2f}  {r['subtask_sr']:>10.3f}  {r['spl']:.3f}  "
+            f"  {r[key]:<7.2f} {r['subtask_sr']:>10.3f}  {r['spl']:.3f}  "
             f"{r['false_stop_share']:>16.2f}  {r['budget_exhausted_share']:>22.2f}  {r['n_subtasks']:>8}"
         )
     print("  (shares are of the failed subtasks)")
@@ -322,10 +391,16 @@ def main(argv: list[str] | None = None) -> int:
             own = rest[: rest.index("--")] if "--" in rest else rest
             p = argparse.ArgumentParser(prog="python -m calibration.gate sweep", description=__doc__)
             p.add_argument("--thresholds", type=_thresholds, required=True)
+            p.add_argument(
+                "--param",
+                choices=sorted(SWEPT),
+                default="gate",
+                help="gate: scoring.gate_threshold (default); confirm: vlm.confirm_threshold",
+            )
             p.add_argument("--out", default="out/gate_sweep")
             a = p.parse_args(own)
             out = Path(a.out)
-            rows = sweep(a.thresholds, out, harness)
+            rows = sweep(a.thresholds, out, harness, a.param)
             print_sweep(rows, out)
             report = analyse([r["run"] for r in rows], out / "analysis")
             print_report(report, out / "analysis")
@@ -339,9 +414,14 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument(
             "--on-goal-m", type=float, default=None, help="a detection within this lands on the goal"
         )
+        p.add_argument(
+            "--confirm-criterion",
+            default=CONFIRM_CRITERION,
+            help=f"for vlm.confirm_threshold: {CONFIRM_CRITERION} (default), youden, f1, f05",
+        )
         a = p.parse_args(argv)
         out = Path(a.out)
-        report = analyse(a.runs, out, a.goals, a.criterion, a.extends, a.on_goal_m)
+        report = analyse(a.runs, out, a.goals, a.criterion, a.extends, a.on_goal_m, a.confirm_criterion)
         print_report(report, out)
         return 0
     except CalibrationError as exc:

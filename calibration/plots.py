@@ -96,18 +96,17 @@ def pr_figure(path: Path, rows: list[dict], marks: dict[str, float], title: str)
     save(path, pr, by_t)
 
 
-def tradeoff_figure(path: Path, table: list[dict]) -> None:
+def tradeoff_figure(path: Path, table: list[dict], key: str = "gate_threshold") -> None:
+    xlabel = key.replace("_", " ")
     ymax = max([0.05] + [max(r["false_stop_rate"], r["budget_exhausted_rate"]) for r in table]) * 1.15
-    p = Panel(
-        "false stops vs budget exhaustion (share of subtasks)", "gate threshold", "share", ymax=min(1.0, ymax)
-    )
-    ts = [r["gate_threshold"] for r in table]
+    p = Panel("false stops vs budget exhaustion (share of subtasks)", xlabel, "share", ymax=min(1.0, ymax))
+    ts = [r[key] for r in table]
     p.line(ts, [r["false_stop_rate"] for r in table], "false stop", COLOURS[4])
     p.line(ts, [r["budget_exhausted_rate"] for r in table], "budget exhausted", COLOURS[1])
     for r in table:
-        p.mark(r["gate_threshold"], r["false_stop_rate"], "", COLOURS[4])
-        p.mark(r["gate_threshold"], r["budget_exhausted_rate"], "", COLOURS[1])
-    q = Panel("subtask SR and SPL", "gate threshold", "value")
+        p.mark(r[key], r["false_stop_rate"], "", COLOURS[4])
+        p.mark(r[key], r["budget_exhausted_rate"], "", COLOURS[1])
+    q = Panel("subtask SR and SPL", xlabel, "value")
     q.line(ts, [r["subtask_sr"] for r in table], "subtask SR", COLOURS[2])
     q.line(ts, [r["spl"] for r in table], "SPL", COLOURS[0])
     save(path, p, q)

@@ -5,11 +5,14 @@ frontiers with map-frame positions, gate score and threshold, the marked frontie
 gate judged, optional ``truth`` distances) and *detection* records (confidence, where the
 projection landed, optional ``truth``), plus the goal positions the run itself confirmed and the
 run's outcome when it has one. Every record carries ``where`` (file:line) and ``goal_key`` (one
-goal pursuit), so a problem can be named precisely.
+goal pursuit), so a problem can be named precisely. *Confirmation* records
+(``vlm.confirm_stops``) are the judge's Yes/No before a STOP: where the candidate was, P(Yes), the
+outcome, optional ``truth``.
 
-Readers: ``HarnessRun`` (a ``sim_harness run`` output directory) and ``Recording`` (a parity
-recording, or any directory with ``meta.json`` + ``events.jsonl``). A robot MCAP reader is one
-more class with the same four methods and an ``accepts`` test, added to ``READERS``.
+Readers: ``HarnessRun`` (a ``sim_harness run`` output directory), ``Recording`` (a parity
+recording, or any directory with ``meta.json`` + ``events.jsonl``) and ``McapRun``
+(``calibration/mcap_run.py``: the robot's ``edge run --record`` MCAP). Each has the same methods and
+an ``accepts`` test.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ class RunReader(Protocol):
     def accepts(cls, path: Path) -> bool: ...
     def decisions(self) -> Iterator[dict[str, Any]]: ...
     def detections(self) -> Iterator[dict[str, Any]]: ...
+    def confirmations(self) -> Iterator[dict[str, Any]]: ...
     def confirmed_goals(self) -> dict[str, tuple[float, float]]: ...
     def outcome(self) -> dict[str, Any] | None: ...
 
@@ -56,6 +60,41 @@ def _jsonl(path: Path) -> Iterator[tuple[str, dict]]:
                 yield f"{path}:{n}", json.loads(line)
             except json.JSONDecodeError as exc:
                 raise CalibrationError(f"{path}:{n}: not JSON ({exc.msg})") from None
+
+
+def trace_decision(ev: dict, pose: Pose2D, grid: GridSpec, gate_threshold: float) -> dict[str, Any]:
+    """A decision record from a decision trace's ``eval`` (frontier anchors are lattice cells)."""
+    cells = [f["anchor"] for f in ev["frontiers"]]
+    xs, ys = grid.cell_to_world([c[0] for c in cells], [c[1] for c in cells])
+    xy = [(float(x), float(y)) for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)]
+    marked = list((ev.get("vlm") or {}).get("marked") or [])
+    return {
+        "pose": [pose.x, pose.y, pose.yaw],
+        "scoring": ev.get("scoring", ev.get("policy")),
+        "gate": ev.get("gate"),
+        "gate_open": ev.get("gate_open"),
+        "gate_threshold": gate_threshold,
+        "marked": marked,
+        "judged": judged_frontier(pose, xy, marked),
+        "frontiers": [{"xy": list(p)} for p in xy],
+        "truth": None,
+    }
+
+
+def detection_record(det, proj, grid: GridSpec, threshold: float) -> dict[str, Any]:
+    """A detection record from a detection and its fresh projection (below-threshold ones too)."""
+    xy = None
+    if proj.accepted:
+        wx, wy = grid.cell_to_world(proj.rows, proj.cols)
+        xy = [float(np.median(wx)), float(np.median(wy))]
+    return {
+        "confidence": det.confidence,
+        "label": det.label,
+        "reason": "low_confidence" if det.confidence < threshold else proj.reason,
+        "projection": proj.reason,
+        "xy": xy,
+        "truth": None,
+    }
 
 
 class HarnessRun:
@@ -79,6 +118,12 @@ class HarnessRun:
             for where, rec in _jsonl(path):
                 yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
 
+    def confirmations(self) -> Iterator[dict[str, Any]]:
+        path = self.path / "confirms.jsonl"
+        if path.is_file():
+            for where, rec in _jsonl(path):
+                yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+
     def confirmed_goals(self) -> dict[str, tuple[float, float]]:
         return {}  # simulation logs carry the truth itself
 
@@ -98,6 +143,7 @@ class HarnessRun:
         return {
             "where": str(path),
             "gate_threshold": run.get("gate_threshold"),
+            "confirm_threshold": run.get("confirm_threshold"),
             "vlm": run.get("vlm"),
             "subtask_sr": sr,
             "spl": m.get("spl"),
@@ -161,24 +207,20 @@ class Recording:
             with self._obs(rec["index"]) as z:
                 poses = [tuple(float(v) for v in z[f"a{i}_pose"]) for i in range(self.n)]
             for i, ev in evals:
-                pose = Pose2D(*poses[i])
-                cells = [f["anchor"] for f in ev["frontiers"]]
-                xs, ys = self.grid.cell_to_world([c[0] for c in cells], [c[1] for c in cells])
-                xy = [(float(x), float(y)) for x, y in zip(np.atleast_1d(xs), np.atleast_1d(ys), strict=True)]
-                marked = list((ev.get("vlm") or {}).get("marked") or [])
                 yield {
                     **self._goal_fields(where, g),
                     "agent": i,
-                    "pose": list(poses[i]),
-                    "scoring": ev.get("scoring", ev.get("policy")),
-                    "gate": ev.get("gate"),
-                    "gate_open": ev.get("gate_open"),
-                    "gate_threshold": threshold,
-                    "marked": marked,
-                    "judged": judged_frontier(pose, xy, marked),
-                    "frontiers": [{"xy": list(p)} for p in xy],
-                    "truth": None,
+                    **trace_decision(ev, Pose2D(*poses[i]), self.grid, threshold),
                 }
+
+    def confirmations(self) -> Iterator[dict[str, Any]]:
+        for where, g, rec in self._steps():
+            if rec.get("type") != "step":
+                continue
+            for i, trace in enumerate(rec["traces"]):
+                c = (trace or {}).get("confirm")
+                if c:
+                    yield {**self._goal_fields(where, g), "agent": i, **c, "truth": None}
 
     def confirmed_goals(self) -> dict[str, tuple[float, float]]:
         """Per goal pursuit: where its first accepted STOP said the goal was (the candidate it drove to)."""
@@ -213,19 +255,10 @@ class Recording:
                 dets = None if o.goal_detections is None else list(o.goal_detections)
                 report = m.update(o.depth, o.pose, o.relevance, dets)
                 for det, proj in zip(dets or (), report.projections, strict=True):
-                    xy = None
-                    if proj.accepted:
-                        wx, wy = self.grid.cell_to_world(proj.rows, proj.cols)
-                        xy = [float(np.median(wx)), float(np.median(wy))]
                     yield {
                         **self._goal_fields(where, g),
                         "agent": i,
-                        "confidence": det.confidence,
-                        "label": det.label,
-                        "reason": "low_confidence" if det.confidence < threshold else proj.reason,
-                        "projection": proj.reason,
-                        "xy": xy,
-                        "truth": None,
+                        **detection_record(det, proj, self.grid, threshold),
                     }
 
     def outcome(self) -> dict[str, Any] | None:
@@ -236,15 +269,17 @@ READERS: list[type] = [HarnessRun, Recording]
 
 
 def open_run(path: str | Path) -> RunReader:
+    from calibration.mcap_run import McapRun  # it imports this module's CalibrationError
+
     p = Path(path)
     if not p.exists():
         raise CalibrationError(f"{p}: no such directory")
-    for reader in READERS:
+    for reader in (*READERS, McapRun):
         if reader.accepts(p):
             return reader(p)
     if (p / "recording").is_dir() and Recording.accepts(p / "recording"):
         return Recording(p / "recording")
     raise CalibrationError(
-        f"{p}: neither a harness output (decisions.jsonl: rerun with this version of sim_harness) "
-        "nor a recording (meta.json + events.jsonl)"
+        f"{p}: neither a harness output (decisions.jsonl: rerun with this version of sim_harness), "
+        "a recording (meta.json + events.jsonl) nor an MCAP recording (edge run --record)"
     )

@@ -667,6 +667,7 @@ def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict, perception=N
         "vlm": vlm_text,
         "vlm_params": vlm_params,
         "gate_threshold": cfg.scoring.gate_threshold,
+        "confirm_threshold": cfg.vlm.confirm_threshold if cfg.vlm.confirm_stops else None,
         "policy": cfg.decision.policy,
         "agents": opts.agents,
         "success_rule": opts.rule,

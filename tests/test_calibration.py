@@ -1,6 +1,6 @@
 """calibration.gate on hand-built logs: labels, the sweep by hand, the criterion recovering a
-simulated VLM's bias, the detector threshold, the trade-off, the robot path (operator goals), the
-bad-input lines, and the harness sweep."""
+simulated VLM's bias, the detector threshold, the stop confirmation's threshold, the trade-off, the
+robot path (operator goals, MCAP recordings), the bad-input lines, and the harness sweeps."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from calibration.gate import main as calibrate
 from calibration.labels import best_index, landed_on_goal, leads_towards
 from edge.cli import main as edge_main
 from edge.config.loader import load_file
-from sim_harness.sim_vlm import SimVLMParams, gate_probability
+from sim_harness.sim_vlm import SimVLMParams, confirm_probability, gate_probability
 
 
 def test_label_rules_by_hand():
@@ -264,10 +264,190 @@ def test_sweep_runs_the_harness_per_threshold_and_tabulates(tmp_path, capsys):
     ]
     assert calibrate(args) == 0
     text = capsys.readouterr().out
-    assert "gate  subtask SR" in text and "SIMULATED VLM" in text
+    assert "gate    subtask SR" in text and "SIMULATED VLM" in text
     rows = json.loads((out / "sweep.json").read_text())
     assert [r["gate_threshold"] for r in rows] == [0.3, 0.9]
     for r in rows:
         m = json.loads((out / f"tau_{r['gate_threshold']:.2f}" / "metrics.json").read_text())
         assert m["run"]["gate_threshold"] == r["gate_threshold"] and r["subtask_sr"] == m["subtask_sr"]
     assert (out / "analysis" / "gate.yaml").is_file() and (out / "analysis" / "tradeoff.png").is_file()
+
+
+def _confirms(n, params, rng, truth=True, goal="object: stove"):
+    """Stop confirmations at candidates on the goal at (5, 0) (70 %) or 2 m off it, P(Yes) drawn
+    from the simulated VLM's confirm model; every fifth one unanswered."""
+    out = []
+    for k in range(n):
+        on = bool(rng.random() < 0.7)
+        x = 5.0 if on else 3.0
+        rec = {
+            "scene": "s",
+            "episode": "0",
+            "subtask": k % 3,
+            "goal": goal,
+            "agent": 0,
+            "step": k,
+            "xy": [x, 0.0],
+            "threshold": 0.5,
+            "truth": {"d_goal_m": 0.0 if on else 2.0} if truth else None,
+        }
+        if k % 5 == 4:
+            rec.update(outcome="unanswered", status="late")
+        else:
+            p = confirm_probability(on, params, float(rng.standard_normal()), rng)
+            rec.update(p_yes=p, outcome="confirmed" if p >= 0.5 else "refused")
+        out.append(rec)
+    return out
+
+
+def _write_confirms(path, confirms):
+    (path / "confirms.jsonl").write_text("".join(json.dumps(c) + "\n" for c in confirms))
+
+
+def test_sweep_of_confirmations_by_hand():
+    L = analysis.Labelled
+    # P(Yes) at the goal 0.9, 0.8, 0.6, 0.4; at look-alikes 0.7, 0.55, 0.2.
+    items = [L(p, True, "") for p in (0.9, 0.8, 0.6, 0.4)] + [L(p, False, "") for p in (0.7, 0.55, 0.2)]
+    rows = analysis.sweep(items)
+    r = analysis.at(rows, 0.5)  # Yes: 0.9, 0.8, 0.6 right, 0.7, 0.55 wrong
+    assert (r["tp"], r["fp"], r["precision"], r["recall"]) == (3, 2, 0.6, 0.75)
+    # Precision 3/4 first at 0.56 (0.55 refused), 1.0 first at 0.71 (0.7 refused).
+    assert analysis.recommend(rows, "precision:0.75")[0] == pytest.approx(0.56)
+    assert analysis.recommend(rows, "precision:0.9")[0] == pytest.approx(0.71)
+
+
+def test_confirm_threshold_is_tuned_from_logged_confirmations(tmp_path, capsys):
+    rng = np.random.default_rng(11)
+    params = SimVLMParams(confirm_persistence=0.0)
+    run = tmp_path / "run"
+    _write_run(run, _decisions(60, SimVLMParams(), rng))
+    confirms = _confirms(1000, params, rng)
+    _write_confirms(run, confirms)
+    assert calibrate(["--runs", str(run), "--out", str(tmp_path / "o")]) == 0
+    rep = json.loads((tmp_path / "o" / "gate_report.json").read_text())
+    c = rep["confirm"]
+    answered = [x for x in confirms if "p_yes" in x]
+    assert c["n"] == len(answered) == 800 and rep["runs"][0]["unanswered"] == 200
+    assert c["positives"] == sum(x["truth"]["d_goal_m"] == 0.0 for x in answered)
+    # The default criterion: the lowest threshold where 90 % of the Yes answers are at the goal.
+    t = c["recommended"]
+    yes = [x for x in answered if x["p_yes"] >= t - 1e-12]
+    assert sum(x["truth"]["d_goal_m"] == 0.0 for x in yes) / len(yes) >= 0.9
+    lower = [x for x in answered if x["p_yes"] >= t - 0.01 - 1e-12]
+    assert sum(x["truth"]["d_goal_m"] == 0.0 for x in lower) / len(lower) < 0.9
+    # With a 0.70 VLM and 70 % of the questions at the goal, that is well above 0.5.
+    assert 0.55 < t < 0.85
+    cfg = load_file(tmp_path / "o" / "gate.yaml")
+    assert cfg.vlm.confirm_threshold == t and cfg.vlm.confirm_stops  # go1 confirms its stops
+    assert edge_main(["config", "check", str(tmp_path / "o" / "gate.yaml")]) == 0
+    assert (tmp_path / "o" / "confirm_curve.png").is_file()
+    assert "stop confirmation: 800 answered questions" in capsys.readouterr().out
+    # A VLM that says Yes too easily (bias +1.2) needs a higher threshold for the same precision.
+    biased = tmp_path / "biased"
+    _write_run(biased, _decisions(60, SimVLMParams(), rng))
+    _write_confirms(biased, _confirms(1000, SimVLMParams(confirm_persistence=0.0, gate_bias=1.2), rng))
+    assert calibrate(["--runs", str(biased), "--out", str(tmp_path / "o2")]) == 0
+    t2 = json.loads((tmp_path / "o2" / "gate_report.json").read_text())["confirm"]["recommended"]
+    assert t2 > t + 0.1
+    # youden instead: near 0.5 for the fair VLM.
+    assert (
+        calibrate(["--runs", str(run), "--out", str(tmp_path / "o3"), "--confirm-criterion", "youden"]) == 0
+    )
+    t3 = json.loads((tmp_path / "o3" / "gate_report.json").read_text())["confirm"]["recommended"]
+    assert t3 == pytest.approx(0.5, abs=0.1)
+
+
+def test_robot_confirmations_are_labelled_from_operator_goals_only(tmp_path, capsys):
+    rng = np.random.default_rng(13)
+    run = tmp_path / "robot"
+    _write_run(run, _decisions(100, SimVLMParams(gate_accuracy=0.95), rng, truth=False))
+    _write_confirms(
+        run, _confirms(300, SimVLMParams(confirm_accuracy=0.95, confirm_persistence=0.0), rng, False)
+    )
+    (tmp_path / "goals.yaml").write_text("goal_xy: [5.0, 0.0]\n")
+    args = ["--runs", str(run), "--out", str(tmp_path / "o"), "--goals", str(tmp_path / "goals.yaml")]
+    assert calibrate(args) == 0
+    c = json.loads((tmp_path / "o" / "gate_report.json").read_text())["confirm"]
+    assert c["n"] == 240 and c["at"]["0.50"]["precision"] > 0.9  # labels agree with a 0.95 VLM
+    # The goal at a 0.5 m offset still labels the candidates (1.0 m point tolerance on the robot).
+    (tmp_path / "goals.yaml").write_text("goal_xy: [5.5, 0.0]\n")
+    assert calibrate([*args[:3], str(tmp_path / "o2"), *args[4:]]) == 0
+    c2 = json.loads((tmp_path / "o2" / "gate_report.json").read_text())["confirm"]
+    assert c2["positives"] == c["positives"]
+
+
+def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
+    pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags)")
+    from mcap_helpers import SeededJudge, record_sim
+
+    from calibration.mcap_run import McapRun
+    from calibration.readers import open_run
+    from edge.runtime.recording_mcap import read_recording
+
+    class MarkingJudge(SeededJudge):  # says which frontiers it lettered, as VLMJudge does
+        def judge(self, request):
+            self.last_detail = {"marked": list(range(len(request.frontiers)))} if request.frontiers else None
+            return super().judge(request)
+
+    rec = tmp_path / "robot.mcap.d"
+    record_sim(rec, judge=MarkingJudge(3), max_steps=60, confirm=True)
+    run = open_run(rec)
+    assert isinstance(run, McapRun)
+    decisions = list(run.decisions())
+    gates = [d for d in decisions if d["gate"] is not None]
+    assert decisions and gates and all(d["truth"] is None for d in decisions)
+    assert {d["goal"] for d in decisions} <= {
+        "object: bathtub",
+        "description: the white wardrobe in the bedroom, next to the brown nightstand",
+    }
+    assert all(len(d["pose"]) == 3 and d["frontiers"] for d in decisions)
+    dets = list(run.detections())
+    assert dets and any(d["xy"] is not None for d in dets)
+    asks = list(run.confirmations())
+    traced = [a.trace["confirm"] for a in read_recording(rec).actions if (a.trace or {}).get("confirm")]
+    assert asks and [(a["xy"], a.get("p_yes"), a["outcome"]) for a in asks] == [
+        (c["xy"], c.get("p_yes"), c["outcome"]) for c in traced
+    ]
+    assert all(a["goal_key"] in ("0/0", "0/1") and a["truth"] is None for a in asks)
+    # Labels come from the operator's positions (1 m around the point), never from the run's own STOPs.
+    goals = {"goals": {"bathtub": [3.2, 0.0], "wardrobe": [-2.1, 3.0]}}
+    operator = {k: tuple(v) for k, v in goals["goals"].items()}
+    items, counts = analysis.label_confirms(asks, operator, None)
+    answered = [a for a in asks if a.get("p_yes") is not None]
+    assert len(items) == len(answered) and counts["confirmations"] == len(asks)
+    for item, a in zip(items, answered, strict=True):
+        g = operator["bathtub" if a["goal_key"] == "0/0" else "wardrobe"]
+        assert item.positive == (math.hypot(a["xy"][0] - g[0], a["xy"][1] - g[1]) <= 1.0)
+    assert analysis.label_confirms(asks, {}, None)[1]["no_truth"] == len(answered)
+    (tmp_path / "goals.yaml").write_text(json.dumps(goals))
+    out = tmp_path / "o"
+    assert calibrate(["--runs", str(rec), "--out", str(out), "--goals", str(tmp_path / "goals.yaml")]) == 0
+    rep = json.loads((out / "gate_report.json").read_text())
+    assert rep["runs"][0]["reader"] == "McapRun"
+    assert rep["gate"]["n"] == len([g for g in gates if g["judged"] is not None])
+    assert rep["runs"][0]["confirmations"] == len(asks)
+    # Not an AnyGoal recording: one line.
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap")
+    capsys.readouterr()
+    assert calibrate(["--runs", str(bad), "--out", str(tmp_path / "o2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.mcap" in err[0] and "not a readable rosbag2/MCAP recording" in err[0]
+
+
+def test_confirm_sweep_runs_the_harness_per_confirm_threshold(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    args = ["sweep", "--param", "confirm", "--thresholds", "0.2,0.95", "--out", str(out), "--"]
+    args += ["--vlm", "sim", "--limit", "1", "--max-steps", "40"]
+    assert calibrate(args) == 0
+    text = capsys.readouterr().out
+    assert "sweep of the confirm threshold" in text and "confirm subtask SR" in text
+    rows = json.loads((out / "sweep.json").read_text())
+    assert [r["confirm_threshold"] for r in rows] == [0.2, 0.95]
+    for r in rows:
+        run = out / f"confirm_{r['confirm_threshold']:.2f}"
+        m = json.loads((run / "metrics.json").read_text())
+        assert m["run"]["confirm_threshold"] == r["confirm_threshold"] and m["run"]["gate_threshold"] == 0.5
+        assert load_file(run / "profile.yaml").vlm.confirm_stops
+    rep = json.loads((out / "analysis" / "gate_report.json").read_text())
+    assert [row["confirm_threshold"] for row in rep.get("tradeoff", [])] == [0.2, 0.95]

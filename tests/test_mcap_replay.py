@@ -2,29 +2,19 @@
 
 from __future__ import annotations
 
-import asyncio
-import dataclasses
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags)")
 
+from mcap_helpers import SeededJudge, record_sim
+
 from edge.cli import main as edge_main
-from edge.config.loader import load_file
 from edge.decision.actions import Action
-from edge.decision.judge import JudgeAnswer
-from edge.runtime.clock import ManualClock
-from edge.runtime.pipeline import Runtime
-from edge.runtime.recording_mcap import McapRecorder, read_recording
+from edge.runtime.recording_mcap import read_recording
 from edge.runtime.replay import EXIT_BAD_RECORDING, EXIT_IDENTICAL, EXIT_MISMATCH, compare, replay
-from edge.runtime.sim import SimEpisodeIO
-from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
-from sim_harness.episodes import load_episodes
-from sim_harness.runner import EpisodeSim, RunOptions
 
 DATA = Path(__file__).parent / "data"
 BUNDLED = DATA / "sim_replay"
@@ -42,40 +32,6 @@ def test_bundled_simulator_recording_replays_to_identical_actions():
     assert {Action.STOP, Action.FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT, None} <= kinds
     assert sum(1 for p in rec.perception if p.output.goal_detections) > 0  # goals were seen
     assert {r.kind for _, r in rec.goal_requests()} == {"object", "description", "image"}
-
-
-class SeededJudge:
-    """A stand-in for the remote VLM whose answers are arbitrary but fixed by a seed."""
-
-    name = "seeded"
-    last_status = "ok"
-
-    def __init__(self, seed: int):
-        self.rng = np.random.default_rng(seed)
-
-    def judge(self, request):
-        if request.purpose == "confirm":  # vlm.confirm_stops: P(Yes), no frontiers
-            return JudgeAnswer(request.decision_id, (), float(self.rng.uniform(0.2, 1.0)))
-        p = self.rng.dirichlet(np.ones(len(request.frontiers)))
-        return JudgeAnswer(request.decision_id, tuple(float(v) for v in p), float(self.rng.uniform(0.6, 1.0)))
-
-
-def _record_sim(path: Path, judge=None, max_steps: int = 20, confirm: bool = False) -> None:
-    cfg = load_file(DATA / "sim_replay.yaml")
-    vlm = dataclasses.replace(
-        cfg.vlm, enabled=judge is not None, confirm_stops=confirm, confirm_min_budget_left=0.0
-    )
-    cfg = dataclasses.replace(cfg, vlm=vlm)
-    episode = load_episodes(str(BUNDLED_EPISODES))[0]
-    episode = dataclasses.replace(episode, subtasks=episode.subtasks[:2])
-    sim = EpisodeSim(episode, BuiltinBackend(cfg, str(BUNDLED_SCENES)), cfg, RunOptions(max_steps=max_steps))
-    clock = ManualClock(sim.stamp)
-    io = SimEpisodeIO(sim, clock)
-    rec = McapRecorder(path, cfg)
-    rt = Runtime(cfg, io, io, io.perception, clock=clock, lockstep=True, events=[rec], judge=judge)
-    io.submit = rt.submit
-    asyncio.run(rt.run())
-    rec.close()
 
 
 def _rewrite(src: Path, dst: Path, topic: str, edit) -> None:
@@ -97,7 +53,7 @@ def _rewrite(src: Path, dst: Path, topic: str, edit) -> None:
 
 
 def test_replay_uses_the_recorded_vlm_answers(tmp_path):
-    _record_sim(tmp_path / "vlm", judge=SeededJudge(7))
+    record_sim(tmp_path / "vlm", judge=SeededJudge(7))
     rec = read_recording(tmp_path / "vlm")
     assert len(rec.vlm) > 0 and all(v.answer is not None for v in rec.vlm)
     report = replay(tmp_path / "vlm")
@@ -116,7 +72,7 @@ def test_replay_uses_the_recorded_vlm_answers(tmp_path):
 
 
 def test_replay_uses_the_recorded_stop_confirmations(tmp_path):
-    _record_sim(tmp_path / "confirm", judge=SeededJudge(3), max_steps=200, confirm=True)
+    record_sim(tmp_path / "confirm", judge=SeededJudge(3), max_steps=200, confirm=True)
     rec = read_recording(tmp_path / "confirm")
     confirms = [v for v in rec.vlm if v.answer is not None and v.answer.p_vlm == ()]
     assert confirms and rec.config.vlm.confirm_stops  # stops were asked about, and recorded
@@ -133,7 +89,7 @@ def test_replay_uses_the_recorded_stop_confirmations(tmp_path):
 
 
 def test_a_changed_recorded_action_is_reported(tmp_path, capsys):
-    _record_sim(tmp_path / "run", max_steps=6)
+    record_sim(tmp_path / "run", max_steps=6)
     assert edge_main(["replay", str(tmp_path / "run")]) == EXIT_IDENTICAL
     cfg = read_recording(tmp_path / "run").config
 

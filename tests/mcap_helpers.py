@@ -1,0 +1,57 @@
+"""Record a short simulated episode to MCAP through the real runtime (tests of replay and of the
+calibration tool's robot-log reader)."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from edge.config.loader import load_file
+from edge.decision.judge import JudgeAnswer
+from edge.runtime.clock import ManualClock
+from edge.runtime.pipeline import Runtime
+from edge.runtime.recording_mcap import McapRecorder
+from edge.runtime.sim import SimEpisodeIO
+from sim_harness.backend import BuiltinBackend
+from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
+from sim_harness.episodes import load_episodes
+from sim_harness.runner import EpisodeSim, RunOptions
+
+DATA = Path(__file__).parent / "data"
+
+
+class SeededJudge:
+    """A stand-in for the remote VLM whose answers are arbitrary but fixed by a seed."""
+
+    name = "seeded"
+    last_status = "ok"
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+
+    def judge(self, request):
+        if request.purpose == "confirm":  # vlm.confirm_stops: P(Yes), no frontiers
+            return JudgeAnswer(request.decision_id, (), float(self.rng.uniform(0.2, 1.0)))
+        p = self.rng.dirichlet(np.ones(len(request.frontiers)))
+        return JudgeAnswer(request.decision_id, tuple(float(v) for v in p), float(self.rng.uniform(0.6, 1.0)))
+
+
+def record_sim(path: Path, judge=None, max_steps: int = 20, confirm: bool = False) -> None:
+    cfg = load_file(DATA / "sim_replay.yaml")
+    vlm = dataclasses.replace(
+        cfg.vlm, enabled=judge is not None, confirm_stops=confirm, confirm_min_budget_left=0.0
+    )
+    cfg = dataclasses.replace(cfg, vlm=vlm)
+    episode = load_episodes(str(BUNDLED_EPISODES))[0]
+    episode = dataclasses.replace(episode, subtasks=episode.subtasks[:2])
+    sim = EpisodeSim(episode, BuiltinBackend(cfg, str(BUNDLED_SCENES)), cfg, RunOptions(max_steps=max_steps))
+    clock = ManualClock(sim.stamp)
+    io = SimEpisodeIO(sim, clock)
+    rec = McapRecorder(path, cfg)
+    rt = Runtime(cfg, io, io, io.perception, clock=clock, lockstep=True, events=[rec], judge=judge)
+    io.submit = rt.submit
+    asyncio.run(rt.run())
+    rec.close()
