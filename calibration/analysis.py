@@ -11,6 +11,7 @@ import numpy as np
 
 from calibration.labels import ON_GOAL_M, ON_GOAL_POINT_M, landed_on_goal, leads_towards
 from calibration.readers import CalibrationError
+from edge.decision.stop_evidence import logit, posterior
 
 MARKED_TAUS = (0.50, 0.60)  # the paper's simulation and robot operating points
 GRID = np.round(np.linspace(0.0, 1.0, 101), 2)
@@ -18,9 +19,10 @@ GRID = np.round(np.linspace(0.0, 1.0, 101), 2)
 
 @dataclass(frozen=True)
 class Labelled:
-    score: float  # gate Perception_PR, or detection confidence
+    score: float  # gate Perception_PR, detection confidence, or a confirmation's P(Yes)
     positive: bool  # the judged frontier led towards the goal / the detection landed on the goal
     where: str
+    evidence: tuple[float, ...] | None = None  # a confirmation: the detector's features (stop_evidence)
 
 
 # --- labels ------------------------------------------------------------------------------------
@@ -125,8 +127,35 @@ def label_confirms(records: Iterable[dict], operator, on_goal_m: float | None) -
                 continue
             d = math.hypot(rec["xy"][0] - g[0], rec["xy"][1] - g[1])
             positive = landed_on_goal(d, ON_GOAL_POINT_M if on_goal_m is None else on_goal_m)
-        out.append(Labelled(float(p), positive, rec["where"]))
+        ev = rec.get("evidence")
+        out.append(Labelled(float(p), positive, rec["where"], None if ev is None else tuple(map(float, ev))))
     return out, counts
+
+
+def fit_prior(items: list[Labelled], ridge: float = 1e-3) -> tuple[float, ...]:
+    """The weights w of ``edge.decision.stop_evidence``: a logistic regression of "on the goal" on
+    the detector's features with the judge's logit as a fixed offset (Newton's method). The L2
+    penalty is tiny on purpose: it only pins a feature that never varies (the match of object-only
+    logs) at 0; a larger one would shrink the match weight most, whose feature spans a tenth of the
+    others' range and so needs the largest weight."""
+    X = np.array([i.evidence for i in items], dtype=np.float64)
+    y = np.array([i.positive for i in items], dtype=np.float64)
+    offset = np.array([logit(i.score) for i in items])
+    w = np.zeros(X.shape[1])
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-np.clip(offset + X @ w, -50, 50)))
+        grad = X.T @ (p - y) + ridge * w
+        hess = (X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(X.shape[1])
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if np.abs(step).max() < 1e-10:
+            break
+    return tuple(float(v) for v in w)
+
+
+def with_prior(items: list[Labelled], weights: tuple[float, ...]) -> list[Labelled]:
+    """The same confirmations scored by the posterior the agent would compare with the threshold."""
+    return [Labelled(posterior(i.score, i.evidence, weights), i.positive, i.where, i.evidence) for i in items]
 
 
 # --- sweeps ------------------------------------------------------------------------------------
@@ -175,7 +204,19 @@ CRITERIA = {
     "f05": "the threshold maximising F0.5 (precision weighted twice as much as recall)",
     "precision": "the lowest threshold whose precision reaches {target:.2f} "
     "(the most recall at that precision)",
+    "cost": "the threshold minimising false Yes + {r:g} x false No (a Yes off the goal costs the subtask, "
+    "a No at the goal {r:g} of one)",
 }
+
+
+def cost_ratio(criterion: str) -> float:
+    try:
+        r = float(criterion.partition(":")[2])
+    except ValueError:
+        r = math.nan
+    if not (math.isfinite(r) and r > 0):
+        raise CalibrationError(f"--criterion cost:R needs a positive number R, got {criterion!r}")
+    return r
 
 
 def recommend(rows: list[dict], criterion: str) -> tuple[float, str]:
@@ -190,9 +231,18 @@ def recommend(rows: list[dict], criterion: str) -> tuple[float, str]:
         if not ok:
             raise CalibrationError(f"no threshold reaches precision {target:.2f} on these decisions")
         return ok[0]["threshold"], CRITERIA["precision"].format(target=target)
-    if name not in ("youden", "f1", "f05"):
-        raise CalibrationError(f"--criterion must be youden, f1, f05 or precision:X, got {criterion!r}")
-    vals = [r[name] for r in rows]
+    if name == "cost":
+        ratio = cost_ratio(criterion)
+        pos = rows[0]["tp"]  # at threshold 0 every item is a Yes
+        vals = [-(r["fp"] + ratio * (pos - r["tp"])) for r in rows]
+        why = CRITERIA["cost"].format(r=ratio)
+    elif name in ("youden", "f1", "f05"):
+        vals = [r[name] for r in rows]
+        why = CRITERIA[name]
+    else:
+        raise CalibrationError(
+            f"--criterion must be youden, f1, f05, precision:X or cost:R, got {criterion!r}"
+        )
     finite = [v for v in vals if v is not None]
     if not finite:
         raise CalibrationError(f"cannot compute {name}: the decisions need both labels (towards and not)")
@@ -208,7 +258,7 @@ def recommend(rows: list[dict], criterion: str) -> tuple[float, str]:
             cur = [t]
     runs.append(cur)
     longest = max(runs, key=len)
-    return float(longest[len(longest) // 2]), CRITERIA[name]
+    return float(longest[len(longest) // 2]), why
 
 
 def at(rows: list[dict], t: float) -> dict:

@@ -32,9 +32,13 @@ import yaml
 from calibration import analysis, plots
 from calibration.readers import CalibrationError, open_run
 from edge.config.loader import ConfigError, load, load_file, profile_names, to_yaml
+from edge.decision.stop_evidence import FEATURES
 
 DETECTOR_CRITERION = "f05"
-CONFIRM_CRITERION = "precision:0.9"
+# A Yes at a look-alike ends the subtask; a No at the goal costs a detour, and the subtask only when
+# the detour runs out of steps: 1 subtask in 8 of those refused at the goal on bundled seed 0 (stop
+# 19), 1 in 25 on the calibration split. The larger, so the threshold errs towards stopping.
+CONFIRM_CRITERION = "cost:0.125"
 
 
 # --- analyse -----------------------------------------------------------------------------------
@@ -171,20 +175,63 @@ def _confirm(items: list, out: Path, overlay: dict, criterion: str) -> dict[str,
     pos = sum(i.positive for i in items)
     if pos in (0, len(items)):
         return {"n": len(items), "note": "confirmations need both labels (on the goal and off it) to tune"}
-    rows = analysis.sweep(items)
-    t, why = analysis.recommend(rows, criterion)
-    marks = {"0.50": 0.5, f"rec {t:.2f}": t}
-    plots.pr_figure(out / "confirm_curve.png", rows, marks, "stop confirmation")
-    overlay["vlm"] = {"confirm_threshold": t}
-    return {
+    plain_rows = analysis.sweep(items)
+    plain = _recommend_or_none(plain_rows, criterion)
+    report: dict[str, Any] = {
         "n": len(items),
         "positives": pos,
         "label": "the candidate asked about was on the goal",
-        "criterion": why,
-        "recommended": t,
-        "at": {k: analysis.at(rows, v) for k, v in marks.items()},
-        "curve": rows,
+        "criterion": _criterion_text(criterion),
+        "plain": None if plain is None else {"recommended": plain, "at": analysis.at(plain_rows, plain)},
     }
+    rows, t, weights = plain_rows, plain, None
+    if all(i.evidence is not None for i in items):
+        weights = analysis.fit_prior(items)
+        rows = analysis.sweep(analysis.with_prior(items, weights))
+        if criterion.startswith("cost:"):
+            # The fitted posterior is calibrated, so the Bayes decision needs no search: stop when
+            # P(goal) (cost of a wrong No, R) outweighs P(not) (cost of a wrong Yes, 1).
+            t = round(1.0 / (1.0 + analysis.cost_ratio(criterion)), 2)
+            report["criterion"] += "; on the fitted posterior (calibrated) that is 1 / (1 + R)"
+        else:
+            t = _recommend_or_none(rows, criterion)
+        report["prior"] = {"features": list(FEATURES), "weights": list(weights)}
+    if t is None:
+        report["note"] = f"no threshold meets the criterion ({report['criterion']}): not tuned"
+        return report
+    marks = {"0.50": 0.5, f"rec {t:.2f}": t}
+    title = "stop confirmation (P(Yes) with the detector's prior)" if weights else "stop confirmation"
+    plots.pr_figure(out / "confirm_curve.png", rows, marks, title)
+    overlay["vlm"] = {"confirm_threshold": t}
+    if weights is not None:
+        overlay["vlm"]["confirm_prior"] = [round(w, 4) for w in weights]
+    report.update(recommended=t, at={k: analysis.at(rows, v) for k, v in marks.items()}, curve=rows)
+    return report
+
+
+def _recommend_or_none(rows: list[dict], criterion: str) -> float | None:
+    try:
+        return analysis.recommend(rows, criterion)[0]
+    except CalibrationError as exc:
+        if str(exc).startswith("--criterion"):
+            raise  # a bad criterion is the user's to fix
+        return None
+
+
+def _criterion_text(criterion: str) -> str:
+    name, _, arg = criterion.partition(":")
+    if name == "precision":
+        try:
+            return analysis.CRITERIA["precision"].format(target=float(arg))
+        except ValueError:
+            raise CalibrationError(f"--criterion precision:X needs a number X, got {criterion!r}") from None
+    if name == "cost":
+        return analysis.CRITERIA["cost"].format(r=analysis.cost_ratio(criterion))
+    if name not in analysis.CRITERIA:
+        raise CalibrationError(
+            f"--criterion must be youden, f1, f05, precision:X or cost:R, got {criterion!r}"
+        )
+    return analysis.CRITERIA[name]
 
 
 def _varied(outcomes: list[dict]) -> str | None:
@@ -243,12 +290,25 @@ def print_report(report: dict, out: Path) -> None:
         print(f"detector: {d['note']}")
     c = report["confirm"]
     if "recommended" in c:
-        r = c["at"][f"rec {c['recommended']:.2f}"]
+        r, pl = c["at"][f"rec {c['recommended']:.2f}"], c["plain"]
         print(
-            f"stop confirmation: {c['n']} answered questions ({c['positives']} on the goal); recommended "
-            f"threshold {c['recommended']:.2f} (precision {_p(r['precision'])}, recall {_p(r['recall'])}): "
-            f"{c['criterion']}"
+            f"stop confirmation: {c['n']} answered questions ({c['positives']} on the goal); {c['criterion']}"
         )
+        if pl is None:
+            print("  P(Yes) alone: no threshold meets the criterion")
+        else:
+            print(
+                f"  P(Yes) alone: threshold {pl['recommended']:.2f}, precision {_p(pl['at']['precision'])}, "
+                f"recall {_p(pl['at']['recall'])}"
+            )
+        if "prior" in c:
+            w = ", ".join(
+                f"{n} {v:+.2f}" for n, v in zip(c["prior"]["features"], c["prior"]["weights"], strict=True)
+            )
+            print(
+                f"  with the detector's prior ({w}): threshold {c['recommended']:.2f}, precision "
+                f"{_p(r['precision'])}, recall {_p(r['recall'])}"
+            )
     else:
         print(f"stop confirmation: {c['note']}")
     for row in report.get("tradeoff", []):
@@ -409,7 +469,9 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--runs", nargs="+", required=True, help="harness output directories or recordings")
         p.add_argument("--out", required=True)
         p.add_argument("--goals", default=None, help="operator goal positions (YAML) for robot logs")
-        p.add_argument("--criterion", default="youden", help="youden (default), f1, f05 or precision:X")
+        p.add_argument(
+            "--criterion", default="youden", help="youden (default), f1, f05, precision:X or cost:R"
+        )
         p.add_argument("--extends", default="go1", help="the profile the overlay extends")
         p.add_argument(
             "--on-goal-m", type=float, default=None, help="a detection within this lands on the goal"
@@ -417,7 +479,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument(
             "--confirm-criterion",
             default=CONFIRM_CRITERION,
-            help=f"for vlm.confirm_threshold: {CONFIRM_CRITERION} (default), youden, f1, f05",
+            help=f"for vlm.confirm_threshold: {CONFIRM_CRITERION} (default: a wrong No costs R = 0.125 of a"
+            " wrong Yes), precision:X, youden, f1, f05",
         )
         a = p.parse_args(argv)
         out = Path(a.out)

@@ -314,6 +314,13 @@ def test_sweep_of_confirmations_by_hand():
     # Precision 3/4 first at 0.56 (0.55 refused), 1.0 first at 0.71 (0.7 refused).
     assert analysis.recommend(rows, "precision:0.75")[0] == pytest.approx(0.56)
     assert analysis.recommend(rows, "precision:0.9")[0] == pytest.approx(0.71)
+    # cost:R, false Yes + R x false No: R 0.5 and 0.1 are cheapest over (0.7, 0.8] (no false Yes, two
+    # false Nos: 1.0 and 0.2), the middle of which is 0.76; R 2 over (0.2, 0.4] (two false Yes).
+    assert analysis.recommend(rows, "cost:0.5")[0] == pytest.approx(0.76)
+    assert analysis.recommend(rows, "cost:0.1")[0] == pytest.approx(0.76)
+    assert analysis.recommend(rows, "cost:2")[0] == pytest.approx(0.31)
+    with pytest.raises(analysis.CalibrationError, match="cost:R needs a positive number R"):
+        analysis.recommend(rows, "cost:-1")
 
 
 def test_confirm_threshold_is_tuned_from_logged_confirmations(tmp_path, capsys):
@@ -323,13 +330,15 @@ def test_confirm_threshold_is_tuned_from_logged_confirmations(tmp_path, capsys):
     _write_run(run, _decisions(60, SimVLMParams(), rng))
     confirms = _confirms(1000, params, rng)
     _write_confirms(run, confirms)
-    assert calibrate(["--runs", str(run), "--out", str(tmp_path / "o")]) == 0
+    args = ["--runs", str(run), "--out", str(tmp_path / "o"), "--confirm-criterion", "precision:0.9"]
+    assert calibrate(args) == 0
     rep = json.loads((tmp_path / "o" / "gate_report.json").read_text())
     c = rep["confirm"]
     answered = [x for x in confirms if "p_yes" in x]
     assert c["n"] == len(answered) == 800 and rep["runs"][0]["unanswered"] == 200
     assert c["positives"] == sum(x["truth"]["d_goal_m"] == 0.0 for x in answered)
-    # The default criterion: the lowest threshold where 90 % of the Yes answers are at the goal.
+    assert "prior" not in c  # these logs carry no detector evidence: P(Yes) alone
+    # precision:0.9: the lowest threshold where 90 % of the Yes answers are at the goal.
     t = c["recommended"]
     yes = [x for x in answered if x["p_yes"] >= t - 1e-12]
     assert sum(x["truth"]["d_goal_m"] == 0.0 for x in yes) / len(yes) >= 0.9
@@ -346,7 +355,7 @@ def test_confirm_threshold_is_tuned_from_logged_confirmations(tmp_path, capsys):
     biased = tmp_path / "biased"
     _write_run(biased, _decisions(60, SimVLMParams(), rng))
     _write_confirms(biased, _confirms(1000, SimVLMParams(confirm_persistence=0.0, gate_bias=1.2), rng))
-    assert calibrate(["--runs", str(biased), "--out", str(tmp_path / "o2")]) == 0
+    assert calibrate(["--runs", str(biased), "--out", str(tmp_path / "o2"), *args[4:]]) == 0
     t2 = json.loads((tmp_path / "o2" / "gate_report.json").read_text())["confirm"]["recommended"]
     assert t2 > t + 0.1
     # youden instead: near 0.5 for the fair VLM.
@@ -355,6 +364,18 @@ def test_confirm_threshold_is_tuned_from_logged_confirmations(tmp_path, capsys):
     )
     t3 = json.loads((tmp_path / "o3" / "gate_report.json").read_text())["confirm"]["recommended"]
     assert t3 == pytest.approx(0.5, abs=0.1)
+    # The default, cost:0.125: the threshold with the fewest false Yes + 0.125 x false No, by brute force.
+    assert calibrate(["--runs", str(run), "--out", str(tmp_path / "o4")]) == 0
+    t4 = json.loads((tmp_path / "o4" / "gate_report.json").read_text())["confirm"]["recommended"]
+
+    def cost(th):
+        on = [x["truth"]["d_goal_m"] == 0.0 for x in answered]
+        yes = [x["p_yes"] >= th - 1e-12 for x in answered]
+        pairs = list(zip(yes, on, strict=True))
+        return sum(y and not o for y, o in pairs) + 0.125 * sum(o and not y for y, o in pairs)
+
+    best = min(cost(th / 100) for th in range(101))
+    assert cost(t4) == pytest.approx(best) and t4 > t  # a wrong Yes costs 8 wrong Nos: higher still
 
 
 def test_robot_confirmations_are_labelled_from_operator_goals_only(tmp_path, capsys):
@@ -451,3 +472,59 @@ def test_confirm_sweep_runs_the_harness_per_confirm_threshold(tmp_path, capsys):
         assert load_file(run / "profile.yaml").vlm.confirm_stops
     rep = json.loads((out / "analysis" / "gate_report.json").read_text())
     assert [row["confirm_threshold"] for row in rep.get("tradeoff", [])] == [0.2, 0.95]
+
+
+def test_the_detectors_prior_is_fitted_and_sharpens_the_confirmation(tmp_path, capsys):
+    """Confirmations whose truth follows logit P(on goal) = logit P(Yes) + w* . f: the fit recovers
+    w*, and the fused posterior keeps more of the right Yes answers at the same precision."""
+    rng = np.random.default_rng(17)
+    w_true = np.array([-2.0, -2.0, 3.0, 0.8, 1.0])
+    confirms = []
+    for k in range(4000):
+        has = float(rng.random() < 0.5)
+        f = [
+            1.0,
+            has,
+            has * float(rng.uniform(0.6, 0.95)),
+            math.log1p(int(rng.poisson(3))),
+            float(rng.uniform(0.3, 1)),
+        ]
+        p = float(rng.uniform(0.05, 0.95))
+        on = bool(rng.random() < 1 / (1 + math.exp(-(math.log(p / (1 - p)) + w_true @ np.array(f)))))
+        confirms.append(
+            {
+                "scene": "s",
+                "episode": "0",
+                "subtask": k % 5,
+                "goal": "object: stove",
+                "xy": [0.0, 0.0],
+                "p_yes": p,
+                "outcome": "confirmed" if p >= 0.5 else "refused",
+                "evidence": f,
+                "truth": {"d_goal_m": 0.0 if on else 2.0},
+            }
+        )
+    items, _ = analysis.label_confirms([{**c, "where": f"c:{i}"} for i, c in enumerate(confirms)], {}, None)
+    np.testing.assert_allclose(analysis.fit_prior(items, ridge=0.0), w_true, atol=0.5)  # maximum likelihood
+    # The tool's light penalty shares the weight between has_match and match (nearly collinear), and
+    # leaves what they add together at a typical match, and the other weights, where they were.
+    w = np.array(analysis.fit_prior(items))
+    np.testing.assert_allclose(w[[0, 3, 4]], w_true[[0, 3, 4]], atol=0.3)
+    assert w[1] + 0.78 * w[2] == pytest.approx(w_true[1] + 0.78 * w_true[2], abs=0.3)
+    run = tmp_path / "run"
+    _write_run(run, _decisions(60, SimVLMParams(), rng))
+    _write_confirms(run, confirms)
+    args = ["--runs", str(run), "--out", str(tmp_path / "o"), "--extends", "sim_goat"]
+    assert calibrate([*args, "--confirm-criterion", "precision:0.8"]) == 0
+    c = json.loads((tmp_path / "o" / "gate_report.json").read_text())["confirm"]
+    np.testing.assert_allclose(c["prior"]["weights"], w, atol=1e-6)
+    fused = c["at"][f"rec {c['recommended']:.2f}"]
+    assert fused["precision"] >= 0.8 and fused["recall"] > c["plain"]["at"]["recall"] + 0.05  # 0.49 vs 0.40
+    cfg = load_file(tmp_path / "o" / "gate.yaml")
+    assert cfg.vlm.confirm_prior == pytest.approx(tuple(round(v, 4) for v in w))
+    assert cfg.vlm.confirm_threshold == c["recommended"]
+    assert "with the detector's prior (bias" in capsys.readouterr().out
+    # The default, cost:0.125, on the fitted (calibrated) posterior: the Bayes threshold 1 / 1.125.
+    assert calibrate([*args[:3], str(tmp_path / "o2"), *args[4:]]) == 0
+    c2 = json.loads((tmp_path / "o2" / "gate_report.json").read_text())["confirm"]
+    assert c2["recommended"] == 0.89 and "1 / (1 + R)" in c2["criterion"]

@@ -17,6 +17,7 @@ from edge.decision.agent import Agent, Observation
 from edge.decision.confirm import Refusal, away_from, held_spots
 from edge.decision.goals import Goal
 from edge.decision.judge import JudgeAnswer
+from edge.decision.stop_evidence import Sighting, features, posterior
 from edge.demo.box_loop import drive
 from edge.demo.boxworld import Box
 from edge.demo.flat_demo import GOAL_ID, box_distance, flat_scene
@@ -54,7 +55,9 @@ class ConfirmJudge:
 
 
 def _run(judge, confirm=True, steps=400, **extra):
-    cfg = make_cfg("sim_goat", **{"vlm.confirm_stops": confirm, **extra})
+    """P(Yes) alone decides (no detector prior, threshold 0.5) unless ``extra`` says otherwise."""
+    plain = {"vlm.confirm_prior": [0.0] * 5, "vlm.confirm_threshold": 0.5}
+    cfg = make_cfg("sim_goat", **{"vlm.confirm_stops": confirm, **plain, **extra})
     agent = Agent(cfg, judge=judge)
     agent.start_goal(Goal("object", "chair"), 0.0)
     rec = drive(agent, cfg, [*flat_scene(), LOOKALIKE], START, (GOAL_ID, LOOKALIKE.id), steps, label="chair")
@@ -164,7 +167,7 @@ def test_a_stop_with_nothing_left_to_explore_is_confirmed_too(p_yes, asked_befor
     """The DistGate fallback when no frontier is left asks like any other stop, and never asks a
     second question in a step whose stop was just refused."""
     judge = ConfirmJudge(fixed=p_yes)
-    cfg = make_cfg("sim_goat")
+    cfg = make_cfg("sim_goat", **{"vlm.confirm_prior": [0.0] * 5, "vlm.confirm_threshold": 0.5})
     agent = Agent(cfg, judge=judge)
     agent.start_goal(Goal("object", "chair"), 0.0)
     pose = Pose2D(0.0, 0.0, 0.0)
@@ -175,3 +178,58 @@ def test_a_stop_with_nothing_left_to_explore_is_confirmed_too(p_yes, asked_befor
     assert agent._stop_nothing_left(pose, None, trace).name == expected
     assert trace["proj_dist"] == pytest.approx(1.0, abs=0.05) and trace["stop_gate"]["allowed"]
     assert len(judge.asked) == (0 if asked_before else 1)
+
+
+def test_stop_evidence_features_and_posterior_by_hand():
+    s = [Sighting(1.0, 0.0, 0.7, 0.8), Sighting(1.2, 0.0, 0.9, None), Sighting(3.0, 0.0, 0.95, 0.99)]
+    # Within 1 m of (1, 0): the first two; one match (0.8), two sightings, best confidence 0.9.
+    assert features(s, 1.0, 0.0, 1.0) == pytest.approx((1.0, 1.0, 0.8, math.log(3.0), 0.9))
+    assert features(s, 1.2, 0.0, 0.1) == pytest.approx((1.0, 0.0, 0.0, math.log(2.0), 0.9))  # no match
+    assert features(s, -5.0, 0.0, 1.0) == (1.0, 0.0, 0.0, 0.0, 0.0)  # nobody saw it: the bias only
+    # logit(0.6) = 0.405; + (-1.5) + 1 * log(7) = 0.851 -> 0.701.
+    f = (1.0, 0.0, 0.0, math.log(7.0), 0.0)
+    assert posterior(0.6, f, (-1.5, 0.0, 0.0, 1.0, 0.0)) == pytest.approx(
+        1 / (1 + math.exp(-0.8514)), abs=1e-4
+    )
+    assert posterior(0.6, f, (0.0,) * 5) == pytest.approx(0.6)
+    assert 0.0 < posterior(0.0, f, (0.0,) * 5) < 1e-5 and posterior(1.0, f, (0.0,) * 5) > 1 - 1e-5
+
+
+@settings(max_examples=200, deadline=None)
+@given(hs.floats(0.001, 0.999), hs.lists(hs.floats(-3, 3), min_size=5, max_size=5), hs.floats(0, 1))
+def test_more_evidence_never_lowers_the_posterior(p, w, extra):
+    """The posterior is monotone in P(Yes), and in each feature in the direction of its weight."""
+    f = (1.0, 1.0, 0.7, 1.0, 0.8)
+    base = posterior(p, f, tuple(w))
+    assert posterior(min(p + 0.0005, 0.9995), f, tuple(w)) >= base
+    k = 3  # log(1 + sightings)
+    more = tuple(v + extra if i == k else v for i, v in enumerate(f))
+    assert (posterior(p, more, tuple(w)) >= base) == (w[k] * extra >= 0) or abs(w[k] * extra) < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("prior", "outcomes"),
+    [
+        ((0.0,) * 5, ("confirmed", "confirmed")),  # P(Yes) 0.6 alone passes 0.5 at both
+        ((-1.5, 0.0, 0.0, 1.0, 0.0), ("confirmed", "refused")),  # seen 6 times: 0.70; seen once: 0.40
+    ],
+)
+def test_the_detectors_evidence_weighs_the_yes(prior, outcomes):
+    judge = ConfirmJudge(fixed=0.6)
+    cfg = make_cfg("sim_goat", **{"vlm.confirm_prior": list(prior), "vlm.confirm_threshold": 0.5})
+    agent = Agent(cfg, judge=judge)
+    agent.start_goal(Goal("object", "chair"), 0.0)
+    agent._obs = Observation(np.zeros((4, 4), np.float32), Pose2D(0.0, 0.0, 0.0), 0.0)
+    agent.state.sightings = [Sighting(1.0, 0.0, 0.8)] * 6 + [Sighting(3.0, 0.0, 0.8)]
+    for (x, y), expected in zip([(1.0, 0.0), (3.0, 0.0)], outcomes, strict=True):
+        trace = {}
+        assert agent._confirmed((x, y, 0.5), trace) == (expected == "confirmed")
+        rec = trace["confirm"]
+        n = 6 if x == 1.0 else 1
+        assert rec["outcome"] == expected
+        assert rec["evidence"] == pytest.approx([1.0, 0.0, 0.0, math.log1p(n), 0.8])
+        if any(prior):
+            z = math.log(0.6 / 0.4) - 1.5 + math.log1p(n)
+            assert rec["posterior"] == pytest.approx(1 / (1 + math.exp(-z)))
+        else:
+            assert "posterior" not in rec

@@ -488,6 +488,15 @@ class VLMConfig:
     confirm_radius_m: float = param(
         1.0, "confirm_stops: goal candidates this close to a refused spot are held off with it", lo=0, hi=10
     )
+    confirm_prior: tuple[float, float, float, float, float] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0),
+        "confirm_stops: weights of the detector's evidence on the candidate (bias, has_match, best match,"
+        " log(1 + sightings), best confidence within confirm_radius_m), added to logit P(Yes) before the"
+        " threshold; fitted by calibration.gate (edge/decision/stop_evidence.py); zeros: P(Yes) alone",
+        lo=-100,
+        hi=100,
+        length=5,
+    )
     late_answers: str = param(
         "drop",
         "an answer that comes after the decision budget: drop it, or apply it at the first step after it"

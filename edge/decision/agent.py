@@ -52,6 +52,7 @@ from edge.decision.oscillation import shuttle_trips
 from edge.decision.planner import FMMPlanner, PlanResult, dilation_radius_cells
 from edge.decision.scoring import score_frontiers
 from edge.decision.shared_map import MapCrop, SharedMap
+from edge.decision.stop_evidence import Sighting, features, posterior
 from edge.decision.stop_gate import check_stop
 from edge.geometry.grid import dilate_disk
 from edge.geometry.intrinsics import Intrinsics
@@ -108,7 +109,7 @@ class _State:
     exhausted: list[Cell] = dataclasses.field(default_factory=list)  # frontiers that stayed, reached
     memory_target: MemoryEntry | None = None
     goal_index: int = 0
-    matches: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)  # x, y, match score
+    sightings: list[Sighting] = dataclasses.field(default_factory=list)  # this goal's accepted detections
     goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
     refused: list[Refusal] = dataclasses.field(default_factory=list)  # stops the judge said No to
 
@@ -253,9 +254,12 @@ class Agent:
                     )
         if detections and self.state is not None:
             for det, proj in zip(detections, report.projections, strict=True):
-                if proj.accepted and det.match_score is not None:
+                if proj.accepted:
                     x, y = self.grid.cell_to_world(proj.rows, proj.cols)
-                    self.state.matches.append((float(x.mean()), float(y.mean()), float(det.match_score)))
+                    m = None if det.match_score is None else float(det.match_score)
+                    self.state.sightings.append(
+                        Sighting(float(x.mean()), float(y.mean()), float(det.confidence), m)
+                    )
         self._last_pose = obs.pose
         self._last_report = report
         self._mark_seen()
@@ -1000,7 +1004,11 @@ class Agent:
     def _match_near(self) -> float | None:
         """Best match score of this goal's accepted detections within the stop-gate distance."""
         p, limit = self._last_pose, self.cfg.stop_gate.max_stop_distance_m
-        near = [m for x, y, m in self.state.matches if p and math.hypot(x - p.x, y - p.y) <= limit]
+        near = [
+            s.match
+            for s in self.state.sightings
+            if s.match is not None and p and math.hypot(s.x - p.x, s.y - p.y) <= limit
+        ]
         return max(near) if near else None
 
     def _stop_nothing_left(self, pose: Pose2D, shared: SharedMap, trace) -> Action:
@@ -1068,7 +1076,13 @@ class Agent:
             self.confirm_counts["unanswered"] += 1
             return True
         rec["p_yes"] = answer.gate
-        ok = answer.gate >= v.confirm_threshold
+        f = features(st.sightings, near[0], near[1], self._confirm_r)
+        rec["evidence"] = list(f)  # logged either way: what calibration.gate fits the prior from
+        if any(v.confirm_prior):  # the detector's evidence on this candidate weighs the Yes
+            rec["posterior"] = posterior(answer.gate, f, v.confirm_prior)
+            ok = rec["posterior"] >= v.confirm_threshold
+        else:
+            ok = answer.gate >= v.confirm_threshold
         rec["outcome"] = "confirmed" if ok else "refused"
         self.confirm_counts[rec["outcome"]] += 1
         if not ok:

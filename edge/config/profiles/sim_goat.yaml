@@ -18,6 +18,12 @@ occupancy:
   obstacle_max_height_m: 1.50   # Stretch is 1.41 m tall
 vlm:
   confirm_stops: true      # ask the judge before a STOP, refuse look-alikes (RESULTS, #13); not in the paper
+  # The detector's evidence weighs the judge's Yes (edge/decision/stop_evidence.py), fitted by
+  # `python -m calibration.gate` on a calibration split never used for results (generate --seed 500
+  # --scenes 8 --episodes-per-scene 2, sam3_like perception, the modest SIMULATED VLM); the threshold is
+  # its Bayes decision for cost:0.125. These weights belong to that perception: refit for another.
+  confirm_threshold: 0.89
+  confirm_prior: [-1.8869, -18.8532, 21.4472, 0.5809, 4.4815]
 scoring:
   gate_threshold: 0.50
   gate_veto: judged        # a closed gate vetoes the frontier in view, not the whole choice (RESULTS, #13)
