@@ -11,7 +11,7 @@ import numpy as np
 
 from calibration.labels import ON_GOAL_M, ON_GOAL_POINT_M, landed_on_goal, leads_towards
 from calibration.readers import CalibrationError
-from edge.decision.stop_evidence import logit, posterior
+from edge.decision.stop_evidence import FEATURES, logit, posterior
 
 MARKED_TAUS = (0.50, 0.60)  # the paper's simulation and robot operating points
 GRID = np.round(np.linspace(0.0, 1.0, 101), 2)
@@ -132,7 +132,17 @@ def label_confirms(records: Iterable[dict], operator, on_goal_m: float | None) -
     return out, counts
 
 
-def fit_prior(items: list[Labelled], ridge: float = 1e-3) -> tuple[float, ...]:
+@dataclass(frozen=True)
+class PriorFit:
+    weights: tuple[float, ...]
+    problem: str | None = None  # why the weights are not to be used (None: converged, bounded)
+
+
+MAX_WEIGHT = 100.0  # the schema's bound on vlm.confirm_prior
+SEPARATED_Z = 9.0  # |logit| beyond this is P < 1e-4 or > 1 - 1e-4: a label the features decide alone
+
+
+def fit_prior(items: list[Labelled], ridge: float = 1e-3) -> PriorFit:
     """The weights w of ``edge.decision.stop_evidence``: a logistic regression of "on the goal" on
     the detector's features with the judge's logit as a fixed offset (Newton's method). The L2
     penalty is tiny on purpose: it only pins a feature that never varies (the match of object-only
@@ -142,15 +152,36 @@ def fit_prior(items: list[Labelled], ridge: float = 1e-3) -> tuple[float, ...]:
     y = np.array([i.positive for i in items], dtype=np.float64)
     offset = np.array([logit(i.score) for i in items])
     w = np.zeros(X.shape[1])
+    converged = False
     for _ in range(100):
         p = 1.0 / (1.0 + np.exp(-np.clip(offset + X @ w, -50, 50)))
         grad = X.T @ (p - y) + ridge * w
         hess = (X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(X.shape[1])
         step = np.linalg.solve(hess, grad)
         w -= step
-        if np.abs(step).max() < 1e-10:
+        if not np.all(np.isfinite(w)):
             break
-    return tuple(float(v) for v in w)
+        if np.abs(step).max() < 1e-10:
+            converged = True
+            break
+    weights = tuple(float(v) for v in w)
+    big = [f"{name} {v:+.1f}" for name, v in zip(FEATURES, weights, strict=True) if not abs(v) <= MAX_WEIGHT]
+    if np.all(np.isfinite(w)) and np.mean(np.abs(X @ w) > SEPARATED_Z) > 0.5:
+        named = [f"{name} {v:+.1f}" for name, v in zip(FEATURES, weights, strict=True) if abs(v) > 1e-6]
+        return PriorFit(
+            weights,
+            f"the features ({', '.join(named)}) all but separate the labels in these "
+            "logs, so the weights have no finite estimate; log more confirmations",
+        )
+    if big:
+        return PriorFit(
+            weights,
+            f"weights beyond +-{MAX_WEIGHT:g} ({', '.join(big)}): that feature all "
+            "but separates the labels in these logs; log more confirmations",
+        )
+    if not converged:
+        return PriorFit(weights, "the fit did not converge in 100 Newton steps")
+    return PriorFit(weights)
 
 
 def with_prior(items: list[Labelled], weights: tuple[float, ...]) -> list[Labelled]:
@@ -179,6 +210,7 @@ def sweep(items: list[Labelled], grid: np.ndarray = GRID) -> list[dict[str, Any]
                 "open": int(on.sum()),
                 "tp": tp,
                 "fp": fp,
+                "fn": pos - tp,
                 "precision": precision,
                 "recall": recall,
                 "fpr": fpr,
@@ -233,8 +265,7 @@ def recommend(rows: list[dict], criterion: str) -> tuple[float, str]:
         return ok[0]["threshold"], CRITERIA["precision"].format(target=target)
     if name == "cost":
         ratio = cost_ratio(criterion)
-        pos = rows[0]["tp"]  # at threshold 0 every item is a Yes
-        vals = [-(r["fp"] + ratio * (pos - r["tp"])) for r in rows]
+        vals = [-(r["fp"] + ratio * r["fn"]) for r in rows]
         why = CRITERIA["cost"].format(r=ratio)
     elif name in ("youden", "f1", "f05"):
         vals = [r[name] for r in rows]

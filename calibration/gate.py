@@ -36,8 +36,9 @@ from edge.decision.stop_evidence import FEATURES
 
 DETECTOR_CRITERION = "f05"
 # A Yes at a look-alike ends the subtask; a No at the goal costs a detour, and the subtask only when
-# the detour runs out of steps: 1 subtask in 8 of those refused at the goal on bundled seed 0 (stop
-# 19), 1 in 25 on the calibration split. The larger, so the threshold errs towards stopping.
+# the detour runs out of steps: of the subtasks refused at the goal at least once, 1 in 8 failed on
+# bundled seed 0 (stop 19's logs; the bundled set is the tuning set) and 1 in 25 on the calibration
+# split. The larger, so that the threshold errs towards stopping.
 CONFIRM_CRITERION = "cost:0.125"
 
 
@@ -94,6 +95,8 @@ def analyse(
 ) -> dict[str, Any]:
     if extends not in profile_names():
         raise CalibrationError(f"--extends must be one of {', '.join(profile_names())}, got {extends!r}")
+    _criterion_text(criterion, "--criterion")  # both checked before any log is read
+    _criterion_text(confirm_criterion)
     goals = load_goals(goals_file)
     gate_items, det_items, confirm_items, outcomes, per_run = [], [], [], [], []
     for path in runs:
@@ -185,8 +188,17 @@ def _confirm(items: list, out: Path, overlay: dict, criterion: str) -> dict[str,
         "plain": None if plain is None else {"recommended": plain, "at": analysis.at(plain_rows, plain)},
     }
     rows, t, weights = plain_rows, plain, None
-    if all(i.evidence is not None for i in items):
-        weights = analysis.fit_prior(items)
+    lacking = sum(i.evidence is None for i in items)
+    fit = None if lacking else analysis.fit_prior(items)
+    if lacking:
+        report["prior_note"] = (
+            f"{lacking} of {len(items)} confirmations carry no detector evidence (logged before it was): "
+            "P(Yes) alone, and the overlay sets vlm.confirm_prior to zeros"
+        )
+    elif fit.problem:
+        report["prior_note"] = f"the detector's prior was not fitted: {fit.problem}; P(Yes) alone"
+    else:
+        weights = fit.weights
         rows = analysis.sweep(analysis.with_prior(items, weights))
         if criterion.startswith("cost:"):
             # The fitted posterior is calibrated, so the Bayes decision needs no search: stop when
@@ -202,9 +214,9 @@ def _confirm(items: list, out: Path, overlay: dict, criterion: str) -> dict[str,
     marks = {"0.50": 0.5, f"rec {t:.2f}": t}
     title = "stop confirmation (P(Yes) with the detector's prior)" if weights else "stop confirmation"
     plots.pr_figure(out / "confirm_curve.png", rows, marks, title)
-    overlay["vlm"] = {"confirm_threshold": t}
-    if weights is not None:
-        overlay["vlm"]["confirm_prior"] = [round(w, 4) for w in weights]
+    # Always both: a threshold for P(Yes) alone must not meet a prior inherited from --extends.
+    prior = [0.0] * len(FEATURES) if weights is None else [round(w, 4) for w in weights]
+    overlay["vlm"] = {"confirm_threshold": t, "confirm_prior": prior}
     report.update(recommended=t, at={k: analysis.at(rows, v) for k, v in marks.items()}, curve=rows)
     return report
 
@@ -218,27 +230,31 @@ def _recommend_or_none(rows: list[dict], criterion: str) -> float | None:
         return None
 
 
-def _criterion_text(criterion: str) -> str:
+def _criterion_text(criterion: str, flag: str = "--confirm-criterion") -> str:
+    """The criterion in words; a CalibrationError naming ``flag`` when it is not one."""
     name, _, arg = criterion.partition(":")
-    if name == "precision":
-        try:
+    try:
+        if name == "precision":
             return analysis.CRITERIA["precision"].format(target=float(arg))
-        except ValueError:
-            raise CalibrationError(f"--criterion precision:X needs a number X, got {criterion!r}") from None
-    if name == "cost":
-        return analysis.CRITERIA["cost"].format(r=analysis.cost_ratio(criterion))
+        if name == "cost":
+            return analysis.CRITERIA["cost"].format(r=analysis.cost_ratio(criterion))
+    except (ValueError, CalibrationError):
+        what = "a number X" if name == "precision" else "a positive number R"
+        raise CalibrationError(f"{flag} {name}:{arg or '?'} needs {what}, got {criterion!r}") from None
     if name not in analysis.CRITERIA:
-        raise CalibrationError(
-            f"--criterion must be youden, f1, f05, precision:X or cost:R, got {criterion!r}"
-        )
+        raise CalibrationError(f"{flag} must be youden, f1, f05, precision:X or cost:R, got {criterion!r}")
     return analysis.CRITERIA[name]
 
 
 def _varied(outcomes: list[dict]) -> str | None:
-    """The threshold the runs differ in (the gate's first), if they differ in one."""
-    for key in ("gate_threshold", "confirm_threshold"):
-        if len({o.get(key) for o in outcomes}) >= 2:
-            return key
+    """The threshold the runs differ in (the gate's first), if they differ in one. A run without a
+    confirmation threshold (vlm.confirm_stops off, or logged before it was recorded) takes no part
+    in a confirmation trade-off."""
+    if len({o.get("gate_threshold") for o in outcomes}) >= 2:
+        return "gate_threshold"
+    confirm = [o.get("confirm_threshold") for o in outcomes]
+    if None not in confirm and len(set(confirm)) >= 2:
+        return "confirm_threshold"
     return None
 
 

@@ -22,7 +22,11 @@ from edge.geometry.transforms import Pose2D
 
 class McapRun:
     def __init__(self, path: Path):
-        from edge.runtime.recording_mcap import RecordingError, read_recording  # needs the 'ros' extra
+        from edge.runtime.recording_mcap import (  # needs the 'ros' extra
+            RecordingError,
+            read_recording,
+            seconds_to_ns,
+        )
 
         self.path = path
         self.log_file = path
@@ -34,13 +38,18 @@ class McapRun:
             raise CalibrationError(f"{path}: reading MCAP needs rosbags (pip install -e '.[ros]')") from None
         self.cfg = self.rec.config
         self.grid = GridSpec.lattice(self.cfg.map.resolution_m)  # trace cells are lattice cells
-        self.goals = {}  # goal id -> (goal text as Goal.describe(), category)
+        self._ns = seconds_to_ns
+        # Frames by stamp: the live frame numbers count every camera frame, the recording keeps only
+        # the frames perception ran on (``frames="used"``) and read_recording renumbers them.
+        self.frames = {seconds_to_ns(f.stamp): f for f in self.rec.frames}
+        self.mapped = dict(self.rec.mapped)  # frame stamp ns -> the pose that frame was mapped at
+        self.categories = {}  # goal text (as Goal.describe()) -> category, from the accepted requests
         for e in self.rec.goal_events:
             r = e.get("request")
             if e.get("kind") == "accepted" and r is not None:
                 text = r["text"] if r["kind"] == "description" and r.get("text") else r["name"]
-                self.goals[r["id"] or r["name"]] = (f"{r['kind']}: {text}", r["name"])
-        self.mapped = dict(self.rec.mapped)  # frame stamp ns -> the pose that frame was mapped at
+                self.categories[f"{r['kind']}: {text}"] = r["name"]
+        self.pursuit = self._pursuits()
 
     @classmethod
     def accepts(cls, path: Path) -> bool:
@@ -48,19 +57,29 @@ class McapRun:
             return True
         return path.is_dir() and (path / "metadata.yaml").is_file() and any(path.glob("*.mcap"))
 
-    def _fields(self, seq: int, goal_id: str | None) -> dict[str, Any]:
-        text, category = self.goals.get(goal_id or "", (None, None))
-        where = f"{self.path}:action {seq}"
-        return {"where": where, "goal_key": goal_id or "?", "goal": text, "category": category}
+    def _pursuits(self) -> dict[int, tuple[str, str | None]]:
+        """Action seq -> (pursuit key, goal text). A pursuit is a run of decisions under one goal:
+        a new one starts where the goal id or the goal's text changes (ids are optional and may
+        repeat), numbered in order like the other readers' (``goal0``, ``goal1``, ...)."""
+        out, last, k = {}, None, -1
+        for cmd in self.rec.actions:
+            text = (cmd.trace or {}).get("goal")
+            if (cmd.goal_id, text) != last:
+                last, k = (cmd.goal_id, text), k + 1
+            out[cmd.seq] = (f"goal{k}", text)
+        return out
 
-    def _frame_pose(self, frame_seq: int) -> Pose2D | None:
-        from edge.runtime.recording_mcap import seconds_to_ns
+    def _fields(self, seq: int, where: str) -> dict[str, Any]:
+        key, text = self.pursuit.get(seq, ("?", None))
+        return {"where": where, "goal_key": key, "goal": text, "category": self.categories.get(text or "")}
 
-        if not 0 <= frame_seq < len(self.rec.frames):
-            return None
-        frame = self.rec.frames[frame_seq]
-        pose = self.mapped.get(seconds_to_ns(frame.stamp))
-        return pose if pose is not None else (frame.pose.pose if frame.pose else None)
+    def _frame_pose(self, stamp: float) -> Pose2D | None:
+        ns = self._ns(stamp)
+        pose = self.mapped.get(ns)
+        if pose is not None:
+            return pose
+        frame = self.frames.get(ns)
+        return frame.pose.pose if frame is not None and frame.pose is not None else None
 
     def decisions(self) -> Iterator[dict[str, Any]]:
         threshold = self.cfg.scoring.gate_threshold
@@ -68,11 +87,11 @@ class McapRun:
             ev = (cmd.trace or {}).get("eval") or {}
             if not ev.get("frontiers"):
                 continue
-            pose = self._frame_pose(cmd.frame_seq)
+            pose = self._frame_pose(cmd.stamp)
             if pose is None:
                 continue  # a decision without a mapped frame has no pose to judge from
             yield {
-                **self._fields(cmd.seq, cmd.goal_id),
+                **self._fields(cmd.seq, f"{self.path}:action {cmd.seq}"),
                 "agent": 0,
                 **trace_decision(ev, pose, self.grid, threshold),
             }
@@ -81,14 +100,19 @@ class McapRun:
         for cmd in self.rec.actions:
             c = (cmd.trace or {}).get("confirm")
             if c:
-                yield {**self._fields(cmd.seq, cmd.goal_id), "agent": 0, **c, "truth": None}
+                yield {
+                    **self._fields(cmd.seq, f"{self.path}:action {cmd.seq}"),
+                    "agent": 0,
+                    **c,
+                    "truth": None,
+                }
 
     def confirmed_goals(self) -> dict[str, tuple[float, float]]:
         """Per goal: where its first accepted STOP said the goal was (the candidate it drove to)."""
         out: dict[str, tuple[float, float]] = {}
         for cmd in self.rec.actions:
             t = cmd.trace or {}
-            key = cmd.goal_id or "?"
+            key = self.pursuit[cmd.seq][0]
             if key in out or cmd.action is None or cmd.action.name != "STOP":
                 continue
             if t.get("mode") == "goal" and t.get("target"):
@@ -103,32 +127,27 @@ class McapRun:
             self.cfg, projector=dataclasses.replace(self.cfg.projector, confidence_threshold=0.0)
         )
         threshold = self.cfg.projector.confidence_threshold
-        goal_of_frame = self._goal_of_frame()
+        seq_of_frame = {self._ns(cmd.stamp): cmd.seq for cmd in self.rec.actions}  # the decision on it
         mapper, goal = None, None
         for p in self.rec.perception:
-            goal_id = goal_of_frame.get(p.frame_seq)
-            pose = self._frame_pose(p.frame_seq)
-            if goal_id is None or pose is None:
-                continue
-            frame = self.rec.frames[p.frame_seq]
+            ns = self._ns(p.stamp)
+            seq, frame, pose = seq_of_frame.get(ns), self.frames.get(ns), self._frame_pose(p.stamp)
+            if seq is None or frame is None or pose is None:
+                continue  # no decision on it (before the first goal) or no frame recorded
+            key = self.pursuit[seq][0]
             if mapper is None:
                 mapper = Mapper(cfg, frame.intrinsics)
-            if goal_id != goal:
+            if key != goal:
                 mapper.start_goal()  # as the runtime: the maps persist, the goal's layer does not
-                goal = goal_id
+                goal = key
             dets = list(p.output.goal_detections or ())
             report = mapper.update(frame.depth, pose, p.output.relevance, dets or None)
             for det, proj in zip(dets, report.projections, strict=True):
                 yield {
-                    **self._fields(p.frame_seq, goal_id),
-                    "where": f"{self.path}:frame {p.frame_seq}",
+                    **self._fields(seq, f"{self.path}:frame at {ns} ns"),
                     "agent": 0,
                     **detection_record(det, proj, self.grid, threshold),
                 }
-
-    def _goal_of_frame(self) -> dict[int, str]:
-        """The goal each frame was decided under (the goal of the action taken on it)."""
-        return {cmd.frame_seq: cmd.goal_id for cmd in self.rec.actions if cmd.goal_id is not None}
 
     def outcome(self) -> dict[str, Any] | None:
         return None  # the robot does not know whether its STOPs succeeded

@@ -273,7 +273,7 @@ def open_run(path: str | Path) -> RunReader:
 
     p = Path(path)
     if not p.exists():
-        raise CalibrationError(f"{p}: no such directory")
+        raise CalibrationError(f"{p}: no such file or directory")
     for reader in (*READERS, McapRun):
         if reader.accepts(p):
             return reader(p)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -55,3 +56,21 @@ def record_sim(path: Path, judge=None, max_steps: int = 20, confirm: bool = Fals
     io.submit = rt.submit
     asyncio.run(rt.run())
     rec.close()
+
+
+def rewrite(src: Path, dst: Path, topic: str, edit) -> None:
+    """Copy a recording, passing each ``topic`` message's JSON through ``edit``."""
+    from rosbags.rosbag2 import Reader, Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+
+    from edge.ros.kit import RosbagsKit
+
+    kit = RosbagsKit()
+    with Reader(src) as r, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=kit.typestore) for c in r.connections}
+        for c, ns, raw in r.messages():
+            if c.topic == topic:
+                msg = kit.deserialize(raw, c.msgtype)
+                msg.data = json.dumps(edit(json.loads(msg.data)))
+                raw = kit.serialize(msg)
+            w.write(conns[c.id], ns, raw)

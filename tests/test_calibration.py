@@ -218,11 +218,12 @@ def test_robot_logs_are_labelled_from_operator_goal_positions(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("make", "message"),
     [
-        ("none", "no such directory"),
+        ("none", "no such file or directory"),
         ("empty", "neither a harness output"),
         ("no_gate", "none of its 4 decisions carries a gate answer (the run had no VLM judge"),
         ("no_truth", "decisions.jsonl:1: missing ground truth for goal 'object: stove'"),
         ("bad_goals", "goals.yaml: goal 'stove': expected [x, y] in metres"),
+        ("bad_criterion", "--confirm-criterion cost:x needs a positive number R, got 'cost:x'"),
     ],
 )
 def test_bad_input_gives_one_line_naming_the_file(tmp_path, capsys, make, message):
@@ -239,6 +240,9 @@ def test_bad_input_gives_one_line_naming_the_file(tmp_path, capsys, make, messag
         _write_run(run, _decisions(4, SimVLMParams(), rng, truth=False))
         (tmp_path / "goals.yaml").write_text("goals:\n  stove: [1, 2, 3]\n")
         extra = ["--goals", str(tmp_path / "goals.yaml")]
+    elif make == "bad_criterion":
+        _write_run(run, _decisions(4, SimVLMParams(), rng))
+        extra = ["--confirm-criterion", "cost:x"]
     assert calibrate(["--runs", str(run), "--out", str(tmp_path / "o"), *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("calibration.gate: ") and message in err[0], err
@@ -376,6 +380,12 @@ def test_confirm_threshold_is_tuned_from_logged_confirmations(tmp_path, capsys):
 
     best = min(cost(th / 100) for th in range(101))
     assert cost(t4) == pytest.approx(best) and t4 > t  # a wrong Yes costs 8 wrong Nos: higher still
+    # A threshold for P(Yes) alone never meets the fitted prior of the profile it extends.
+    assert calibrate(["--runs", str(run), "--out", str(tmp_path / "o5"), "--extends", "sim_goat"]) == 0
+    cfg5 = load_file(tmp_path / "o5" / "gate.yaml")
+    assert cfg5.vlm.confirm_prior == (0.0,) * 5 and cfg5.vlm.confirm_threshold == t4
+    note = json.loads((tmp_path / "o5" / "gate_report.json").read_text())["confirm"]["prior_note"]
+    assert note.startswith("800 of 800 confirmations carry no detector evidence")
 
 
 def test_robot_confirmations_are_labelled_from_operator_goals_only(tmp_path, capsys):
@@ -399,7 +409,7 @@ def test_robot_confirmations_are_labelled_from_operator_goals_only(tmp_path, cap
 
 def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
     pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags)")
-    from mcap_helpers import SeededJudge, record_sim
+    from mcap_helpers import SeededJudge, record_sim, rewrite
 
     from calibration.mcap_run import McapRun
     from calibration.readers import open_run
@@ -429,7 +439,10 @@ def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
     assert asks and [(a["xy"], a.get("p_yes"), a["outcome"]) for a in asks] == [
         (c["xy"], c.get("p_yes"), c["outcome"]) for c in traced
     ]
-    assert all(a["goal_key"] in ("0/0", "0/1") and a["truth"] is None for a in asks)
+    keys = {"object: bathtub": "goal0", "description: the white wardrobe": "goal1"}
+    for d in [*decisions, *dets, *asks]:
+        assert d["goal_key"] == next(k for t, k in keys.items() if d["goal"].startswith(t)), d
+    assert all(a["truth"] is None for a in asks)
     # Labels come from the operator's positions (1 m around the point), never from the run's own STOPs.
     goals = {"goals": {"bathtub": [3.2, 0.0], "wardrobe": [-2.1, 3.0]}}
     operator = {k: tuple(v) for k, v in goals["goals"].items()}
@@ -437,7 +450,7 @@ def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
     answered = [a for a in asks if a.get("p_yes") is not None]
     assert len(items) == len(answered) and counts["confirmations"] == len(asks)
     for item, a in zip(items, answered, strict=True):
-        g = operator["bathtub" if a["goal_key"] == "0/0" else "wardrobe"]
+        g = operator["bathtub" if a["goal_key"] == "goal0" else "wardrobe"]
         assert item.positive == (math.hypot(a["xy"][0] - g[0], a["xy"][1] - g[1]) <= 1.0)
     assert analysis.label_confirms(asks, {}, None)[1]["no_truth"] == len(answered)
     (tmp_path / "goals.yaml").write_text(json.dumps(goals))
@@ -447,6 +460,27 @@ def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
     assert rep["runs"][0]["reader"] == "McapRun"
     assert rep["gate"]["n"] == len([g for g in gates if g["judged"] is not None])
     assert rep["runs"][0]["confirmations"] == len(asks)
+    # On the robot the live frame numbers count every camera frame while the recording keeps the
+    # frames perception used, and goal ids are optional: frames are found by stamp, pursuits by order.
+    from edge.config.schema import RosConfig
+
+    def shift(r):
+        r["frame_seq"] += 1000
+        return r
+
+    def renumber(r):
+        return {**shift(r), "goal_id": ""}
+
+    mid, moved = tmp_path / "mid.mcap.d", tmp_path / "moved.mcap.d"
+    rewrite(rec, mid, RosConfig().trace_topic, renumber)
+    rewrite(mid, moved, "/anygoal/perception", shift)
+    again = open_run(moved)
+    assert list(again.decisions()) == [
+        {**d, "where": d["where"].replace(str(rec), str(moved))} for d in decisions
+    ]
+    assert [(d["goal_key"], d["xy"], d["confidence"]) for d in again.detections()] == [
+        (d["goal_key"], d["xy"], d["confidence"]) for d in dets
+    ]
     # Not an AnyGoal recording: one line.
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
@@ -505,10 +539,12 @@ def test_the_detectors_prior_is_fitted_and_sharpens_the_confirmation(tmp_path, c
             }
         )
     items, _ = analysis.label_confirms([{**c, "where": f"c:{i}"} for i, c in enumerate(confirms)], {}, None)
-    np.testing.assert_allclose(analysis.fit_prior(items, ridge=0.0), w_true, atol=0.5)  # maximum likelihood
+    np.testing.assert_allclose(
+        analysis.fit_prior(items, ridge=0.0).weights, w_true, atol=0.5
+    )  # max. likelihood
     # The tool's light penalty shares the weight between has_match and match (nearly collinear), and
     # leaves what they add together at a typical match, and the other weights, where they were.
-    w = np.array(analysis.fit_prior(items))
+    w = np.array(analysis.fit_prior(items).weights)
     np.testing.assert_allclose(w[[0, 3, 4]], w_true[[0, 3, 4]], atol=0.3)
     assert w[1] + 0.78 * w[2] == pytest.approx(w_true[1] + 0.78 * w_true[2], abs=0.3)
     run = tmp_path / "run"
@@ -524,6 +560,20 @@ def test_the_detectors_prior_is_fitted_and_sharpens_the_confirmation(tmp_path, c
     assert cfg.vlm.confirm_prior == pytest.approx(tuple(round(v, 4) for v in w))
     assert cfg.vlm.confirm_threshold == c["recommended"]
     assert "with the detector's prior (bias" in capsys.readouterr().out
+    # Evidence that separates the labels has no finite estimate: said, and P(Yes) alone is used.
+    split = [
+        {**c, "evidence": [1.0, 0.0, 0.0, 0.0, 1.0 if c["truth"]["d_goal_m"] == 0.0 else 0.0]}
+        for c in confirms
+    ]
+    _write_confirms(run, split)
+    assert calibrate([*args[:3], str(tmp_path / "o3"), *args[4:]]) == 0
+    c3 = json.loads((tmp_path / "o3" / "gate_report.json").read_text())["confirm"]
+    assert (
+        "prior" not in c3
+        and "max_confidence" in c3["prior_note"]
+        and "separate the labels" in c3["prior_note"]
+    )
+    _write_confirms(run, confirms)
     # The default, cost:0.125, on the fitted (calibrated) posterior: the Bayes threshold 1 / 1.125.
     assert calibrate([*args[:3], str(tmp_path / "o2"), *args[4:]]) == 0
     c2 = json.loads((tmp_path / "o2" / "gate_report.json").read_text())["confirm"]

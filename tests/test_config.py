@@ -202,6 +202,16 @@ def test_every_field_documents_itself():
             "config error: vlm.confirm_threshold = 1.5 (in {p}): expected a number in [0, 1]",
         ),
         (
+            "vlm:\n  confirm_prior: [.nan, 0, 0, 0, 1]\n",
+            "config error: vlm.confirm_prior = [nan, 0, 0, 0, 1] (in {p}): expected a list of 5 numbers, each"
+            " finite and in [-100, 100]",
+        ),
+        (
+            "vlm:\n  confirm_prior: [0, 0, 0, 1000]\n",
+            "config error: vlm.confirm_prior = [0, 0, 0, 1000] (in {p}): expected a list of 5 numbers, each"
+            " finite and in [-100, 100]",
+        ),
+        (
             "bvm:\n  hysteresis: 1.5\n",
             "config error: unknown key 'bvm.hysteresis' (in {p}); did you mean 'allocator.hysteresis'?",
         ),

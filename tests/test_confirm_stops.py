@@ -193,6 +193,8 @@ def test_stop_evidence_features_and_posterior_by_hand():
     )
     assert posterior(0.6, f, (0.0,) * 5) == pytest.approx(0.6)
     assert 0.0 < posterior(0.0, f, (0.0,) * 5) < 1e-5 and posterior(1.0, f, (0.0,) * 5) > 1 - 1e-5
+    with pytest.raises(ValueError, match="non-finite logit"):  # never a silent confident Yes
+        posterior(0.6, f, (math.nan, 0.0, 0.0, 0.0, 0.0))
 
 
 @settings(max_examples=200, deadline=None)
@@ -233,3 +235,15 @@ def test_the_detectors_evidence_weighs_the_yes(prior, outcomes):
             assert rec["posterior"] == pytest.approx(1 / (1 + math.exp(-z)))
         else:
             assert "posterior" not in rec
+
+
+def test_sightings_are_this_goals_accepted_detections():
+    judge = ConfirmJudge()
+    agent, _ = _run(judge, steps=12)
+    s = agent.state.sightings
+    # The box world reports the chair and the look-alike as one detection of confidence 0.8 every
+    # detector step; each accepted one is a sighting at its cells' mean, without a match (an object goal).
+    assert s and all(x.confidence == 0.8 and x.match is None for x in s)
+    assert all(min(box_distance(_chair(), x.x, x.y), box_distance(LOOKALIKE, x.x, x.y)) < 1.5 for x in s)
+    agent.start_goal(Goal("object", "chair"), 0.0)
+    assert agent.state.sightings == []  # a new goal starts with none

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 
 pytest.importorskip("rosbags", reason="the 'ros' extra (rosbags)")
 
-from mcap_helpers import SeededJudge, record_sim
+from mcap_helpers import SeededJudge, record_sim, rewrite
 
 from edge.cli import main as edge_main
 from edge.decision.actions import Action
@@ -34,24 +33,6 @@ def test_bundled_simulator_recording_replays_to_identical_actions():
     assert {r.kind for _, r in rec.goal_requests()} == {"object", "description", "image"}
 
 
-def _rewrite(src: Path, dst: Path, topic: str, edit) -> None:
-    """Copy a recording, passing each ``topic`` message's JSON through ``edit``."""
-    from rosbags.rosbag2 import Reader, Writer
-    from rosbags.rosbag2.enums import StoragePlugin
-
-    from edge.ros.kit import RosbagsKit
-
-    kit = RosbagsKit()
-    with Reader(src) as r, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=kit.typestore) for c in r.connections}
-        for c, ns, raw in r.messages():
-            if c.topic == topic:
-                msg = kit.deserialize(raw, c.msgtype)
-                msg.data = json.dumps(edit(json.loads(msg.data)))
-                raw = kit.serialize(msg)
-            w.write(conns[c.id], ns, raw)
-
-
 def test_replay_uses_the_recorded_vlm_answers(tmp_path):
     record_sim(tmp_path / "vlm", judge=SeededJudge(7))
     rec = read_recording(tmp_path / "vlm")
@@ -67,7 +48,7 @@ def test_replay_uses_the_recorded_vlm_answers(tmp_path):
         r["answer"]["gate"] = 0.0
         return r
 
-    _rewrite(tmp_path / "vlm", tmp_path / "flat", cfg.ros.vlm_topic, flatten)
+    rewrite(tmp_path / "vlm", tmp_path / "flat", cfg.ros.vlm_topic, flatten)
     assert not replay(tmp_path / "flat").identical
 
 
@@ -84,7 +65,7 @@ def test_replay_uses_the_recorded_stop_confirmations(tmp_path):
             r["answer"]["gate"] = 0.0
         return r
 
-    _rewrite(tmp_path / "confirm", tmp_path / "refused", rec.config.ros.vlm_topic, refuse)
+    rewrite(tmp_path / "confirm", tmp_path / "refused", rec.config.ros.vlm_topic, refuse)
     assert not replay(tmp_path / "refused").identical
 
 
@@ -98,7 +79,7 @@ def test_a_changed_recorded_action_is_reported(tmp_path, capsys):
             r["action"] = "TURN_LEFT" if r["action"] != "TURN_LEFT" else "TURN_RIGHT"
         return r
 
-    _rewrite(tmp_path / "run", tmp_path / "bad", cfg.ros.trace_topic, flip)
+    rewrite(tmp_path / "run", tmp_path / "bad", cfg.ros.trace_topic, flip)
     capsys.readouterr()
     assert edge_main(["replay", str(tmp_path / "bad")]) == EXIT_MISMATCH
     err = capsys.readouterr().err

@@ -84,7 +84,8 @@ def _describe_allowed(meta: Mapping[str, Any], kind: str) -> str:
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     lo, hi = meta.get("lo"), meta.get("hi")
     if kind == "pair":
-        return f"a list of {meta.get('length', 2)} numbers"
+        bounds = "" if lo is None or hi is None else f", each finite and in [{lo:g}, {hi:g}]"
+        return f"a list of {meta.get('length') or 2} numbers{bounds}"
     article = "an" if kind[0] in "aeiou" else "a"
     if lo is None and hi is None:
         return f"{article} {kind}"
@@ -128,6 +129,11 @@ def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: st
     if origin is tuple:
         n = meta.get("length") or len(args)
         if not isinstance(value, (list, tuple)) or len(value) != n or not all(_is_number(v) for v in value):
+            raise fail("pair")
+        lo, hi = meta.get("lo"), meta.get("hi")
+        if not all(math.isfinite(v) for v in value) or (
+            lo is not None and hi is not None and not all(lo <= v <= hi for v in value)
+        ):
             raise fail("pair")
         return tuple(float(v) for v in value)
     if hint in (int, float):

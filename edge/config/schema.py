@@ -474,7 +474,13 @@ class VLMConfig:
         "before a STOP that DistGate allows, ask the VLM whether the candidate in view is the goal (one"
         " Yes/No call within the decision budget); No holds that spot off, unanswered stops as before",
     )
-    confirm_threshold: float = param(0.5, "confirm_stops: P(Yes) below this refuses the stop", lo=0, hi=1)
+    confirm_threshold: float = param(
+        0.5,
+        "confirm_stops: P(Yes) (with confirm_prior: P(goal | Yes/No, the detector's evidence)) below this"
+        " refuses the stop",
+        lo=0,
+        hi=1,
+    )
     confirm_hold_steps: int = param(
         50, "confirm_stops: a refused spot is not driven to for this many steps", lo=0, hi=100000
     )

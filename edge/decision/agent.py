@@ -1053,8 +1053,9 @@ class Agent:
     def _confirmed(self, near: tuple[float, float, float], trace) -> bool:
         """Ask the judge whether the candidate about to be stopped at is the goal. No answer (no
         judge, late, failed) stops as without the check, and so does a goal with less than
-        ``vlm.confirm_min_budget_left`` of its step budget left; a No holds the spot off for
-        ``vlm.confirm_hold_steps`` and re-plans."""
+        ``vlm.confirm_min_budget_left`` of its step budget left; with ``vlm.confirm_prior`` the Yes is
+        weighed by what the detector saw of the candidate (``stop_evidence``); a No holds the spot off
+        for ``vlm.confirm_hold_steps`` and re-plans."""
         v, st, obs = self.cfg.vlm, self.state, self._obs
         if not v.confirm_stops or isinstance(self.judge, NoJudge):
             return True

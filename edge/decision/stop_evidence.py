@@ -11,6 +11,11 @@ with f = ``FEATURES`` over this goal's accepted detections within ``vlm.confirm_
 candidate, and w fitted from logged confirmations by ``python -m calibration.gate`` (a logistic
 regression of "the candidate was the goal" with the judge's logit as its offset: the judge is taken
 as calibrated, the detector's evidence is what is learned). w = 0 is the plain threshold on P(Yes).
+
+The features are this agent's own sightings, each at the mean of its detection's cells, so a
+candidate that a team-mate's evidence put on the shared map, or a point of an object wider than
+the radius, has fewer sightings than its object; and they move with ``projector.confidence_threshold``
+and ``vlm.confirm_radius_m``: change either and refit w.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ class Sighting:
 
 
 def features(sightings: list[Sighting], x: float, y: float, radius_m: float) -> tuple[float, ...]:
-    """f for the candidate at (x, y); a candidate nobody saw (a remembered one) has only the bias."""
+    """f for the candidate at (x, y); one with no sighting within the radius has only the bias."""
     near = [s for s in sightings if math.hypot(s.x - x, s.y - y) <= radius_m]
     matches = [s.match for s in near if s.match is not None]
     return (
@@ -54,4 +59,6 @@ def logit(p: float) -> float:
 def posterior(p_yes: float, f: tuple[float, ...], weights: tuple[float, ...]) -> float:
     """P(the candidate is the goal | the judge's answer, the detector's evidence)."""
     z = logit(p_yes) + sum(w * v for w, v in zip(weights, f, strict=True))
+    if not math.isfinite(z):  # min/max would turn NaN into a confident Yes
+        raise ValueError(f"stop evidence: non-finite logit from P(Yes) {p_yes!r}, f {f!r}, w {weights!r}")
     return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
