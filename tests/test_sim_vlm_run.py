@@ -16,6 +16,7 @@ from calibration.gate import main as calibrate
 from edge.cli import main as edge_main
 from edge.config import load_profile
 from edge.decision.scoring import minmax
+from edge.decision.stop_evidence import posterior
 from edge.mapping.value_map import ucb
 from sim_harness.cli import BUNDLED_EPISODES, main
 from sim_harness.episodes import load_episodes
@@ -159,9 +160,13 @@ def test_stop_confirmations_are_logged_with_truth_and_replay_identically(tmp_pat
     asked = [r for r in confirms if r["outcome"] != "skipped"]
     assert c["asked"] == len(asked) == c["confirmed"] + c["refused"] + c["unanswered"] > 0
     assert c["skipped_few_steps_left"] == len(confirms) - len(asked)
+    v = load_profile("sim_goat").vlm  # its threshold weighs P(Yes) with the detector's prior
     for rec in asked:
-        assert rec["threshold"] == 0.5
-        assert rec["outcome"] == ("confirmed" if rec["p_yes"] >= 0.5 else "refused")
+        assert rec["threshold"] == v.confirm_threshold
+        assert rec["posterior"] == pytest.approx(
+            posterior(rec["p_yes"], tuple(rec["evidence"]), v.confirm_prior)
+        )
+        assert rec["outcome"] == ("confirmed" if rec["posterior"] >= v.confirm_threshold else "refused")
         assert rec["truth"]["d_goal_m"] is not None
     for rec in confirms:
         if rec["outcome"] == "skipped":  # under 0.3 of the 80-step budget left: no question asked
