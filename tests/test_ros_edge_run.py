@@ -100,8 +100,20 @@ def test_edge_run_on_a_recording_over_ros_then_sigterm(tmp_path, recording):
     )  # fmt: skip
     try:
         assert wait_for(lambda: goal.get_subscription_count() > 0, timeout=30), "the node never came up"
-        goal.publish(m.string_msg(peer.kit, "chair"))
-        moved = wait_for(lambda: any(a.data != 0 for _, a in list(actions)), timeout=40)
+
+        # The node subscribes before the runtime runs and refuses a goal until it does (it says so
+        # in the log): send the goal every second until the robot moves. Sent again once taken, the same
+        # goal only restarts.
+        deadline = time.monotonic() + 40
+
+        def moved_yet() -> bool:
+            return any(a.data != 0 for _, a in list(actions))
+
+        moved = False
+        while not moved and time.monotonic() < deadline:
+            goal.publish(m.string_msg(peer.kit, "chair"))
+            moved = wait_for(moved_yet, timeout=1.0)
+
         if not moved:
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
