@@ -108,21 +108,21 @@ class HarnessRun:
     def accepts(cls, path: Path) -> bool:
         return (path / "decisions.jsonl").is_file()
 
+    def _log(self, name: str, required: bool = False) -> Iterator[dict[str, Any]]:
+        """The records of ``NAME.jsonl`` (decision_log.LOGS), each with its line and goal pursuit."""
+        path = self.path / f"{name}.jsonl"
+        if required or path.is_file():
+            for where, rec in _jsonl(path):
+                yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+
     def decisions(self) -> Iterator[dict[str, Any]]:
-        for where, rec in _jsonl(self.path / "decisions.jsonl"):
-            yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+        return self._log("decisions", required=True)
 
     def detections(self) -> Iterator[dict[str, Any]]:
-        path = self.path / "detections.jsonl"
-        if path.is_file():
-            for where, rec in _jsonl(path):
-                yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+        return self._log("detections")
 
     def confirmations(self) -> Iterator[dict[str, Any]]:
-        path = self.path / "confirms.jsonl"
-        if path.is_file():
-            for where, rec in _jsonl(path):
-                yield {**rec, "where": where, "goal_key": f"{rec['scene']}/{rec['episode']}/{rec['subtask']}"}
+        return self._log("confirms")
 
     def confirmed_goals(self) -> dict[str, tuple[float, float]]:
         return {}  # simulation logs carry the truth itself

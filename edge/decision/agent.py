@@ -52,7 +52,7 @@ from edge.decision.oscillation import shuttle_trips
 from edge.decision.planner import FMMPlanner, PlanResult, dilation_radius_cells
 from edge.decision.scoring import score_frontiers
 from edge.decision.shared_map import MapCrop, SharedMap
-from edge.decision.stop_evidence import Sighting, features, posterior
+from edge.decision.stop_evidence import Sighting, features, posterior, within
 from edge.decision.stop_gate import check_stop
 from edge.geometry.grid import dilate_disk
 from edge.geometry.intrinsics import Intrinsics
@@ -1004,12 +1004,10 @@ class Agent:
     def _match_near(self) -> float | None:
         """Best match score of this goal's accepted detections within the stop-gate distance."""
         p, limit = self._last_pose, self.cfg.stop_gate.max_stop_distance_m
-        near = [
-            s.match
-            for s in self.state.sightings
-            if s.match is not None and p and math.hypot(s.x - p.x, s.y - p.y) <= limit
-        ]
-        return max(near) if near else None
+        if p is None:
+            return None
+        matches = [s.match for s in within(self.state.sightings, p.x, p.y, limit) if s.match is not None]
+        return max(matches) if matches else None
 
     def _stop_nothing_left(self, pose: Pose2D, shared: SharedMap, trace) -> Action:
         """Nothing left to explore: STOP subject to DistGate and, near a candidate, to the judge's

@@ -38,16 +38,20 @@ class Sighting:
     match: float | None = None
 
 
+def within(sightings: list[Sighting], x: float, y: float, radius_m: float) -> list[Sighting]:
+    return [s for s in sightings if math.hypot(s.x - x, s.y - y) <= radius_m]
+
+
 def features(sightings: list[Sighting], x: float, y: float, radius_m: float) -> tuple[float, ...]:
     """f for the candidate at (x, y); one with no sighting within the radius has only the bias."""
-    near = [s for s in sightings if math.hypot(s.x - x, s.y - y) <= radius_m]
-    matches = [s.match for s in near if s.match is not None]
+    seen = within(sightings, x, y, radius_m)
+    matches = [s.match for s in seen if s.match is not None]
     return (
         1.0,
         1.0 if matches else 0.0,
         max(matches) if matches else 0.0,
-        math.log1p(len(near)),
-        max((s.confidence for s in near), default=0.0),
+        math.log1p(len(seen)),
+        max((s.confidence for s in seen), default=0.0),
     )
 
 
