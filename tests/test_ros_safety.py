@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import logging
 import threading
 import time
 import zlib
@@ -41,6 +42,7 @@ class Camera:
         self.intr = intrinsics_from_config(cfg)
         self.depth = np.full((self.intr.height, self.intr.width), 2.0, np.float32)
         self.paused = False
+        self.last = 0.0  # when the last frame was handed over
 
     async def start(self):
         pass
@@ -50,6 +52,7 @@ class Camera:
         while True:
             await asyncio.sleep(1 / 15)
             if not self.paused:
+                self.last = time.monotonic()
                 yield CameraFrame(None, self.depth, time.time(), self.intr, seq)
                 seq += 1
 
@@ -58,17 +61,19 @@ class Camera:
 
 
 class Mocap(threading.Thread):
-    """The Vicon bridge: PoseStamped at 50 Hz while ``on``."""
+    """The Vicon bridge: PoseStamped at 50 Hz while ``on``; ``last`` is when the last one went out."""
 
     def __init__(self, peer, topic):
         super().__init__(daemon=True)
         self.pub = peer.publisher(topic, "geometry_msgs/msg/PoseStamped", reliable=False)
         self.kit, self.on, self.done = peer.kit, True, False
+        self.last = 0.0
 
     def run(self):
         while not self.done:
             if self.on:
                 self.pub.publish(m.pose_stamped_msg(self.kit, Pose2D(0.0, 0.0, 0.0), time.time_ns(), "map"))
+                self.last = time.monotonic()
             time.sleep(0.02)
 
 
@@ -76,9 +81,14 @@ class Mocap(threading.Thread):
 def system(request):
     """The runtime and its peer, running; the peer sends the goal ``chair`` unless the test
     parametrizes the fixture (indirect) with another goal, or None for no goal."""
-    first_goal = getattr(request, "param", "chair")
+    param = getattr(request, "param", "chair")
+    param = param if isinstance(param, dict) else {"goal": param}
+    first_goal = param.get("goal", "chair")
     cfg = load("go1")
-    cfg = apply_overrides(cfg, {"runtime": {"checkpoints": False}, "perception": {"backend": "none"}})
+    over = {"runtime": {"checkpoints": False}, "perception": {"backend": "none"}}
+    for section, values in param.get("overrides", {}).items():
+        over[section] = {**over.get(section, {}), **values}
+    cfg = apply_overrides(cfg, over)
     cfg = isolated(cfg, f"/s{zlib.crc32(request.node.nodeid.encode()):08x}")
     peer = Peer("safety_peer")
     vel = peer.listen(cfg.ros.cmd_vel_topic, "geometry_msgs/msg/Twist")
@@ -223,3 +233,103 @@ def test_per_goal_caps_end_each_goal_through_ros_and_the_next_starts(system):
     time.sleep(0.5)
     assert _moving(s.vel, since=t) == []
     assert not s.rt._holding  # a cap is not a safety hold: the runtime just has no goal
+
+
+# --- issue 22: an e-stop from any publisher QoS, its heartbeat, holds on a timer of their own ---------
+
+
+@pytest.mark.parametrize("reliable", [False, True], ids=["best_effort", "reliable"])
+def test_estop_from_a_best_effort_or_a_reliable_publisher_engages_and_releases(system, reliable, caplog):
+    s = system
+    caplog.set_level(logging.INFO, logger="edge.ros")
+    pub = s.peer.publisher(s.cfg.ros.estop_topic, "std_msgs/msg/Bool", reliable=reliable)
+    assert connected(pub), "the e-stop subscription did not match the publisher's QoS"
+    assert wait_for(lambda: len(_moving(s.vel)) > 0, timeout=15)
+    for _ in range(3):  # engaged: held, whatever the publisher's reliability
+        pub.publish(m.bool_msg(s.peer.kit, True))
+        time.sleep(0.05)
+    assert wait_for(lambda: s.rt._holding and _last_is_zero(s.vel), timeout=3)
+    assert "e-stop (" in s.rt._hold_reason
+    t_held = time.monotonic()
+    time.sleep(0.8)
+    assert _moving(s.vel, since=t_held + 0.05) == []
+    pub.publish(m.bool_msg(s.peer.kit, False))
+    t_rel = time.monotonic()
+    assert wait_for(lambda: len(_moving(s.vel, since=t_rel)) > 0, timeout=10), "did not resume"
+    rel = "reliable" if reliable else "best_effort"
+    assert wait_for(lambda: any(f"({rel}, volatile)" in p for p in s.io.estop.publishers or ()), timeout=3)
+    assert any("publisher(s) matched" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize(
+    "system", [{"overrides": {"ros": {"estop_heartbeat_s": 0.5}}}], indirect=True, ids=["heartbeat"]
+)
+def test_a_silent_estop_publisher_holds_within_the_heartbeat(system):
+    s = system
+    pub = s.peer.publisher(s.cfg.ros.estop_topic, "std_msgs/msg/Bool", reliable=False)
+    assert connected(pub)
+    time.sleep(1.0)
+    assert s.rt._holding and "no e-stop message yet" in s.rt._hold_reason  # before the first message
+    assert _moving(s.vel) == []
+    beating = {"on": True, "last": 0.0}
+
+    def beat():
+        while beating["on"]:
+            pub.publish(m.bool_msg(s.peer.kit, False))
+            beating["last"] = time.monotonic()
+            time.sleep(0.1)
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    assert wait_for(lambda: len(_moving(s.vel)) > 0, timeout=15), "a live heartbeat must let it move"
+    beating["on"] = False  # the bridge dies mid-motion
+    thread.join(1)
+    silent_at = beating["last"]
+    assert wait_for(lambda: s.rt._holding, timeout=3)
+    zero = next(t for t, msg in list(s.vel) if t > silent_at + 0.3 and msg.linear.x == msg.angular.z == 0.0)
+    assert zero - silent_at <= 0.5 + 0.1, f"held {zero - silent_at:.3f} s after the last e-stop message"
+    assert "no e-stop message for" in s.rt._hold_reason and "estop_heartbeat_s 0.5" in s.rt._hold_reason
+    assert _moving(s.vel, since=zero + 0.05) == []
+
+
+@pytest.mark.parametrize(
+    "system",
+    [{"overrides": {"actuation": {"linear_speed_mps": 0.2, "angular_speed_dps": 24.0}}}],
+    indirect=True,
+    ids=["moving"],
+)
+def test_staleness_zeroes_the_twist_on_its_own_timer_at_any_phase_of_the_decision_cycle(system):
+    """20 cuts (poses and frames in turn) at random phases after a decision: the twist is zero
+    within runtime.staleness_s + 50 ms of the last datum. Each action lasts 1.25 s here (longer
+    than the period and the staleness limit), so only a hold can have stopped the robot."""
+    s = system
+    rng = np.random.default_rng(22)
+    assert wait_for(lambda: len(_moving(s.vel)) > 0, timeout=15), "the robot never moved"
+    latencies, cut_moving = [], 0
+    for trial in range(20):
+        n = len(s.traces)
+        assert wait_for(lambda n=n: len(s.traces) > n, timeout=10), "no decision"
+        time.sleep(rng.uniform(0.0, 1.0 / s.cfg.map.update_hz))
+        src = s.mocap if trial % 2 == 0 else s.camera
+        if src is s.mocap:
+            s.mocap.on = False
+        else:
+            s.camera.paused = True
+        time.sleep(0.03)
+        last = src.last
+        assert wait_for(lambda: s.rt._holding, timeout=3)
+        time.sleep(0.15)
+        after = [(t, msg) for t, msg in list(s.vel) if t > last]
+        moving = [t for t, msg in after if msg.linear.x != 0.0 or msg.angular.z != 0.0]
+        if moving:
+            cut_moving += 1
+            stop = next(t for t, msg in after if t > moving[-1])  # the first zero after the motion
+            latencies.append(stop - last)
+        if src is s.mocap:
+            s.mocap.on = True
+        else:
+            s.camera.paused = False
+        assert wait_for(lambda: not s.rt._holding, timeout=5)
+    assert cut_moving >= 10, f"only {cut_moving} of 20 cuts came while the robot moved"
+    assert max(latencies) <= s.cfg.runtime.staleness_s + 0.05, sorted(latencies)
+    assert s.io.sink.guard_halts >= 1

@@ -124,6 +124,23 @@ def test_estop_holds_regardless_of_data():
     assert not m.evaluate(0.1).hold
 
 
+def test_estop_heartbeat_holds_while_the_estop_is_silent_and_names_why():
+    m = SafetyMonitor(1.0, estop_heartbeat_s=0.25)
+    m.frame(0.0, 0.0)
+    m.pose(0.0, 0.0)
+    state = m.evaluate(0.125)  # before the first e-stop message: held as if engaged
+    assert state.hold and state.causes == ("estop_heartbeat",)
+    assert state.reason == "no e-stop message yet (ros.estop_heartbeat_s 0.25)"
+    m.estop_heard(0.25)  # a 'released' message: the heartbeat is alive
+    assert not m.evaluate(0.5).hold  # 0.25 s after it: not *more* than the heartbeat
+    state = m.evaluate(0.75)
+    assert state.hold and state.reason == "no e-stop message for 0.50 s (ros.estop_heartbeat_s 0.25)"
+    m.estop_heard(0.75)
+    m.estop(True, "radio")
+    assert m.evaluate(0.875).causes == ("estop",)  # engaged and alive: the e-stop alone
+    assert SafetyMonitor(0.5).evaluate(0.0).causes == ("frame", "pose")  # off by default
+
+
 @settings(max_examples=80, deadline=None)
 @given(st.lists(st.floats(0.001, 2.0), min_size=1, max_size=40), st.floats(0.05, 1.0))
 def test_hold_iff_a_gap_exceeds_the_limit(gaps, limit):

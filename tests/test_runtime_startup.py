@@ -4,53 +4,20 @@
 from __future__ import annotations
 
 import sys
-import types
 
-import numpy as np
 import pytest
+from robot_run import FakeCamera, install
 
 from edge.cli import main
-from edge.geometry.intrinsics import Intrinsics
-from edge.geometry.transforms import Pose2D
 from edge.runtime import errors
-from edge.runtime.interfaces import CameraFrame, PoseSample
-
-
-class FakeCamera:
-    """Stands in for the RealSense source: ``mode`` decides how it fails."""
-
-    mode = "ok"
-    name = "fake-realsense"
-
-    def __init__(self, cfg, recording=None, real_time=False):
-        self.cfg = cfg
-
-    async def start(self):
-        if self.mode == "absent":
-            raise errors.SourceError("no camera: no RealSense device connected")
-
-    async def frames(self):
-        import asyncio
-
-        intr = Intrinsics.from_hfov(self.cfg.camera.width, self.cfg.camera.height, 87.0)
-        depth = np.full((intr.height, intr.width), 2.0, np.float32)
-        for seq in range(10_000):
-            await asyncio.sleep(0.02)
-            if self.mode == "silent":
-                continue
-            pose = PoseSample(Pose2D(0, 0, 0), seq * 0.02) if self.mode == "with_pose" else None
-            yield CameraFrame(None, depth, seq * 0.02, intr, seq, pose=pose)
-
-    async def stop(self):
-        pass
 
 
 @pytest.fixture
 def robot(monkeypatch, tmp_path):
-    mod = types.ModuleType("edge.runtime.sources.realsense")
-    mod.RealSenseSource = FakeCamera
-    monkeypatch.setitem(sys.modules, "edge.runtime.sources.realsense", mod)
-    monkeypatch.setitem(sys.modules, "edge.runtime.ros", None)  # no ROS node in these runs
+    fakes: dict = {}
+    install(fakes)  # the fake camera, and no ROS node in these runs
+    for name, mod in fakes.items():
+        monkeypatch.setitem(sys.modules, name, mod)
     cfg = tmp_path / "field.yaml"
     cfg.write_text("extends: go1\nperception:\n  backend: none\nruntime:\n  startup_timeout_s: 0.5\n")
 

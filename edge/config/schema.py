@@ -238,7 +238,17 @@ class RosConfig:
     camera_info_topic: str = param("/camera/camera/color/camera_info", "intrinsics of the colour stream")
     goal_topic: str = param("/anygoal/goal", "goals as std_msgs/String: an object name, or JSON/YAML")
     goal_image_topic: str = param("/anygoal/goal_image", "image goals as sensor_msgs/Image")
-    estop_topic: str = param("/anygoal/estop", "std_msgs/Bool: true engages the emergency stop")
+    estop_topic: str = param(
+        "/anygoal/estop",
+        "std_msgs/Bool: true engages the emergency stop (subscribed best-effort: every publisher matches)",
+    )
+    estop_heartbeat_s: float = param(
+        0.0,
+        "hold as if engaged when no e-stop message came within this (0 = off; set it where the e-stop "
+        "source publishes periodically, as radio and joystick bridges do)",
+        lo=0,
+        hi=60,
+    )
     action_topic: str = param("/cmd/discrete_action", "std_msgs/UInt8 discrete action out")
     cmd_vel_topic: str = param("/cmd_vel", "geometry_msgs/Twist out")
     cmd_vel: bool = param(
@@ -580,7 +590,13 @@ class RuntimeConfig:
     progress_timeout_s: float = param(
         10.0, "the watchdog is fed only if a mapping step completed within this", lo=0.1, hi=3600
     )
-    safety_hz: float = param(20.0, "how often freshness and the e-stop are checked", lo=1, hi=1000)
+    safety_hz: float = param(
+        50.0,
+        "how often freshness and the e-stop are checked, on the loop and on the actuation path's own "
+        "timer (zero velocity within staleness_s + one tick)",
+        lo=20,
+        hi=1000,
+    )
     status_hz: float = param(1.0, "status (stage timings, drops, safety) export rate", lo=0.01, hi=100)
     shutdown_timeout_s: float = param(
         5.0,

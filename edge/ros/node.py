@@ -34,7 +34,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 import numpy as np
@@ -255,21 +255,42 @@ class RosPoseSource(_Bridged):
 
 
 class RosEStop(_Bridged):
-    """EStop: ``std_msgs/Bool`` (reliable; volatile, so it matches every publisher). The first
-    state is 'released' until a message says otherwise."""
+    """EStop: ``std_msgs/Bool``. Subscribed best-effort and volatile, the QoS that matches every
+    publisher (reliable or best-effort, volatile or transient-local: joystick and radio bridges
+    often publish best-effort). Every message is passed on (a repeated state is the heartbeat of
+    ``ros.estop_heartbeat_s``); the state is 'released' until a message says otherwise. The matched
+    publishers are logged at start and whenever they change."""
 
     def __init__(self, ros: RosNode, topic: str):
         super().__init__(maxsize=8)
         self.name = f"ros:{topic}"
-        self.topic = topic
+        self.ros, self.topic = ros, topic
         self._engaged: bool | None = None
-        ros.node.create_subscription(ros.kit.cls("std_msgs/msg/Bool"), topic, self._on_msg, qos())
+        self.publishers: tuple[str, ...] | None = None  # "node (reliability, durability)" per publisher
+        ros.node.create_subscription(
+            ros.kit.cls("std_msgs/msg/Bool"), topic, self._on_msg, qos(reliable=False)
+        )
+        self._check_publishers()
+        self._timer = ros.node.create_timer(1.0, self._check_publishers)
+
+    def _check_publishers(self) -> None:
+        found = []
+        for info in self.ros.node.get_publishers_info_by_topic(self.topic):
+            q = info.qos_profile
+            found.append(f"{info.node_name} ({q.reliability.name.lower()}, {q.durability.name.lower()})")
+        found = tuple(sorted(found))
+        if found == self.publishers:
+            return
+        if not found:
+            log.warning("e-stop %s: no publisher matched", self.topic)
+        else:
+            log.info("e-stop %s: %d publisher(s) matched: %s", self.topic, len(found), ", ".join(found))
+        self.publishers = found
 
     def _on_msg(self, msg) -> None:
         engaged = bool(msg.data)
-        if engaged != self._engaged:
-            self._engaged = engaged
-            self._put(EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}"))
+        self._engaged = engaged
+        self._put(EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}", heard=True))
 
     async def states(self) -> AsyncIterator[EStopState]:
         if self._bridge is None:
@@ -278,7 +299,7 @@ class RosEStop(_Bridged):
         if engaged is None:
             yield EStopState(False, f"{self.topic}: no message yet")
         else:
-            yield EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}")
+            yield EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}", heard=True)
         async for s in self._items():
             yield s
 
@@ -439,6 +460,27 @@ class RosActionSink:
         self._warned_period = False
         self.held: str | None = None
         self.closed = False
+        self._guard: Callable[[], str] | None = None
+        self.guard_halts = 0
+        ros.node.create_timer(1.0 / cfg.runtime.safety_hz, self._guard_tick)
+
+    def set_guard(self, guard: Callable[[], str]) -> None:
+        """``guard()`` returns why the robot must not move now ('' when it may): the runtime's
+        safety rules (stale frame or pose, e-stop), judged here on this timer of its own so zero
+        velocity goes out within ``runtime.staleness_s`` + one tick whatever the pipeline does."""
+        self._guard = guard
+
+    def _guard_tick(self) -> None:
+        guard = self._guard
+        with self._lock:
+            moving = not self.closed and self._twist.busy(self.clock())
+        if guard is None or not moving:
+            return
+        why = guard()
+        if why:
+            self.guard_halts += 1
+            log.warning("actuation halted by the safety timer: %s", why)
+            self.hold(why)
 
     def _publish_twist(self, lin: float, ang: float) -> None:
         if self._vel_pub is not None:
@@ -455,6 +497,10 @@ class RosActionSink:
             return
         if command.action is None:
             self.hold(command.status)
+            return
+        why = self._guard() if self._guard is not None else ""
+        if why:  # the decision was made just before the data went stale: it does not move
+            self.hold(why)
             return
         cfg = self.ros.cfg
         seg = twist_profile(command.action, cfg.nav, cfg.actuation)

@@ -17,7 +17,13 @@ from edge.config.loader import load
 from edge.config.schema import EdgeConfig
 from edge.runtime.checkpoint import Checkpointer
 from edge.runtime.clock import WallClock
-from edge.runtime.errors import EXIT_OK, MiddlewareError, SourceError, StartupError
+from edge.runtime.errors import (
+    EXIT_OK,
+    CheckpointStorageError,
+    MiddlewareError,
+    SourceError,
+    StartupError,
+)
 from edge.runtime.goals import ScriptedGoalSource
 from edge.runtime.interfaces import ActionCommand, RobotIO, RuntimeEvents
 from edge.runtime.perception import build_robot_perception
@@ -39,6 +45,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         "--checkpoint-dir", default=None, help="lifelong checkpoints (default: runtime.checkpoint_dir)"
     )
     p.add_argument("--no-checkpoint", action="store_true", help="neither restore nor write checkpoints")
+    p.add_argument(
+        "--fresh-map",
+        action="store_true",
+        help="start an empty lifelong map: the old checkpoint files are moved aside (*.fresh-<time>)",
+    )
     p.add_argument(
         "--checkpoint-interval", type=float, default=None, help="seconds (runtime.checkpoint_interval_s)"
     )
@@ -107,6 +118,19 @@ def _events(cfg: EdgeConfig, args) -> list[RuntimeEvents]:
     except ImportError as exc:
         raise MiddlewareError(f"--record needs the MCAP recorder (rosbags): {exc}") from None
     return [McapRecorder(args.record, cfg)]
+
+
+def usable_checkpoint_root(root: Path) -> None:
+    """The simulator keeps one checkpoint folder per episode under ``root``: fail at start (exit 6)
+    when it cannot be created or written, not as an error inside every episode."""
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CheckpointStorageError(
+            f"checkpoint dir {str(root)!r} cannot be created: {exc.strerror or exc}"
+        ) from None
+    if not root.is_dir() or not os.access(root, os.W_OK | os.X_OK):
+        raise CheckpointStorageError(f"checkpoint dir {str(root)!r} is not a writable folder")
 
 
 class LogSink:
@@ -196,7 +220,9 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
             raise SourceError("no camera: the ROS node provides no camera topics")
     team = _open_team(cfg, args)
     events = [*io.events, *_events(cfg, args)]
-    checkpointer = Checkpointer(checkpoint_dir(cfg, args.checkpoint_dir)) if cfg.runtime.checkpoints else None
+    checkpointer = None
+    if cfg.runtime.checkpoints:
+        checkpointer = Checkpointer(checkpoint_dir(cfg, args.checkpoint_dir), fresh=args.fresh_map)
     runtime = Runtime(
         cfg,
         source,
@@ -255,6 +281,8 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
     ck_root = (
         checkpoint_dir(cfg, args.checkpoint_dir) if args.checkpoint_dir and cfg.runtime.checkpoints else None
     )
+    if ck_root is not None:
+        usable_checkpoint_root(ck_root)
     from edge.service.sdnotify import SdNotifier
 
     runner = partial(
@@ -263,6 +291,7 @@ def _run_sim(cfg: EdgeConfig, args) -> int:
         realtime=args.realtime,
         fps=args.fps,
         ck_root=ck_root,
+        fresh=args.fresh_map,
         notifier=SdNotifier.from_env(),
     )
     out = Path(args.out)
@@ -304,6 +333,7 @@ def _sim_episode(
     realtime,
     fps,
     ck_root,
+    fresh,
     notifier,
 ):
     from edge.runtime.sim import run_episode
@@ -311,7 +341,7 @@ def _sim_episode(
     checkpointer = None
     if ck_root is not None:  # one folder per episode: a restart resumes this episode's own map
         checkpointer = Checkpointer(
-            ck_root / f"{Path(episode.scene_id).name.split('.')[0]}_ep{episode.episode_id}"
+            ck_root / f"{Path(episode.scene_id).name.split('.')[0]}_ep{episode.episode_id}", fresh=fresh
         )
     stopped = []
     log_ = run_episode(

@@ -11,7 +11,17 @@ Writes are atomic: temporary file in the same folder, fsync, the current file re
 moment leaves the last complete checkpoint (as the current or the previous file) and perhaps a
 stray temporary, which is never read and is removed at the next start. A corrupt or incompatible
 file is moved aside (``*.corrupt-<time>``, ``*.incompatible-<time>``) with a one-line message
-naming why, and the run starts fresh.
+naming why, and the previous file (or an empty map) is used.
+
+Nothing good is ever overwritten with less:
+- a checkpoint that cannot be *read* (permission denied, a directory in its place, an I/O error)
+  is a start-up error (``CheckpointStorageError``, exit 6) raised before anything is written;
+  restarting cannot lose the map, and the operator fixes the file or asks for ``--fresh-map``;
+- a save whose map has fewer explored cells than the map loaded at start is refused
+  (``CheckpointRefused``): the runtime never shrinks the lifelong map by itself;
+- a current file that holds an empty map is replaced, never rotated, so ``lifelong.prev.ckpt``
+  is never a checkpoint of an empty map while it held a real one;
+- ``fresh=True`` (``edge run --fresh-map``) moves both files aside (``*.fresh-<time>``) first.
 """
 
 from __future__ import annotations
@@ -48,6 +58,18 @@ class CheckpointCorrupt(ValueError):
 
 class CheckpointIncompatible(ValueError):
     pass
+
+
+class CheckpointRefused(RuntimeError):
+    """A save that would hold less than the checkpoint loaded at start (nothing was written)."""
+
+
+def explored_cells(sections: Sections) -> int:
+    """Explored cells of a checkpoint's map: the measure of how much a lifelong map holds (it
+    only grows while the robot runs; finished goals and forgotten objects may shrink the rest)."""
+    arrays = sections.get("map", ({}, {}))[1]
+    explored = arrays.get("occupancy.explored")
+    return 0 if explored is None else int(np.count_nonzero(explored))
 
 
 @dataclass(frozen=True)
@@ -129,10 +151,14 @@ def decode(data: bytes, path: Path) -> Checkpoint:
 
 
 class Checkpointer:
-    """Owns one checkpoint folder (an exclusive lock: two runtimes never share one)."""
+    """Owns one checkpoint folder (an exclusive lock: two runtimes never share one). ``fresh``:
+    the operator asked for an empty map; ``load`` moves the old files aside instead of reading."""
 
-    def __init__(self, directory: str | Path):
+    def __init__(self, directory: str | Path, fresh: bool = False):
         self.dir = Path(directory).expanduser()
+        self.fresh = fresh
+        self.loaded_cells = 0  # explored cells of the map loaded at start: no save may hold fewer
+        self._current_cells: int | None = None  # of the current file, once known
         self.seq = 0
         self.saves = 0
         self.last_saved_at: float | None = None
@@ -182,8 +208,15 @@ class Checkpointer:
 
     def save(self, sections: Sections, extra: dict | None = None) -> Path:
         t0 = time.perf_counter()
+        cells = explored_cells(sections)
+        if cells < self.loaded_cells:
+            raise CheckpointRefused(
+                f"not saved: the map to save has {cells} explored cells, the one loaded at start "
+                f"{self.loaded_cells} (the lifelong map never shrinks; --fresh-map starts a new one)"
+            )
+        rotate = self.current.exists() and self._cells_on_disk() > 0
         self.seq += 1
-        data = encode(sections, self.seq, extra)
+        data = encode(sections, self.seq, {**(extra or {}), "explored_cells": cells})
         tmp = self.dir / f".{CURRENT}.{os.getpid()}.tmp"
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         try:
@@ -193,9 +226,10 @@ class Checkpointer:
             os.fsync(fd)
         finally:
             os.close(fd)
-        if self.current.exists():
+        if rotate:  # an empty current map is replaced, never kept as the previous checkpoint
             os.replace(self.current, self.previous)
         os.replace(tmp, self.current)
+        self._current_cells = cells
         dfd = os.open(self.dir, os.O_RDONLY)
         try:
             os.fsync(dfd)
@@ -205,6 +239,28 @@ class Checkpointer:
         self.last_saved_at = time.time()
         self.last_duration_s = time.perf_counter() - t0
         return self.current
+
+    def _cells_on_disk(self) -> int:
+        """Explored cells of the current file (read once: later saves keep the count)."""
+        if self._current_cells is None:
+            try:
+                ck = decode(self.current.read_bytes(), self.current)
+            except (OSError, ValueError):
+                return 1  # unknown content is kept as the previous file, as before
+            self._current_cells = int(ck.header.get("explored_cells", explored_cells(ck.sections)))
+        return self._current_cells
+
+    def set_aside(self) -> list[Path]:
+        """``--fresh-map``: move both checkpoint files aside with a timestamp; the map starts empty."""
+        moved = []
+        for path in (self.current, self.previous):
+            if path.exists() or path.is_symlink():
+                aside = path.with_name(f"{path.name}.fresh-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}")
+                os.replace(path, aside)
+                moved.append(aside)
+                log.warning("--fresh-map: %s moved aside to %s", path.name, aside.name)
+        self._current_cells = None
+        return moved
 
     def peek(self) -> Checkpoint | None:
         """Read-only: the newest checkpoint that verifies (for tools watching a running runtime)."""
@@ -217,13 +273,22 @@ class Checkpointer:
 
     def load(self) -> Checkpoint | None:
         """The newest checkpoint that verifies, or None; damaged files are moved aside. Only the
-        owner of the folder (after ``prepare``) should call this."""
+        owner of the folder (after ``prepare``) should call this. A file that exists but cannot be
+        read raises CheckpointStorageError (exit 6) before anything is written or moved."""
+        if self.fresh:
+            self.set_aside()
+            return None
+        for path in (self.current, self.previous):
+            if path.is_dir() or (path.exists() and not os.access(path, os.R_OK)):
+                raise _unreadable(path, None)
         moved = []
         for path in (self.current, self.previous):
             try:
                 data = path.read_bytes()
             except FileNotFoundError:
                 continue
+            except OSError as exc:
+                raise _unreadable(path, exc) from None
             try:
                 ck = decode(data, path)
             except CheckpointCorrupt as exc:
@@ -232,10 +297,10 @@ class Checkpointer:
             except CheckpointIncompatible as exc:
                 moved.append(self.quarantine(path, "incompatible", str(exc)))
                 continue
-            except OSError as exc:
-                moved.append(self.quarantine(path, "corrupt", exc.strerror or str(exc)))
-                continue
             self.seq = max(self.seq, ck.seq)
+            self.loaded_cells = explored_cells(ck.sections)
+            if path == self.current:
+                self._current_cells = self.loaded_cells
             if path == self.previous:
                 log.warning("restored the previous checkpoint %s (seq %d)", path, ck.seq)
             return ck
@@ -246,5 +311,20 @@ class Checkpointer:
     def quarantine(self, path: Path, kind: str, reason: str) -> Path:
         aside = path.with_name(f"{path.name}.{kind}-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}")
         os.replace(path, aside)
+        if path == self.current:
+            self._current_cells = None
         log.error("checkpoint %s is %s (%s); moved aside to %s", path, kind, reason, aside.name)
         return aside
+
+
+def _unreadable(path: Path, exc: OSError | None) -> CheckpointStorageError:
+    if path.is_dir():
+        why = "is a directory"
+    elif exc is not None:
+        why = f"cannot be read ({exc.strerror or exc})"
+    else:
+        why = "cannot be read (permission denied)"
+    return CheckpointStorageError(
+        f"checkpoint {str(path)!r} {why}: nothing was written; fix it or move it aside to keep the "
+        "map, or start with --fresh-map to set it aside and begin an empty one"
+    )

@@ -324,6 +324,7 @@ class ActionCommand:
 class EStopState:
     engaged: bool
     reason: str = ""
+    heard: bool = False  # from a message (a heartbeat), not the assumed state before the first one
 
 
 @dataclass(frozen=True)
@@ -437,7 +438,8 @@ class ActionSink(Protocol):
 
 @runtime_checkable
 class EStop(Protocol):
-    """Yields the e-stop state whenever it changes (the first item: the state at start)."""
+    """Yields the e-stop state: the first item is the state at start, then one per message received
+    (``heard``; a repeated state is a heartbeat, see ``ros.estop_heartbeat_s``)."""
 
     name: str
 

@@ -51,7 +51,7 @@ from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.mapper import Mapper
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
-from edge.runtime.checkpoint import Checkpoint, Checkpointer
+from edge.runtime.checkpoint import Checkpoint, Checkpointer, CheckpointRefused
 from edge.runtime.clock import Clock, Pacer, RateGate, WallClock
 from edge.runtime.errors import PoseError, SourceError, StartupError
 from edge.runtime.goals import GoalManager
@@ -148,7 +148,11 @@ class Runtime:
         self.stats = {n: StageStats(n) for n in STAGES}
         self.latency = StageStats("frame_to_action")
         self.goals = GoalManager(cfg, lambda ev: self._emit("on_goal", ev), self.clock)
-        self.safety = SafetyMonitor(self.rcfg.staleness_s)
+        heartbeat = cfg.ros.estop_heartbeat_s if estop is not None else 0.0
+        self.safety = SafetyMonitor(self.rcfg.staleness_s, heartbeat)
+        set_guard = getattr(sink, "set_guard", None)
+        if set_guard is not None:  # the sink's own timer holds the robot, whatever the loop is doing
+            set_guard(self._guard)
         self.poses = PoseBuffer(self.rcfg.pose_buffer_s, self.rcfg.pose_tolerance_s)
         self.period = 1.0 / cfg.map.update_hz
         self.agent: Agent | None = None
@@ -187,6 +191,7 @@ class Runtime:
         self._progress: tuple[int, int, float] | None = None
         self._pending: dict[str, tuple[dict, dict]] | None = None  # restored map/memory sections
         self._restored_seq: int | None = None
+        self._restored = False  # the checkpoint folder was read: saving is allowed from here on
 
     # --- public API ----------------------------------------------------------------------------
 
@@ -393,14 +398,20 @@ class Runtime:
                 self.goals.submit(raw, label, base_dir, replayable)
 
     async def _watch_estop(self) -> None:
+        engaged = None
         async for state in self.estop.states():
-            log.warning(
-                "e-stop %s%s",
-                "ENGAGED" if state.engaged else "released",
-                f": {state.reason}" * bool(state.reason),
-            )
-            self.safety.estop(state.engaged, state.reason)
-            self._apply_safety(self.safety.evaluate(self.clock.now()))
+            now = self.clock.now()
+            if state.heard:
+                self.safety.estop_heard(now)
+            if state.engaged != engaged:
+                engaged = state.engaged
+                log.warning(
+                    "e-stop %s%s",
+                    "ENGAGED" if state.engaged else "released",
+                    f": {state.reason}" * bool(state.reason),
+                )
+                self.safety.estop(state.engaged, state.reason)
+            self._apply_safety(self.safety.evaluate(now))
 
     def _maybe_ready(self) -> None:
         if self._ready or self._frames_in == 0 or len(self.poses) == 0:
@@ -658,6 +669,11 @@ class Runtime:
 
     # --- safety ------------------------------------------------------------------------------
 
+    def _guard(self) -> str:
+        """Why the robot must not move now ('' when it may); any thread (the sink's timer)."""
+        state = self.safety.evaluate(self.clock.now())
+        return state.reason if state.hold else ""
+
     async def _safety_task(self) -> None:
         pacer = Pacer(self.clock, self.rcfg.safety_hz)
         while True:
@@ -707,31 +723,36 @@ class Runtime:
     # --- checkpoints -----------------------------------------------------------------------
 
     def _restore(self) -> None:
-        if self.checkpointer is None:
+        """Load the lifelong map (or the previous file when the current one cannot be restored).
+        Until this returns, nothing is ever written: a failed start leaves the folder as it was."""
+        ckr = self.checkpointer
+        if ckr is None:
             return
-        self.checkpointer.prepare()
-        ck = self.checkpointer.load()
-        if ck is None:
-            log.info("no checkpoint in %s: starting with an empty map", self.checkpointer.dir)
-            return
-        try:
-            self._check_restorable(ck)
-        except (KeyError, TypeError, ValueError) as exc:
-            self.checkpointer.quarantine(ck.path, "incompatible", str(exc))
-            log.error("starting fresh")
-            return
-        self._pending = {k: ck.sections[k] for k in ("map", "memory") if k in ck.sections}
-        if "goals" in ck.sections:
-            self.goals.import_state(*ck.sections["goals"])
-        self._restored_seq = ck.seq
-        log.info(
-            "restored checkpoint %s (seq %d, %.0f s old): map, %s, %d goal(s)",
-            ck.path.name,
-            ck.seq,
-            time.time() - ck.header["saved_at"],
-            "object memory" if "memory" in ck.sections else "no object memory",
-            len(self.goals.queue) + (self.goals.current is not None),
-        )
+        ckr.prepare()
+        while (ck := ckr.load()) is not None:
+            try:
+                self._check_restorable(ck)
+            except (KeyError, TypeError, ValueError) as exc:
+                ckr.quarantine(ck.path, "incompatible", str(exc))
+                ckr.loaded_cells = 0
+                continue
+            self._pending = {k: ck.sections[k] for k in ("map", "memory") if k in ck.sections}
+            if "goals" in ck.sections:
+                self.goals.import_state(*ck.sections["goals"])
+            self._restored_seq = ck.seq
+            log.info(
+                "restored checkpoint %s (seq %d, %.0f s old): map (%d explored cells), %s, %d goal(s)",
+                ck.path.name,
+                ck.seq,
+                time.time() - ck.header["saved_at"],
+                ckr.loaded_cells,
+                "object memory" if "memory" in ck.sections else "no object memory",
+                len(self.goals.queue) + (self.goals.current is not None),
+            )
+            break
+        else:
+            log.info("no checkpoint in %s: starting with an empty map", ckr.dir)
+        self._restored = True
 
     def _check_restorable(self, ck: Checkpoint) -> None:
         """Import every section into throwaway objects: an incompatible file fails here, at start."""
@@ -770,7 +791,7 @@ class Runtime:
             await pacer.wait()
             try:
                 await self._checkpoint()
-            except OSError as exc:
+            except (OSError, CheckpointRefused) as exc:
                 log.error("checkpoint failed (will retry next interval): %s", exc)
 
     # --- shutdown ----------------------------------------------------------------------------
@@ -797,7 +818,7 @@ class Runtime:
                 except Exception as exc:
                     log.warning("stopping a source failed: %s", exc)
         if self.checkpointer is not None and self.checkpointer.locked:
-            if core_free:
+            if core_free and self._restored:
                 try:
                     await asyncio.wait_for(self._checkpoint(), limit)
                     log.info("final checkpoint written: %s", self.checkpointer.current)

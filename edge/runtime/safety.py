@@ -4,10 +4,18 @@ again and the e-stop is released.
 
 Freshness is judged by *arrival* time on the runtime clock, and only a sample with a newer stamp
 counts (a driver that repeats its last frame is not fresh data).
+
+With an e-stop heartbeat (``ros.estop_heartbeat_s`` > 0, for e-stop sources that publish
+periodically, as radio and joystick bridges do) a silent e-stop holds the robot as if engaged:
+a dead bridge must not leave the robot deaf to its e-stop.
+
+Thread-safe: the runtime records arrivals on its loop, and the actuation path (the ROS sink's own
+timer, in the executor thread) evaluates it between decisions, so a hold never waits for the loop.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 
@@ -19,8 +27,11 @@ class SafetyState:
 
 
 class SafetyMonitor:
-    def __init__(self, staleness_s: float):
+    def __init__(self, staleness_s: float, estop_heartbeat_s: float = 0.0):
         self.staleness_s = staleness_s
+        self.estop_heartbeat_s = estop_heartbeat_s
+        self._lock = threading.Lock()
+        self._estop_heard_at: float | None = None
         self._frame_at: float | None = None
         self._frame_stamp: float | None = None
         self._pose_at: float | None = None
@@ -29,29 +40,46 @@ class SafetyMonitor:
 
     def frame(self, now: float, stamp: float) -> bool:
         """Record a frame arrival; False when its stamp is not newer (not fresh)."""
-        if self._frame_stamp is not None and stamp <= self._frame_stamp:
-            return False
-        self._frame_at, self._frame_stamp = now, stamp
-        return True
+        with self._lock:
+            if self._frame_stamp is not None and stamp <= self._frame_stamp:
+                return False
+            self._frame_at, self._frame_stamp = now, stamp
+            return True
 
     def pose(self, now: float, stamp: float) -> bool:
-        if self._pose_stamp is not None and stamp <= self._pose_stamp:
-            return False
-        self._pose_at, self._pose_stamp = now, stamp
-        return True
+        with self._lock:
+            if self._pose_stamp is not None and stamp <= self._pose_stamp:
+                return False
+            self._pose_at, self._pose_stamp = now, stamp
+            return True
 
     def estop(self, engaged: bool, reason: str = "") -> None:
-        self._estop = (reason or "engaged") if engaged else None
+        with self._lock:
+            self._estop = (reason or "engaged") if engaged else None
+
+    def estop_heard(self, now: float) -> None:
+        """An e-stop message arrived (engaged or not): the heartbeat is alive."""
+        with self._lock:
+            self._estop_heard_at = now
 
     @property
     def estop_engaged(self) -> bool:
         return self._estop is not None
 
     def evaluate(self, now: float) -> SafetyState:
+        with self._lock:
+            return self._evaluate(now)
+
+    def _evaluate(self, now: float) -> SafetyState:
         why, causes = [], []
         if self._estop is not None:
             why.append(f"e-stop ({self._estop})")
             causes.append("estop")
+        beat, heard = self.estop_heartbeat_s, self._estop_heard_at
+        if beat > 0 and (heard is None or now - heard > beat):
+            silent = "no e-stop message " + ("yet" if heard is None else f"for {now - heard:.2f} s")
+            why.append(f"{silent} (ros.estop_heartbeat_s {beat:g})")
+            causes.append("estop_heartbeat")
         for what, at in (("frame", self._frame_at), ("pose", self._pose_at)):
             if at is None:
                 why.append(f"no {what} yet")

@@ -24,6 +24,7 @@ from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
 from edge.mapping.frame import intrinsics_from_config
 from edge.runtime.clock import Clock, ManualClock, WallClock
+from edge.runtime.errors import StartupError
 from edge.runtime.interfaces import (
     ActionCommand,
     CameraFrame,
@@ -280,8 +281,8 @@ def run_episode(
     try:
         summary = asyncio.run(rt.run())
     except Exception as exc:
-        if not record_errors:
-            raise
+        if not record_errors or isinstance(exc, StartupError):
+            raise  # a start-up failure (checkpoint folder, models) ends the run with its exit code
         sim.log.error, sim.log.trace = one_line(exc), traceback.format_exc()
         for o in sim.abort(sim.log.error):
             if on_subtask is not None:
