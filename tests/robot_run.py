@@ -3,6 +3,7 @@
 so a test can run the real command line as another user or kill it.
 
 Modes: ``ok`` (frames without pose), ``with_pose`` (each frame carries a pose at the origin),
+``other_clock`` (frames stamped on the Unix clock, their poses on a recording's time from 0),
 ``silent`` (opens, sends nothing), ``absent`` (no device)."""
 
 from __future__ import annotations
@@ -40,8 +41,11 @@ class FakeCamera:
             await asyncio.sleep(0.02)
             if self.mode == "silent":
                 continue
-            pose = PoseSample(Pose2D(0, 0, 0), seq * 0.02) if self.mode == "with_pose" else None
-            yield CameraFrame(None, depth, seq * 0.02, intr, seq, pose=pose)
+            stamp = seq * 0.02 + (1.7e9 if self.mode == "other_clock" else 0.0)
+            pose = PoseSample(Pose2D(0, 0, 0), seq * 0.02 + 5.2) if self.mode != "ok" else None
+            if self.mode == "with_pose":
+                pose = PoseSample(Pose2D(0, 0, 0), stamp)
+            yield CameraFrame(None, depth, stamp, intr, seq, pose=pose)
 
     async def stop(self):
         pass

@@ -228,14 +228,20 @@ def test_estop_states_follow_the_topic(peer, robot):
         assert connected(pub)
         pub.publish(m.bool_msg(peer.kit, True))
         states.append(await _first(it))
-        pub.publish(m.bool_msg(peer.kit, True))  # a repeat is not a change
+        pub.publish(m.bool_msg(peer.kit, True))  # a repeat is passed on too: the heartbeat
+        states.append(await _first(it))
         pub.publish(m.bool_msg(peer.kit, False))
         states.append(await _first(it))
         await io.estop.stop()
 
     asyncio.run(run())
-    assert [s.engaged for s in states] == [False, True, False]
-    assert states[1].reason.endswith("engaged")
+    assert [(s.engaged, s.heard) for s in states] == [
+        (False, False),
+        (True, True),
+        (True, True),
+        (False, True),
+    ]
+    assert states[1].reason.endswith("engaged") and states[0].reason.endswith("no message yet")
 
 
 def test_goals_arrive_by_topic_image_and_parameter_service(peer, robot):

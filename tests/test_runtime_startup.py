@@ -108,3 +108,20 @@ def test_codes_are_distinct_and_the_unit_does_not_restart_the_hopeless_ones():
 
     line = next(x for x in template().splitlines() if x.startswith("RestartPreventExitStatus="))
     assert line.split("=")[1].split() == [str(c) for c in errors.NO_RESTART]
+
+
+def test_poses_in_another_time_base_are_5_naming_both(robot, capsys):
+    # Frames on the Unix clock, poses on a recording's clock: no frame ever finds its pose.
+    assert robot("--no-ros", mode="other_clock") == errors.EXIT_NO_POSE
+    line = one_line(capsys)
+    assert "frames found no pose: frames stamped 1.70e+09 s, poses 5." in line
+    assert line.endswith("poses must be in the frames' time base (the recording's, in playback)")
+
+
+def test_sim_with_an_unwritable_checkpoint_folder_is_6_not_a_failed_run(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "out"
+    argv = ["run", "--source", "sim", "--limit", "1", "--max-steps", "5", "--out", str(out)]
+    assert main([*argv, "--checkpoint-dir", str(tmp_path / "file" / "ck")]) == errors.EXIT_CHECKPOINT
+    assert "cannot be created" in one_line(capsys)
+    assert not (out / "metrics.json").exists()  # nothing ran: no SR 0.00 run to mistake for a result

@@ -607,6 +607,15 @@ class RuntimeConfig:
 
 
 @dataclass(frozen=True)
+class GoalsConfig:
+    """What a goal may be, wherever it comes from (goals file, ROS topics, the API)."""
+
+    max_text_chars: int = param(
+        500, "longest goal name or description; a longer one is rejected with the reason", lo=1, hi=100000
+    )
+
+
+@dataclass(frozen=True)
 class TeamConfig:
     """A decentralized team across machines (edge/team): each robot its own process, talking only
     over ROS 2 DDS (map deltas, frontier claims, goal events, heartbeats; README, "Team").
@@ -670,4 +679,5 @@ class EdgeConfig:
     projector: ProjectorConfig = field(default_factory=ProjectorConfig)
     vlm: VLMConfig = field(default_factory=VLMConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    goals: GoalsConfig = field(default_factory=GoalsConfig)
     team: TeamConfig = field(default_factory=TeamConfig)

@@ -28,6 +28,7 @@ are called on the loop thread and only publish. Message types are standard (READ
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
@@ -254,10 +255,46 @@ class RosPoseSource(_Bridged):
         return self._items()
 
 
+class _Deliveries:
+    """One topic read through two subscriptions of different QoS (a reader of each kind, so every
+    publisher matches one and the reliable ones keep their delivery guarantee): each message is
+    taken once, by publisher, source time and sequence number. ``latest_only``: a message older
+    than one already taken from the same publisher is dropped too (a state topic: the newest wins)."""
+
+    def __init__(self, latest_only: bool):
+        self.latest_only = latest_only
+        self._seen: collections.deque = collections.deque(maxlen=256)
+        self._newest: dict[bytes, int] = {}
+        self._lock = threading.Lock()
+
+    def first(self, info) -> bool:
+        gid, stamp = info.get("publisher_gid") or {}, info.get("source_timestamp")
+        seq = info.get("publication_sequence_number")
+        if not stamp or seq is None:  # a middleware that does not say: every delivery counts
+            return True
+        writer = bytes(gid.get("data", b""))
+        key = (writer, stamp, seq)
+        with self._lock:
+            if key in self._seen or (self.latest_only and seq <= self._newest.get(writer, -1)):
+                return False
+            self._seen.append(key)
+            self._newest[writer] = max(seq, self._newest.get(writer, -1))
+            return True
+
+
+def _subscribe_twice(ros: RosNode, msgtype: str, topic: str, callback, depth: int = 10, latched=None) -> None:
+    """``callback(msg, info)`` from a reliable and a best-effort reader (``latched``: from a
+    reliable transient-local and a reliable volatile reader instead)."""
+    kinds = [qos(True, True, depth), qos(True, False, depth)] if latched else [qos(True), qos(False)]
+    for profile in kinds:
+        ros.node.create_subscription(ros.kit.cls(msgtype), topic, callback, profile)
+
+
 class RosEStop(_Bridged):
-    """EStop: ``std_msgs/Bool``. Subscribed best-effort and volatile, the QoS that matches every
-    publisher (reliable or best-effort, volatile or transient-local: joystick and radio bridges
-    often publish best-effort). Every message is passed on (a repeated state is the heartbeat of
+    """EStop: ``std_msgs/Bool``. Read by a best-effort reader, which matches every publisher
+    (joystick and radio bridges often publish best-effort), and a reliable one, so a reliable
+    publisher's one-shot engage is delivered with its guarantee; each message is taken once, the
+    newest per publisher. Every message is passed on (a repeated state is the heartbeat of
     ``ros.estop_heartbeat_s``); the state is 'released' until a message says otherwise. The matched
     publishers are logged at start and whenever they change."""
 
@@ -267,9 +304,8 @@ class RosEStop(_Bridged):
         self.ros, self.topic = ros, topic
         self._engaged: bool | None = None
         self.publishers: tuple[str, ...] | None = None  # "node (reliability, durability)" per publisher
-        ros.node.create_subscription(
-            ros.kit.cls("std_msgs/msg/Bool"), topic, self._on_msg, qos(reliable=False)
-        )
+        self._deliveries = _Deliveries(latest_only=True)
+        _subscribe_twice(ros, "std_msgs/msg/Bool", topic, self._on_msg)
         self._check_publishers()
         self._timer = ros.node.create_timer(1.0, self._check_publishers)
 
@@ -287,7 +323,9 @@ class RosEStop(_Bridged):
             log.info("e-stop %s: %d publisher(s) matched: %s", self.topic, len(found), ", ".join(found))
         self.publishers = found
 
-    def _on_msg(self, msg) -> None:
+    def _on_msg(self, msg, info) -> None:
+        if not self._deliveries.first(info):
+            return
         engaged = bool(msg.data)
         self._engaged = engaged
         self._put(EStopState(engaged, f"{self.topic}: {'engaged' if engaged else 'released'}", heard=True))
@@ -306,19 +344,24 @@ class RosEStop(_Bridged):
 
 class RosGoals:
     """Goals from a topic (text), an image topic and the ``goal`` parameter, all submitted to the
-    runtime at once from the callback thread; the parameter's reply carries the verdict."""
+    runtime at once from the callback thread; the parameter's reply carries the verdict.
+
+    Each goal topic is subscribed reliable twice: transient-local, so a latched (transient-local)
+    publisher's goals reach a node that starts after it, and volatile, which every other publisher
+    needs (a transient-local reader does not match a volatile writer). A latched publisher's live
+    message arrives on both and is taken once (same publisher, source time and sequence number).
+    A malformed image message is a 'rejected' goal event with the reason, as every bad goal."""
 
     def __init__(self, ros: RosNode, submitter: GoalSubmitter):
         from rcl_interfaces.msg import SetParametersResult
 
         self.ros, self.submitter = ros, submitter
         self._result = SetParametersResult
+        self._text, self._images = _Deliveries(latest_only=False), _Deliveries(latest_only=False)
         cfg = ros.cfg.ros
         node = ros.node
-        node.create_subscription(ros.kit.cls("std_msgs/msg/String"), cfg.goal_topic, self._on_text, qos())
-        node.create_subscription(
-            ros.kit.cls("sensor_msgs/msg/Image"), cfg.goal_image_topic, self._on_image, qos(depth=2)
-        )
+        _subscribe_twice(ros, "std_msgs/msg/String", cfg.goal_topic, self._on_text, latched=True)
+        _subscribe_twice(ros, "sensor_msgs/msg/Image", cfg.goal_image_topic, self._on_image, 2, latched=True)
         node.declare_parameter("goal", "")
         node.add_on_set_parameters_callback(self._on_params)
 
@@ -333,15 +376,22 @@ class RosGoals:
             return f"the runtime did not take the goal: {exc}"
         return None
 
-    def _on_text(self, msg) -> None:
-        self._submit(msg.data, f"ros:{self.ros.cfg.ros.goal_topic}")
+    def _on_text(self, msg, info) -> None:
+        if self._text.first(info):
+            self._submit(msg.data, f"ros:{self.ros.cfg.ros.goal_topic}")
 
-    def _on_image(self, msg) -> None:
+    def _on_image(self, msg, info) -> None:
+        if not self._images.first(info):
+            return
         source = f"ros:{self.ros.cfg.ros.goal_image_topic}"
         try:
             rgb, _ = m.image_from_msg(msg)
         except m.MessageError as exc:
-            log.warning("image goal on %s rejected: %s", self.ros.cfg.ros.goal_image_topic, exc)
+            reject = getattr(self.submitter, "reject", None)
+            if reject is not None:
+                reject(f"image goal message: {exc}", source, f"sensor_msgs/Image {msg.width}x{msg.height}")
+            else:
+                log.warning("image goal on %s rejected: %s", source, exc)
             return
         if rgb.ndim != 3:
             rgb = np.repeat(rgb[..., None], 3, axis=2).astype(np.uint8)

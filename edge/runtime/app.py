@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import os
 import sys
+import threading
 from functools import partial
 from pathlib import Path
 
@@ -25,7 +27,7 @@ from edge.runtime.errors import (
     StartupError,
 )
 from edge.runtime.goals import ScriptedGoalSource
-from edge.runtime.interfaces import ActionCommand, RobotIO, RuntimeEvents
+from edge.runtime.interfaces import ActionCommand, GoalError, RobotIO, RuntimeEvents, parse_goal
 from edge.runtime.perception import build_robot_perception
 from edge.runtime.pipeline import Runtime
 
@@ -154,14 +156,45 @@ class LogSink:
 
 
 class _Submitter:
-    """The runtime's goal API, handed to the ROS node before the runtime exists."""
+    """The runtime's goal API, handed to the ROS node before the runtime exists: goals that arrive
+    before it does are checked at once (a malformed one is refused with its reason) and queued, in
+    order, then handed over by ``attach``; their 'accepted' events go out then."""
 
-    runtime: Runtime | None = None
+    def __init__(self, cfg: EdgeConfig):
+        self.cfg = cfg
+        self.runtime: Runtime | None = None
+        self._early: list[tuple[str, object, str]] = []  # ("goal", request, source) / ("reject", why, source)
+        self._lock = threading.Lock()
 
     def submit(self, raw, source: str = ""):
-        if self.runtime is None:
-            raise RuntimeError("the runtime is not running yet")
+        with self._lock:
+            if self.runtime is None:
+                try:
+                    req = parse_goal(raw, source, max_text_chars=self.cfg.goals.max_text_chars)
+                except GoalError as exc:
+                    self._early.append(("reject", exc.reason, source))
+                    raise
+                self._early.append(("goal", req, source))
+                return req
         return self.runtime.submit(raw, source)
+
+    def reject(self, reason: str, source: str, raw=""):
+        with self._lock:
+            if self.runtime is None:
+                self._early.append(("reject", reason, source))
+                return
+        self.runtime.reject(reason, source, raw)
+
+    def attach(self, runtime: Runtime) -> None:
+        with self._lock:  # in arrival order: a goal arriving now waits behind the early ones
+            for kind, what, source in self._early:
+                if kind == "reject":
+                    runtime.reject(what, source)
+                    continue
+                with contextlib.suppress(GoalError):  # a full queue: rejected with the reason
+                    runtime.submit(what, source)
+            self._early = []
+            self.runtime = runtime
 
 
 def _open_team(cfg: EdgeConfig, args):
@@ -201,7 +234,7 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
             source = RealSenseSource(cfg, recording=args.recording, real_time=True)
         else:
             source = RealSenseSource(cfg)
-    submitter = _Submitter()
+    submitter = _Submitter(cfg)
     io = RobotIO(sink=LogSink())
     if not args.no_ros:
         try:
@@ -238,7 +271,7 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
         signals=True,
         team=team,
     )
-    submitter.runtime = runtime
+    submitter.attach(runtime)
     try:
         summary = asyncio.run(runtime.run())
     finally:

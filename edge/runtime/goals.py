@@ -19,7 +19,7 @@ import yaml
 from edge.config.schema import EdgeConfig
 from edge.runtime.clock import Clock
 from edge.runtime.errors import GoalFileError
-from edge.runtime.interfaces import GoalError, GoalEvent, GoalRequest, parse_goal
+from edge.runtime.interfaces import GoalError, GoalEvent, GoalRequest, parse_goal, printable
 
 log = logging.getLogger("edge.runtime.goals")
 
@@ -61,7 +61,7 @@ class GoalManager:
         """Parse, validate and queue a goal (loop thread). Raises GoalError after logging it.
         ``replayable``: the source is a goals file, remembered so a restart does not re-run it."""
         try:
-            req = parse_goal(raw, source, base_dir)
+            req = parse_goal(raw, source, base_dir, self.cfg.goals.max_text_chars)
             if not req.preempt and len(self.queue) >= self.cfg.runtime.goal_queue:
                 raise GoalError(f"goal queue is full ({self.cfg.runtime.goal_queue} waiting)", source)
         except GoalError as exc:
@@ -73,9 +73,9 @@ class GoalManager:
         return req
 
     def reject(self, exc: GoalError, raw: Any) -> None:
-        text = raw if isinstance(raw, str) else repr(raw)
+        text = printable(raw if isinstance(raw, str) else repr(raw))
         log.warning("goal rejected: %s", exc)
-        self.emit(GoalEvent("rejected", None, exc.reason, self.clock.now(), text[:200]))
+        self.emit(GoalEvent("rejected", None, exc.reason, self.clock.now(), text))
 
     def accept(self, req: GoalRequest) -> None:
         log.info("goal accepted: %s%s", req.describe(), " (preempts)" if req.preempt else "")

@@ -23,6 +23,7 @@ import collections
 import contextlib
 import json
 import math
+import re
 import threading
 from collections.abc import AsyncIterator, Mapping
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from edge.config.schema import GoalsConfig
 from edge.decision.actions import Action
 from edge.decision.goals import MODALITIES, Goal
 from edge.geometry.intrinsics import Intrinsics
@@ -90,12 +92,28 @@ class GoalError(ValueError):
     the runtime rejects the goal and goes on."""
 
     def __init__(self, reason: str, source: str = ""):
+        reason = printable(reason, 300)
         super().__init__(f"{source}: {reason}" if source else reason)
         self.reason = reason
         self.source = source
 
 
 IMAGE_GOAL_MIN_SIDE = 16
+MAX_TEXT_CHARS = GoalsConfig().max_text_chars  # the schema's default (goals.max_text_chars)
+# Control characters and the bidirectional overrides/isolates that can make a log line lie.
+_UNSAFE = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def printable(text: str, limit: int = 200) -> str:
+    """``text`` as it may be logged or echoed: unsafe characters dropped, at most ``limit`` chars."""
+    clean = _UNSAFE.sub("", text)
+    return clean if len(clean) <= limit else clean[:limit] + f"... ({len(text)} chars)"
+
+
+def _show(value: Any) -> str:
+    return printable(repr(value), 60)
+
+
 GOAL_KEYS = {"object", "description", "image", "name", "id", "max_steps", "max_wall_s", "preempt"}
 
 
@@ -124,8 +142,10 @@ class GoalRequest:
         return Goal(self.kind, self.name, text=self.text, image=self.image)
 
     def describe(self) -> str:
+        """One line for logs and status: unsafe characters dropped, long text cut."""
         what = {"object": self.name, "description": self.text, "image": self.image_path or "<image>"}
-        return f"{self.kind}: {what[self.kind]}" + (f" [{self.goal_id}]" if self.goal_id else "")
+        text = f"{self.kind}: {what[self.kind]}" + (f" [{self.goal_id}]" if self.goal_id else "")
+        return printable(text)
 
     def to_record(self) -> dict[str, Any]:
         """JSON-able description (the image itself is not included; see ``image``)."""
@@ -143,7 +163,9 @@ class GoalRequest:
         }
 
 
-def parse_goal(raw: Any, source: str = "", base_dir: str | Path | None = None) -> GoalRequest:
+def parse_goal(
+    raw: Any, source: str = "", base_dir: str | Path | None = None, max_text_chars: int = MAX_TEXT_CHARS
+) -> GoalRequest:
     """Validate one goal from a goals file, a ROS message or the API; raise GoalError with the reason.
 
     Accepted forms:
@@ -155,10 +177,13 @@ def parse_goal(raw: Any, source: str = "", base_dir: str | Path | None = None) -
       plus optional ``id``, ``max_steps``, ``max_wall_s``, ``preempt``.
     ``name`` is required for object goals; a description without one uses its sentence as the
     detector prompt, an image without one is labelled "object". Relative image paths resolve
-    against ``base_dir`` (the goals file's folder).
+    against ``base_dir`` (the goals file's folder). A name or description longer than
+    ``max_text_chars`` is rejected (and never echoed whole into a log line).
     """
     if isinstance(raw, GoalRequest):
         return raw
+    if isinstance(raw, (str, bytes)) and len(raw) > 8 * max_text_chars + 1024:
+        raise GoalError(f"goal text is {len(raw)} characters, over the limit for a goal", source)
     if isinstance(raw, bytes):
         try:
             raw = raw.decode("utf-8")
@@ -180,21 +205,28 @@ def parse_goal(raw: Any, source: str = "", base_dir: str | Path | None = None) -
             source,
         )
     kind = kinds[0]
+    for key in ("object", "description", "name"):
+        value = raw.get(key)
+        if isinstance(value, str) and len(value) > max_text_chars:
+            raise GoalError(
+                f"goal '{key}' is {len(value)} characters, over goals.max_text_chars ({max_text_chars})",
+                source,
+            )
     name = raw.get("name")
     if name is not None and (not isinstance(name, str) or not name.strip()):
-        raise GoalError(f"goal 'name' must be non-empty text, got {name!r}", source)
+        raise GoalError(f"goal 'name' must be non-empty text, got {_show(name)}", source)
     text = image = path = None
     if kind == "object":
         obj = raw["object"]
         if not isinstance(obj, str) or not obj.strip():
-            raise GoalError(f"'object' must be a non-empty object name, got {obj!r}", source)
+            raise GoalError(f"'object' must be a non-empty object name, got {_show(obj)}", source)
         if name is not None and name.strip() != obj.strip():
-            raise GoalError(f"'object' {obj!r} and 'name' {name!r} disagree", source)
+            raise GoalError(f"'object' {_show(obj)} and 'name' {_show(name)} disagree", source)
         name = obj
     elif kind == "description":
         text = raw["description"]
         if not isinstance(text, str) or not text.strip():
-            raise GoalError(f"'description' must be a non-empty sentence, got {text!r}", source)
+            raise GoalError(f"'description' must be a non-empty sentence, got {_show(text)}", source)
         text = text.strip()
         name = name or text
     else:
@@ -415,6 +447,10 @@ class GoalSubmitter(Protocol):
     GoalError (already logged and reported as a "rejected" GoalEvent)."""
 
     def submit(self, raw: Any, source: str = "") -> GoalRequest: ...
+
+    def reject(self, reason: str, source: str, raw: Any = "") -> None:
+        """A goal that could not be read at all (e.g. a malformed image message): logged and
+        reported as a "rejected" GoalEvent."""
 
 
 @runtime_checkable

@@ -81,6 +81,7 @@ from edge.runtime.stats import StageStats
 log = logging.getLogger("edge.runtime")
 
 STAGES = ("frames", "poses", "perception", "mapping", "decision", "act")
+TIME_BASE_WINDOW_S = 10.0  # frames and poses that mostly do not pair within this: two clocks
 
 
 @dataclass
@@ -161,6 +162,7 @@ class Runtime:
         self._disabled: set[tuple[int, str]] = set()
         self._want_maps = any(type(e).on_map is not RuntimeEvents.on_map for e in self.events)
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._submit_lock = threading.Lock()
         self._loop_thread: int | None = None
         self._stop: asyncio.Event | None = None
         self._stop_reason = ""
@@ -192,16 +194,20 @@ class Runtime:
         self._pending: dict[str, tuple[dict, dict]] | None = None  # restored map/memory sections
         self._restored_seq: int | None = None
         self._restored = False  # the checkpoint folder was read: saving is allowed from here on
+        self._paired = self._unpaired = 0  # mapping-stage frames that found / did not find a pose
+        self._time_bases_checked = False
 
     # --- public API ----------------------------------------------------------------------------
 
     def submit(self, raw: Any, source: str = "") -> GoalRequest:
-        """Queue a goal from any thread; GoalError (logged, reported) when it is malformed."""
-        loop = self._loop
-        if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
-            return self.goals.submit(raw, source)
+        """Queue a goal from any thread; GoalError (logged, reported) when it is malformed. A goal
+        submitted before ``run`` is queued (the restored checkpoint's goals go first)."""
+        with self._submit_lock:
+            loop = self._loop
+            if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
+                return self.goals.submit(raw, source)
         try:  # parse (and load an image goal) here, off the loop
-            req = parse_goal(raw, source)
+            req = parse_goal(raw, source, max_text_chars=self.cfg.goals.max_text_chars)
         except GoalError as exc:
             loop.call_soon_threadsafe(self.goals.reject, exc, raw)
             raise
@@ -214,6 +220,17 @@ class Runtime:
             return fut.result(timeout=5.0)
         except TimeoutError:
             raise GoalError("the runtime did not take the goal within 5 s", source) from None
+
+    def reject(self, reason: str, source: str, raw: Any = "") -> None:
+        """Report a goal that could not even be read (a malformed image message) from any thread:
+        logged and a 'rejected' goal event, as every malformed goal."""
+        exc = GoalError(reason, source)
+        with self._submit_lock:
+            loop = self._loop
+            if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
+                self.goals.reject(exc, raw)
+                return
+        loop.call_soon_threadsafe(self.goals.reject, exc, raw)
 
     def request_stop(self, reason: str = "stop requested") -> None:
         """Thread-safe; SIGTERM's handler. The run ends cleanly: STOP, zero twist, checkpoint."""
@@ -275,8 +292,9 @@ class Runtime:
     # --- run -------------------------------------------------------------------------------
 
     async def run(self) -> RunSummary:
-        self._loop = asyncio.get_running_loop()
-        self._loop_thread = threading.get_ident()
+        with self._submit_lock:  # goals submitted before this went to the queue directly
+            self._loop = asyncio.get_running_loop()
+            self._loop_thread = threading.get_ident()
         self._stop = asyncio.Event()
         self._frame_box, self._perceived_box = Mailbox("frames"), Mailbox("perceived")
         self._perc_exec = ThreadPoolExecutor(1, thread_name_prefix="edge-perception")
@@ -452,6 +470,31 @@ class Runtime:
                 continue
             await self._step(p)
 
+    def _check_time_bases(self, stamp: float, paired: bool) -> None:
+        """PoseError (exit 5) when frames never find a pose although poses arrive: for
+        ``runtime.startup_timeout_s`` none did, or more than half of those of the first 10 s did
+        not. Almost always two clocks (wall clock against a recording's time), which would
+        otherwise run without a single decision and exit 0."""
+        if self.lockstep:
+            return
+        if paired:
+            self._paired += 1
+        else:
+            self._unpaired += 1
+        if self._time_bases_checked or self.poses.newest is None:
+            return
+        elapsed = self.clock.now() - self._t0
+        failed = self._paired == 0 and elapsed > self.rcfg.startup_timeout_s
+        if elapsed >= TIME_BASE_WINDOW_S:
+            self._time_bases_checked = True
+            failed = failed or self._unpaired > self._paired
+        if failed:
+            raise PoseError(
+                f"{self._unpaired} of {self._paired + self._unpaired} frames found no pose: frames stamped "
+                f"{_stamp(stamp)} s, poses {_stamp(self.poses.newest.stamp)} s: poses must be in the "
+                "frames' time base (the recording's, in playback)"
+            )
+
     async def _in(self, executor, stats: StageStats | None, fn: Callable, *args):
         if stats is not None:
             stats.begin(self.clock.now())
@@ -502,6 +545,7 @@ class Runtime:
             st.drop("goal_switched")
             return
         pose = self.poses.at(p.frame.stamp)
+        self._check_time_bases(p.frame.stamp, pose is not None)
         if pose is None:
             st.drop("no_pose")
             return
@@ -862,6 +906,10 @@ class Runtime:
             except Exception:
                 log.exception("event hook %s.%s failed; disabled", type(ev).__name__, hook)
                 self._disabled.add(key)
+
+
+def _stamp(t: float) -> str:
+    return f"{t:.2e}" if abs(t) >= 1e5 else f"{t:.1f}"
 
 
 def _team_status(st: dict) -> dict:
