@@ -489,3 +489,59 @@ def test_inf_means_no_wall_clock_limit(tmp_path):
 def test_infinity_elsewhere_is_refused_saying_so(tmp_path, body, expected):
     message, path = _load_error(tmp_path, body)
     assert message == "config error: " + expected.format(p=path)
+
+
+# --- issue 22, point 7: what the run would refuse, refused at load ------------------------------
+
+
+@pytest.mark.parametrize(
+    ("name", "why"),
+    [
+        ("bad topic!", "character ' ' is not allowed"),
+        ("/anygoal//goal", "must not contain '//'"),
+        ("/anygoal/goal/", "must not end with '/'"),
+        ("/1goal", "the part '1goal' must not start with a digit"),
+        ("~goal", "'~' must be followed by '/'"),
+        ("", "it is empty"),
+    ],
+)
+def test_topic_names_follow_the_ros2_rules_at_load(tmp_path, name, why):
+    from edge.cli import main
+
+    f = tmp_path / "bad.yaml"
+    f.write_text(yaml.safe_dump({"extends": "go1", "ros": {"goal_topic": name}}))
+    with pytest.raises(ConfigError) as err:
+        load(str(f))
+    assert f"ros.goal_topic = {name!r}" in str(err.value) and why in str(err.value)
+    assert main(["config", "check", str(f)]) == 2
+    assert main(["service", "install", "--profile", str(f), "--dry-run"]) == 2
+
+
+def test_valid_topic_names_pass():
+    from edge.config.names import topic_name_problem
+
+    for ok in ("/anygoal/goal", "goal", "~/goal", "~", "/robot_1/{node}/goal", "/a_b/C9"):
+        assert topic_name_problem(ok) is None, ok
+
+
+def test_unknown_realsense_filter_is_refused_at_load(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("extends: go1\nrealsense:\n  filters: spatial,foo\n")
+    with pytest.raises(ConfigError, match=r"realsense.filters = 'spatial,foo'.*unknown filter 'foo'"):
+        load(str(f))
+    f.write_text("extends: go1\nrealsense:\n  filters: spatial,spatial\n")
+    with pytest.raises(ConfigError, match="a filter is listed twice"):
+        load(str(f))
+
+
+def test_yaml_exponent_numbers_are_numbers(tmp_path):
+    f = tmp_path / "num.yaml"
+    f.write_text("extends: go1\nruntime:\n  checkpoint_interval_s: 1e3\nvlm:\n  timeout_s: 5E-1\n")
+    assert yaml.safe_load(f.read_text())["runtime"]["checkpoint_interval_s"] == "1e3"  # PyYAML's reading
+    cfg = load(str(f))
+    assert cfg.runtime.checkpoint_interval_s == 1000.0 and cfg.vlm.timeout_s == 0.5
+    f.write_text("extends: go1\nruntime:\n  goal_queue: 1e2\n")
+    assert load(str(f)).runtime.goal_queue == 100
+    f.write_text("extends: go1\nruntime:\n  goal_queue: ten\n")
+    with pytest.raises(ConfigError, match=r"runtime\.goal_queue = 'ten'"):
+        load(str(f))

@@ -47,7 +47,7 @@ def test_rendered_unit_has_profile_paths_and_restart_policy(tmp_path):
     opts = UnitOptions(
         profile="go1",
         goals="/opt/goals with space.yaml",
-        checkpoint_dir="/var/lib/anygoal-edge",
+        checkpoint_dir="/data/anygoal",
         user="robot",
         working_directory="/home/robot/anygoal",
         python="/home/robot/anygoal/.venv/bin/python",
@@ -58,8 +58,9 @@ def test_rendered_unit_has_profile_paths_and_restart_policy(tmp_path):
     assert k["Type"] == ["notify"] and k["Restart"] == ["on-failure"] and k["WatchdogSec"] == ["20"]
     assert k["ExecStart"] == [
         "/home/robot/anygoal/.venv/bin/python -m edge run --profile go1 "
-        "--checkpoint-dir /var/lib/anygoal-edge --goals '/opt/goals with space.yaml'"
+        "--checkpoint-dir /data/anygoal --goals '/opt/goals with space.yaml'"
     ]
+    assert k["StateDirectory"] == ["anygoal-edge"]  # created by systemd for User=, even if unused here
     assert k["User"] == ["robot"] and k["WorkingDirectory"] == ["/home/robot/anygoal"]
     assert "ROS_DOMAIN_ID=7" in k["Environment"]
     assert k["RestartPreventExitStatus"] == ["2 4 7"]
@@ -99,3 +100,37 @@ def test_systemd_analyze_verifies_the_unit_and_rejects_a_broken_one(tmp_path):
     broken = text.replace(f"ExecStart={sys.executable}", "ExecStart=relative/python")
     ok, out = verify_unit(install_unit(broken, tmp_path, "anygoal-broken"))
     assert not ok and "bad unit file setting" in out
+
+
+def test_the_default_checkpoint_folder_is_the_state_directory(tmp_path, capsys, monkeypatch):
+    """A non-root --user can write its checkpoints: systemd creates /var/lib/anygoal-edge for it
+    (StateDirectory=) and edge run finds it in $STATE_DIRECTORY."""
+    from edge.runtime.app import checkpoint_dir
+
+    for given in (None, "/var/lib/anygoal-edge"):
+        k = keys(render_unit(UnitOptions(user="nobody", checkpoint_dir=given), load_profile("go1")))
+        assert k["StateDirectory"] == ["anygoal-edge"] and k["User"] == ["nobody"]
+        assert "--checkpoint-dir" not in k["ExecStart"][0]
+    monkeypatch.setenv("STATE_DIRECTORY", "/var/lib/anygoal-edge")
+    assert str(checkpoint_dir(load_profile("go1"), None)) == "/var/lib/anygoal-edge"
+    assert main(["service", "install", "--dry-run", "--user", "nobody"]) == 0
+    assert "StateDirectory=anygoal-edge" in capsys.readouterr().out
+
+
+def test_install_refuses_a_user_that_does_not_exist_and_writes_nothing(tmp_path, capsys):
+    units = tmp_path / "units"
+    rc = main(["service", "install", "--unit-dir", str(units), "--user", "no_such_user_22"])
+    assert rc == 2 and not units.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["edge service install: --user 'no_such_user_22' does not exist on this machine"]
+
+
+@pytest.mark.skipif(not HAVE_ANALYZE, reason=NO_ANALYZE)
+def test_a_unit_that_fails_verification_is_removed(tmp_path, capsys):
+    units = tmp_path / "units"
+    rc = main(["service", "install", "--unit-dir", str(units), "--python", "relative/python"])
+    assert rc == 1 and not (units / "anygoal-edge.service").exists()
+    assert "failed (removed it)" in capsys.readouterr().err
+    assert main(["service", "install", "--unit-dir", str(units), "--user", "nobody"]) == 0
+    ok, out = verify_unit(units / "anygoal-edge.service")
+    assert ok, out

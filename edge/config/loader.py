@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -17,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from edge.config.names import filter_names_problem, topic_name_problem
 from edge.config.schema import VLM_REQUIRED_STAGES, VLM_STAGES, EdgeConfig
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
@@ -138,6 +140,8 @@ def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: st
         return tuple(float(v) for v in value)
     if hint in (int, float):
         kind = "integer" if hint is int else "number"
+        if isinstance(value, str) and _EXPONENT.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e9 (no '.') as a string; it is the number 1e9
         if _is_number(value) and not math.isfinite(value):
             if key in NO_LIMIT_KEYS and value > 0:
                 return None  # .inf: no limit
@@ -151,6 +155,9 @@ def _coerce(key: str, value: Any, hint: Any, meta: Mapping[str, Any], source: st
             raise fail(kind)
         return num
     raise TypeError(f"unsupported config annotation {hint!r} for {key}")  # programming error
+
+
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
 def _is_number(v: Any) -> bool:
@@ -225,6 +232,16 @@ def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
     def need(ok: bool, key: str, value: Any, allowed: str) -> None:
         if not ok:
             raise ConfigError(f"config error: {key} = {value!r}{w}: expected {allowed}")
+
+    # Names the node and the camera would refuse at start (a restart code there): refused here.
+    for sec in ("ros", "team"):
+        for f in dataclasses.fields(getattr(cfg, sec)):
+            if f.name.endswith("_topic"):
+                name = getattr(getattr(cfg, sec), f.name)
+                why = topic_name_problem(name)
+                need(why is None, f"{sec}.{f.name}", name, f"a valid ROS 2 topic name ({why})")
+    why = filter_names_problem(cfg.realsense.filters)
+    need(why is None, "realsense.filters", cfg.realsense.filters, f"known filters ({why})")
 
     # Log-odds: the prior (0) lies strictly inside the clip range, and a cell can become an
     # obstacle (threshold reachable) without every unknown cell being one (threshold above 0).

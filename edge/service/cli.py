@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import pwd
 import sys
 from pathlib import Path
 
@@ -23,7 +24,11 @@ def add_service_arguments(sub) -> None:
     inst = sub.add_parser("install", help="write the systemd unit (--dry-run prints it)")
     inst.add_argument("--profile", default="go1", help="profile name or YAML file for edge run")
     inst.add_argument("--goals", default=None, help="goals file the service runs (optional)")
-    inst.add_argument("--checkpoint-dir", default=DEFAULT_CHECKPOINT_DIR)
+    inst.add_argument(
+        "--checkpoint-dir",
+        default=None,
+        help=f"default: {DEFAULT_CHECKPOINT_DIR}, systemd's StateDirectory= (created for --user)",
+    )
     inst.add_argument("--user", default=None, help="run as this user (default: root)")
     inst.add_argument("--working-directory", default=None, help="default: the current directory")
     inst.add_argument("--python", default=sys.executable, help="interpreter with anygoal-edge installed")
@@ -44,13 +49,21 @@ def main_install(args: argparse.Namespace) -> int:
     cfg = load(profile)  # a broken config fails here (exit 2), not at the robot's next boot
     if profile.endswith((".yaml", ".yml")) or os.sep in profile:
         profile = _abs(profile)
+    if args.user is not None:
+        try:
+            pwd.getpwnam(args.user)
+        except KeyError:
+            print(
+                f"edge service install: --user {args.user!r} does not exist on this machine", file=sys.stderr
+            )
+            return 2
     if args.goals and not Path(args.goals).is_file():
         print(f"edge service install: goals file {args.goals!r} does not exist", file=sys.stderr)
         return 7
     opts = UnitOptions(
         profile=profile,
         goals=_abs(args.goals),
-        checkpoint_dir=_abs(args.checkpoint_dir),
+        checkpoint_dir=_abs(args.checkpoint_dir),  # None: the StateDirectory
         user=args.user,
         working_directory=_abs(args.working_directory or os.getcwd()),
         python=args.python,
@@ -75,7 +88,11 @@ def main_install(args: argparse.Namespace) -> int:
         return 1
     checked = verify_unit(path)
     if checked is not None and not checked[0]:
-        print(f"edge service install: systemd-analyze verify {path} failed:\n{checked[1]}", file=sys.stderr)
+        path.unlink(missing_ok=True)  # never leave a unit systemd would refuse
+        print(
+            f"edge service install: systemd-analyze verify {path} failed (removed it):\n{checked[1]}",
+            file=sys.stderr,
+        )
         return 1
     note = "verified by systemd-analyze" if checked is not None else "systemd-analyze not found: not verified"
     print(f"wrote {path} ({note})")

@@ -16,7 +16,7 @@ from edge.config.schema import EdgeConfig
 
 UNIT_NAME = "anygoal-edge"
 SYSTEM_UNIT_DIR = "/etc/systemd/system"
-DEFAULT_CHECKPOINT_DIR = "/var/lib/anygoal-edge"
+DEFAULT_CHECKPOINT_DIR = "/var/lib/anygoal-edge"  # StateDirectory=anygoal-edge
 
 
 def template() -> str:
@@ -27,7 +27,7 @@ def template() -> str:
 class UnitOptions:
     profile: str = "go1"  # a profile name or a YAML file (absolute)
     goals: str | None = None
-    checkpoint_dir: str = DEFAULT_CHECKPOINT_DIR
+    checkpoint_dir: str | None = None  # None: systemd's StateDirectory= ($STATE_DIRECTORY)
     user: str | None = None
     working_directory: str = "/"
     python: str = sys.executable
@@ -54,9 +54,9 @@ def render_unit(opts: UnitOptions, cfg: EdgeConfig) -> str:
         "run",
         "--profile",
         opts.profile,
-        "--checkpoint-dir",
-        opts.checkpoint_dir,
     ]
+    if opts.checkpoint_dir and opts.checkpoint_dir != DEFAULT_CHECKPOINT_DIR:
+        argv += ["--checkpoint-dir", opts.checkpoint_dir]  # elsewhere than the StateDirectory
     if opts.goals:
         argv += ["--goals", opts.goals]
     argv += list(opts.extra_args)

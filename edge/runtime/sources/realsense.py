@@ -24,12 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from edge.config.names import REALSENSE_FILTERS
 from edge.config.schema import EdgeConfig
 from edge.geometry.intrinsics import Intrinsics
 from edge.runtime.errors import SourceError
 from edge.runtime.interfaces import CameraFrame
 
-FILTERS = ("threshold", "spatial", "temporal", "hole_filling")
+FILTERS = REALSENSE_FILTERS
 
 
 def import_pyrealsense2():
