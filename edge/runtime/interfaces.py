@@ -327,6 +327,19 @@ class EStopState:
 
 
 @dataclass(frozen=True)
+class SafetyEvent:
+    """``kind``: "estop" (an e-stop state arrived: ``engaged``, its ``reason``), "hold" (the robot
+    began to hold, or holds for other ``causes`` now: "estop", "frame", "pose"; ``reason`` is the
+    line the sink got) or "resume". ``stamp``: the runtime clock."""
+
+    kind: str
+    reason: str = ""
+    causes: tuple[str, ...] = ()
+    engaged: bool = False
+    stamp: float = 0.0
+
+
+@dataclass(frozen=True)
 class VLMAnswerRecord:
     """What the judge returned for one frontier decision (None: no answer, ``status`` says why).
     Recorded so a replay can hand the same answers back (``edge.runtime.judges.ReplayJudge``)."""
@@ -472,6 +485,9 @@ class RuntimeEvents:
 
     def on_status(self, status: dict[str, Any]) -> None:
         """Per-stage timing and drop counters, safety state, goal state (``runtime.status_hz``)."""
+
+    def on_safety(self, event: SafetyEvent) -> None:
+        """Each e-stop state as it arrived, and each hold, change of hold causes and resume."""
 
 
 # --- thread hand-off -------------------------------------------------------------------------

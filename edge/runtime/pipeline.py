@@ -69,6 +69,7 @@ from edge.runtime.interfaces import (
     PoseSample,
     PoseSource,
     RuntimeEvents,
+    SafetyEvent,
     VLMAnswerRecord,
     parse_goal,
 )
@@ -400,6 +401,9 @@ class Runtime:
                 f": {state.reason}" * bool(state.reason),
             )
             self.safety.estop(state.engaged, state.reason)
+            self._emit(
+                "on_safety", SafetyEvent("estop", state.reason, engaged=state.engaged, stamp=self.clock.now())
+            )
             self._apply_safety(self.safety.evaluate(self.clock.now()))
 
     def _maybe_ready(self) -> None:
@@ -665,6 +669,7 @@ class Runtime:
             self._apply_safety(self.safety.evaluate(self.clock.now()))
 
     def _apply_safety(self, state: SafetyState) -> None:
+        was = self._holding, self._hold_causes
         if state.hold:
             if not self._holding:
                 self._holds += 1
@@ -676,6 +681,9 @@ class Runtime:
         elif self._holding:
             log.info("resuming: fresh frames and poses again (was: %s)", self._hold_reason)
             self._holding = False
+        if (self._holding, self._hold_causes) != was:  # a hold began, changed its causes or ended
+            kind = "hold" if self._holding else "resume"
+            self._emit("on_safety", SafetyEvent(kind, state.reason, state.causes, stamp=self.clock.now()))
 
     # --- status, watchdog ------------------------------------------------------------------
 
