@@ -58,19 +58,32 @@ def record_sim(path: Path, judge=None, max_steps: int = 20, confirm: bool = Fals
     rec.close()
 
 
-def rewrite(src: Path, dst: Path, topic: str, edit) -> None:
-    """Copy a recording, passing each ``topic`` message's JSON through ``edit``."""
+def rewrite_msgs(src: Path, dst: Path, topic: str, edit, drop: bool = False) -> None:
+    """Copy a recording, passing the ``i``-th message of ``topic`` through ``edit(i, msg)`` (the
+    ROS message; it returns the message to write), or leaving the topic out (``drop``)."""
     from rosbags.rosbag2 import Reader, Writer
     from rosbags.rosbag2.enums import StoragePlugin
 
     from edge.ros.kit import RosbagsKit
 
     kit = RosbagsKit()
+    i = 0
     with Reader(src) as r, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=kit.typestore) for c in r.connections}
         for c, ns, raw in r.messages():
             if c.topic == topic:
-                msg = kit.deserialize(raw, c.msgtype)
-                msg.data = json.dumps(edit(json.loads(msg.data)))
-                raw = kit.serialize(msg)
+                if drop:
+                    continue
+                raw = kit.serialize(edit(i, kit.deserialize(raw, c.msgtype)))
+                i += 1
             w.write(conns[c.id], ns, raw)
+
+
+def rewrite(src: Path, dst: Path, topic: str, edit) -> None:
+    """Copy a recording, passing each ``topic`` message's JSON through ``edit``."""
+
+    def on_json(i, msg):
+        msg.data = json.dumps(edit(json.loads(msg.data)))
+        return msg
+
+    rewrite_msgs(src, dst, topic, on_json)

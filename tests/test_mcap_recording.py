@@ -24,6 +24,7 @@ from edge.runtime.interfaces import (
     GoalEvent,
     PerceptionRecord,
     PoseSample,
+    SafetyEvent,
     VLMAnswerRecord,
     parse_goal,
 )
@@ -197,3 +198,156 @@ def test_mask_run_lengths_round_trip(h, w, data):
     enc = rle_encode(mask)
     assert sum(enc["runs"]) == h * w
     np.testing.assert_array_equal(rle_decode(enc), mask)
+
+
+def _log_times(path) -> list[int]:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        return [ns for _, ns, _ in reader.messages()]
+
+
+def test_every_message_is_logged_in_the_frames_time_base(tmp_path):
+    """The runtime's own clock (monotonic on a robot) is not the frames' (ROS time): config, goal
+    events, statuses and safety events are logged at the newest frame's stamp, the first frame's
+    for those before it; their runtime-clock stamps stay in their JSON."""
+    cfg = load("go1")
+    rng = np.random.default_rng(8)
+    frames = [_frame(i, rng) for i in range(6)]
+    image = rng.integers(0, 256, (20, 24, 3), dtype=np.uint8)
+    goal = parse_goal({"image": image, "name": "mug", "id": "g2"})
+    rec = McapRecorder(tmp_path / "run", cfg, frames="all")
+    rec.on_safety(SafetyEvent("estop", "no message yet", stamp=5.0))
+    rec.on_goal(GoalEvent("accepted", goal, stamp=5.25))
+    rec.on_status({"state": "idle"})
+    for f in frames:
+        rec.on_frame(f)
+        rec.on_status({"state": "running"})
+    rec.on_goal(GoalEvent("finished", goal, "shutdown", stamp=9.0))
+    rec.close()
+    times = _log_times(tmp_path / "run")
+    first, last = seconds_to_ns(frames[0].stamp), seconds_to_ns(frames[-1].stamp)
+    assert (min(times), max(times)) == (first, last)  # the bag spans the run, not 56 years
+    r = read_recording(tmp_path / "run")
+    np.testing.assert_array_equal(r.goal_requests()[0][1].image, image)  # still paired with its event
+    assert [e["stamp_ns"] for e in r.goal_events] == [5_250_000_000, 9_000_000_000]
+    assert r.statuses[0]["position"] == {"after_frame_ns": None, "stepped": False, "key": [1, 1, 0, []]}
+    assert r.safety[0]["kind"] == "estop" and r.safety[0]["stamp_ns"] == 5_000_000_000
+
+
+def _damage_chunk(mcap) -> None:
+    """Overwrite the middle of the compressed records of the file's middle chunk."""
+    data = bytearray(mcap.read_bytes())
+    chunks, pos = [], 8  # after the magic: records of opcode (1 byte), length (8), content
+    while pos + 9 <= len(data) and data[pos] != 0x02:  # up to the footer
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if data[pos] == 0x06:  # chunk: 3 x u64 times/size, u32 crc, compression string, records
+            p = pos + 9 + 28
+            p += 4 + int.from_bytes(data[p : p + 4], "little")
+            chunks.append((p + 8, int.from_bytes(data[p : p + 8], "little")))
+        pos += 9 + length
+    start, size = chunks[len(chunks) // 2]
+    assert len(chunks) > 2 and size > 100
+    data[start + size // 2 : start + size // 2 + 64] = bytes(64)
+    mcap.write_bytes(bytes(data))
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    from mcap_helpers import record_sim
+
+    path = tmp_path_factory.mktemp("mcap") / "run"
+    record_sim(path, max_steps=6)
+    return path
+
+
+def _one_line(path, capsys) -> str:
+    from edge.cli import main as edge_main
+    from edge.runtime.replay import EXIT_BAD_RECORDING
+
+    capsys.readouterr()
+    assert edge_main(["replay", str(path)]) == EXIT_BAD_RECORDING
+    out = capsys.readouterr()
+    assert out.out == "" and out.err.count("\n") == 1, out.err  # one line, no traceback
+    return out.err.strip()
+
+
+def test_a_damaged_chunk_is_one_line_naming_topic_and_message(tmp_path, capsys):
+    import re
+
+    from mcap_helpers import record_sim
+
+    record_sim(tmp_path / "long", max_steps=40)  # a few 1 MiB chunks
+    _damage_chunk(tmp_path / "long" / "long.mcap")
+    line = _one_line(tmp_path / "long", capsys)
+    where = re.escape(str(tmp_path / "long"))
+    found = re.fullmatch(rf"edge replay: {where}: topic /\S+ message (\d+): unreadable \(.+\)", line)
+    assert found and int(found.group(1)) > 0, line  # the messages before the damaged chunk read
+
+
+def test_a_cut_file_is_one_line(sim_run, tmp_path, capsys):
+    mcap = tmp_path / "cut.mcap"
+    data = (sim_run / "run.mcap").read_bytes()
+    mcap.write_bytes(data[: len(data) * 3 // 5])
+    assert _one_line(mcap, capsys).startswith(f"edge replay: {mcap}: ")
+
+
+def _rename_detect(r):
+    r["detekt"] = r.pop("detect")
+    return r
+
+
+@pytest.mark.parametrize(
+    ("topic", "k", "edit", "why"),
+    [
+        ("/anygoal/perception", 3, _rename_detect, "missing key 'detect'"),
+        ("trace", 2, lambda r: {**r, "seq": "3"}, "key 'seq': expected an integer, got '3'"),
+        ("trace", 4, lambda r: {**r, "action": "JUMP"}, "key 'action': unknown action 'JUMP'"),
+        ("/anygoal/status", 1, lambda r: [r], "expected a JSON object, got [{"),
+        (
+            "goals",
+            0,
+            lambda r: {**r, "request": {**r["request"], "preempt": "yes"}},
+            "request: key 'preempt': expected true or false, got 'yes'",
+        ),
+        (
+            "/anygoal/mapped",
+            5,
+            lambda r: {**r, "pose": [1.0, 2.0]},
+            "key 'pose': expected [x, y, yaw], got [1.0, 2.0]",
+        ),
+    ],
+)
+def test_a_malformed_record_is_one_line_naming_topic_message_and_key(
+    sim_run, tmp_path, capsys, topic, k, edit, why
+):
+    import json
+
+    from mcap_helpers import rewrite_msgs
+
+    ros = read_recording(sim_run).config.ros
+    topic = {"trace": ros.trace_topic, "goals": ros.goal_events_topic}.get(topic, topic)
+
+    def on_msg(i, msg):
+        if i == k:
+            msg.data = json.dumps(edit(json.loads(msg.data)))
+        return msg
+
+    rewrite_msgs(sim_run, tmp_path / "bad", topic, on_msg)
+    line = _one_line(tmp_path / "bad", capsys)
+    assert line.startswith(f"edge replay: {tmp_path / 'bad'}: topic {topic} message {k}: {why}")
+
+
+def test_a_damaged_image_is_one_line(sim_run, tmp_path, capsys):
+    from mcap_helpers import rewrite_msgs
+
+    ros = read_recording(sim_run).config.ros
+
+    def cut(i, msg):
+        if i == 2:
+            msg.data = msg.data[:-4]
+        return msg
+
+    rewrite_msgs(sim_run, tmp_path / "bad", ros.depth_topic, cut)
+    line = _one_line(tmp_path / "bad", capsys)
+    assert line.startswith(f"edge replay: {tmp_path / 'bad'}: topic {ros.depth_topic} message 2: ")

@@ -13,7 +13,7 @@ from mcap_helpers import SeededJudge, record_sim, rewrite
 from edge.cli import main as edge_main
 from edge.decision.actions import Action
 from edge.runtime.recording_mcap import read_recording
-from edge.runtime.replay import EXIT_BAD_RECORDING, EXIT_IDENTICAL, EXIT_MISMATCH, compare, replay
+from edge.runtime.replay import EXIT_BAD_RECORDING, EXIT_IDENTICAL, EXIT_MISMATCH, replay
 
 DATA = Path(__file__).parent / "data"
 BUNDLED = DATA / "sim_replay"
@@ -83,7 +83,8 @@ def test_a_changed_recorded_action_is_reported(tmp_path, capsys):
     capsys.readouterr()
     assert edge_main(["replay", str(tmp_path / "bad")]) == EXIT_MISMATCH
     err = capsys.readouterr().err
-    assert "decision 3:" in err and "recorded TURN_" in err
+    assert f"{cfg.ros.trace_topic} message 2 (decision 3, frame at " in err and ": action: replay '" in err
+    assert "recorded 'TURN_" in err
 
 
 def test_unreadable_recordings_exit_with_one_line(tmp_path, capsys):
@@ -91,16 +92,28 @@ def test_unreadable_recordings_exit_with_one_line(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == f"edge replay: {tmp_path / 'nope.mcap'}: no such recording"
 
 
-def test_compare_names_the_first_differences():
+def test_compare_names_the_first_differing_field():
     from edge.runtime.interfaces import ActionCommand
+    from edge.runtime.replay_compare import Report, compare_traces, first_difference
 
-    def cmd(seq, action, trace):
-        return ActionCommand(action, "running", seq, seq * 0.5, seq, "g", 0.5, trace)
+    def cmd(seq, action, trace, latency=0.0):
+        return ActionCommand(action, "running", seq, seq * 0.5, seq, "g", 0.5, trace, latency)
 
-    a = [cmd(1, Action.FORWARD, {"x": 1}), cmd(2, Action.TURN_LEFT, {"x": 2})]
-    b = [cmd(1, Action.FORWARD, {"x": 1}), cmd(2, Action.TURN_LEFT, {"x": 3}), cmd(3, Action.STOP, None)]
-    out = compare(a, b)
-    assert out == [
-        "decision 2: TURN_LEFT as recorded, but the decision trace differs",
-        "2 decisions replayed, 3 recorded",
+    a = [cmd(1, Action.FORWARD, {"x": 1}, 0.25), cmd(2, Action.TURN_LEFT, {"e": {"f": [1.0, 2.0]}})]
+    b = [
+        cmd(1, Action.FORWARD, {"x": 1}),
+        cmd(2, Action.TURN_LEFT, {"e": {"f": [1.0, 3.0]}}),
+        cmd(3, Action.STOP, None),
     ]
+    report = Report(10)
+    compare_traces(report, "/t", a, b)
+    assert report.finish() == [  # latency_s is wall-clock timing: not compared
+        "/t message 1 (decision 2, frame at 1.0): trace.e.f[1]: replay 2.0, recorded 3.0",
+        "/t: 2 messages replayed, 3 recorded",
+    ]
+    assert report.compared == {"/t": 2}
+    nan = float("nan")
+    assert first_difference({"a": [nan, 1]}, {"a": [nan, 1]}) is None
+    assert first_difference({"a": 1}, {"a": 1.0}) == ("a", 1, 1.0)
+    assert first_difference({"a": [1]}, {"a": [1, 2]}) == ("a (length)", 1, 2)
+    assert first_difference({"a": 1}, {}) is not None

@@ -19,37 +19,53 @@ the mcap CLI open it. Topics (names from the ``ros`` config section):
 | ``/anygoal/perception``       | std_msgs/String             | perception output per used frame (JSON,  |
 |                               |                             | masks run-length encoded)                |
 | ``ros.vlm_topic``             | std_msgs/String             | each frontier decision's VLM answer      |
-| ``ros.action_topic``          | std_msgs/UInt8              | the discrete action                      |
+| ``ros.action_topic``          | std_msgs/UInt8              | the discrete action, as the sink got it  |
 | ``ros.trace_topic``           | std_msgs/String             | each decision with its trace (JSON)      |
 | ``/anygoal/mapped``           | std_msgs/String             | each mapping step: its frame's stamp and |
 |                               |                             | the pose it was mapped at (JSON, exact)  |
-| ``/anygoal/status``           | std_msgs/String             | status records (JSON)                    |
+| ``/anygoal/status``           | std_msgs/String             | status records (JSON), with ``position`` |
+| ``/anygoal/safety``           | std_msgs/String             | e-stop states as they arrived; each hold,|
+|                               |                             | change of hold causes and resume (JSON)  |
 
-Every message's log time is its stamp (ns, converted exactly). Hooks only queue messages: a
-thread of the recorder's own serialises and writes them, so the pipeline never waits on disk.
+``ros.cmd_vel_topic`` is not recorded: the twist the ROS sink publishes is a pure function of the
+discrete action (``edge.ros.actuation.twist_profile`` of the recorded config) until the next
+action or hold, and zero from a hold on; so the discrete actions and the safety events pin it down.
+
+**One time base.** Every message's log time is in the frames' time base (sensor stamps, ns, converted
+exactly): frames, perception, decisions and mapping steps at their frame's stamp, poses at theirs,
+and what happens on the runtime's own clock (config, goal events, status, safety events) at the
+stamp of the newest frame that had arrived: written at the first frame's stamp when it came
+before any frame. The runtime-clock time of a goal or safety event stays in its JSON
+(``stamp_ns``; a goal image's header carries its goal event's ``stamp_ns``, which pairs them).
+
+**Positions.** Goal, safety and status records say where in the frame stream they happened
+(:class:`Position`): ``after_frame_ns`` (the newest frame that had arrived, null before any),
+``stepped`` (its mapping step was done); a status also carries ``key``: the goal events other than
+rejections, the e-stop states and the decisions so far, and the causes of the hold in force.
+
+Hooks only queue messages: a thread of the recorder's own serialises and writes them, so the
+pipeline never waits on disk. Reading checks every record: a damaged chunk, a cut file or a
+malformed record is a :class:`RecordingError` naming the file, the topic and the message index
+(0-based, in log-time order on that topic).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from edge.config.loader import apply_overrides, to_dict
+from edge.config.loader import ConfigError, apply_overrides, to_dict
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
-from edge.decision.judge import answer_from_json, answer_to_json
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
-from edge.mapping.goal_projector import GoalDetection
-from edge.perception.interface import PerceptionOutput
 from edge.ros import messages as m
 from edge.ros.kit import RosbagsKit
 from edge.runtime.interfaces import (
@@ -61,193 +77,125 @@ from edge.runtime.interfaces import (
     PerceptionRecord,
     PoseSample,
     RuntimeEvents,
+    SafetyEvent,
     VLMAnswerRecord,
+)
+from edge.runtime.mcap_codec import (  # noqa: F401  (the encodings, importable from here as before)
+    DecodeError,
+    RecordingError,
+    action_from_json,
+    action_to_json,
+    dumps,
+    goal_event_from_json,
+    goal_event_to_json,
+    need,
+    need_json,
+    ns_to_seconds,
+    perception_from_json,
+    perception_to_json,
+    rle_decode,
+    rle_encode,
+    safety_from_json,
+    safety_to_json,
+    seconds_to_ns,
+    status_from_json,
+    vlm_from_json,
+    vlm_to_json,
 )
 
 log = logging.getLogger(__name__)
 
-FORMAT = "anygoal-mcap/1"
+FORMAT = "anygoal-mcap/2"
+READABLE_FORMATS = ("anygoal-mcap/1", FORMAT)  # /1: no safety topic, no status positions
 CONFIG_TOPIC = "/anygoal/config"
 POSE2D_TOPIC = "/anygoal/pose2d"
 FRAME_POSE_TOPIC = "/anygoal/frame_pose"
 PERCEPTION_TOPIC = "/anygoal/perception"
 STATUS_TOPIC = "/anygoal/status"
 MAPPED_TOPIC = "/anygoal/mapped"
+SAFETY_TOPIC = "/anygoal/safety"
 CAMERA_FRAME_ID = "camera_color_optical_frame"
 
 
-class RecordingError(ValueError):
-    """A recording that cannot be read or replayed; ``str()`` names the file and what is wrong."""
+class Position:
+    """Where a runtime is in its event stream; fed from the event hooks (the recorder's, and the
+    replay's own), so a recording and its replay describe a moment the same way.
+
+    At the same ``key`` the runtime's state in the fields a replay compares of a status (state,
+    goal, queued goals, goals finished, decisions) is the same: they are functions of the goal
+    events, the decisions and the hold in force."""
+
+    def __init__(self) -> None:
+        self.frame_ns: int | None = None
+        self.stepped = False
+        self.goals = self.estops = self.actions = 0
+        self.causes: tuple[str, ...] = ()
+
+    def on_frame(self, ns: int) -> None:
+        self.frame_ns, self.stepped = ns, False
+
+    def on_map(self, ns: int) -> None:
+        if ns == self.frame_ns:
+            self.stepped = True
+
+    def on_goal(self, event: GoalEvent) -> None:
+        self.goals += event.kind != "rejected"
+
+    def on_action(self) -> None:
+        self.actions += 1
+
+    def on_safety(self, event: SafetyEvent) -> None:
+        if event.kind == "estop":
+            self.estops += 1
+        else:
+            self.causes = tuple(event.causes) if event.kind == "hold" else ()
+
+    def here(self) -> dict[str, Any]:
+        return {"after_frame_ns": self.frame_ns, "stepped": self.stepped}
+
+    def key(self) -> list:
+        return [self.goals, self.estops, self.actions, list(self.causes)]
 
 
-def seconds_to_ns(t: float) -> int:
-    """Exact: the integer nanoseconds nearest to the float ``t`` (so ns -> s returns ``t``)."""
-    n, d = float(t).as_integer_ratio()
-    return (2 * n * 10**9 + d) // (2 * d)
+class RecordTaker(RuntimeEvents):
+    """The records of the runtime's own clock (goal events, safety events, statuses), each with
+    its position, as a recording holds them: ``take(topic, record)`` gets each. The recorder
+    writes them; a replay collects its own to compare."""
 
+    def __init__(self, cfg: EdgeConfig):
+        self.position = Position()
+        self._goal_topic = cfg.ros.goal_events_topic
 
-def ns_to_seconds(ns: int) -> float:
-    return ns / 10**9  # int / int is correctly rounded in Python
+    def take(self, topic: str, record: dict[str, Any]) -> None:
+        raise NotImplementedError
 
+    def on_frame(self, frame: CameraFrame) -> None:
+        self.position.on_frame(seconds_to_ns(frame.stamp))
 
-# --- masks and records as JSON -------------------------------------------------------------
+    def on_map(self, snapshot: MapSnapshot) -> None:
+        self.position.on_map(seconds_to_ns(snapshot.stamp))
 
+    def on_action(self, command: ActionCommand) -> None:
+        self.position.on_action()
 
-def rle_encode(mask: np.ndarray) -> dict[str, Any]:
-    """Row-major run lengths, starting with a run of False (possibly empty)."""
-    flat = np.asarray(mask, dtype=bool).ravel()
-    change = np.flatnonzero(np.diff(flat.astype(np.int8))) + 1
-    bounds = np.concatenate([[0], change, [flat.size]])
-    runs = np.diff(bounds).tolist()
-    if flat.size and flat[0]:
-        runs = [0, *runs]
-    return {"shape": list(np.shape(mask)), "runs": runs}
+    def on_goal(self, event: GoalEvent) -> None:
+        rec = {**goal_event_to_json(event), **self.position.here()}
+        self.position.on_goal(event)
+        self.take(self._goal_topic, rec)
 
+    def on_safety(self, event: SafetyEvent) -> None:
+        rec = {**safety_to_json(event), **self.position.here()}
+        self.position.on_safety(event)
+        self.take(SAFETY_TOPIC, rec)
 
-def rle_decode(rec: dict[str, Any]) -> np.ndarray:
-    shape = tuple(int(v) for v in rec["shape"])
-    runs = np.asarray(rec["runs"], dtype=np.int64)
-    if runs.sum() != int(np.prod(shape)):
-        raise RecordingError(
-            f"mask runs add up to {int(runs.sum())} pixels, shape {shape} has {int(np.prod(shape))}"
-        )
-    values = np.arange(len(runs)) % 2 == 1
-    return np.repeat(values, runs).reshape(shape)
-
-
-def _det_record(d: GoalDetection) -> dict[str, Any]:
-    emb = None
-    if d.embedding is not None:
-        e = np.asarray(d.embedding)
-        emb = {"dtype": str(e.dtype), "values": [float(v) for v in e.ravel()]}
-    return {
-        "mask": rle_encode(d.mask),
-        "confidence": float(d.confidence),
-        "label": d.label,
-        "match_score": None if d.match_score is None else float(d.match_score),
-        "box": None if d.box is None else [float(v) for v in d.box],
-        "embedding": emb,
-    }
-
-
-def _det_from_record(r: dict[str, Any]) -> GoalDetection:
-    emb = r.get("embedding")
-    return GoalDetection(
-        rle_decode(r["mask"]),
-        r["confidence"],
-        r["label"],
-        None if emb is None else np.asarray(emb["values"], dtype=emb["dtype"]),
-        r["match_score"],
-        None if r["box"] is None else tuple(r["box"]),
-    )
-
-
-def perception_to_json(rec: PerceptionRecord) -> dict[str, Any]:
-    out = rec.output
-    return {
-        "frame_seq": rec.frame_seq,
-        "stamp_ns": seconds_to_ns(rec.stamp),
-        "detect": rec.detect,
-        "goal_detections": None
-        if out.goal_detections is None
-        else [_det_record(d) for d in out.goal_detections],
-        "object_detections": [_det_record(d) for d in out.object_detections],
-        "relevance": out.relevance,
-        "timings_ms": out.timings_ms,
-    }
-
-
-def perception_from_json(r: dict[str, Any]) -> PerceptionRecord:
-    gd = r["goal_detections"]
-    out = PerceptionOutput(
-        None if gd is None else tuple(_det_from_record(d) for d in gd),
-        tuple(_det_from_record(d) for d in r["object_detections"]),
-        r["relevance"],
-        dict(r.get("timings_ms") or {}),
-    )
-    return PerceptionRecord(int(r["frame_seq"]), ns_to_seconds(int(r["stamp_ns"])), bool(r["detect"]), out)
-
-
-def vlm_to_json(rec: VLMAnswerRecord) -> dict[str, Any]:
-    a = rec.answer
-    return {
-        "decision_id": rec.decision_id,
-        "stamp_ns": seconds_to_ns(rec.stamp),
-        "answer": None if a is None else {"decision_id": a.decision_id, **answer_to_json(a)},
-        "status": rec.status,
-        "detail": rec.detail,
-        "late": rec.late,
-    }
-
-
-def vlm_from_json(r: dict[str, Any]) -> VLMAnswerRecord:
-    a = r["answer"]
-    answer = None if a is None else answer_from_json(int(a["decision_id"]), a)
-    return VLMAnswerRecord(
-        int(r["decision_id"]),
-        ns_to_seconds(int(r["stamp_ns"])),
-        answer,
-        r["status"],
-        r["detail"],
-        bool(r.get("late", False)),
-    )
-
-
-def action_to_json(c: ActionCommand) -> dict[str, Any]:
-    return {
-        "seq": c.seq,
-        "action": None if c.action is None else c.action.name,
-        "status": c.status,
-        "stamp_ns": seconds_to_ns(c.stamp),
-        "frame_seq": c.frame_seq,
-        "goal_id": c.goal_id,
-        "period_s": c.period_s,
-        "latency_s": c.latency_s,
-        "trace": c.trace,
-    }
-
-
-def action_from_json(r: dict[str, Any]) -> ActionCommand:
-    return ActionCommand(
-        action=None if r["action"] is None else Action[r["action"]],
-        status=r["status"],
-        seq=int(r["seq"]),
-        stamp=ns_to_seconds(int(r["stamp_ns"])),
-        frame_seq=int(r["frame_seq"]),
-        goal_id=r["goal_id"],
-        period_s=float(r["period_s"]),
-        trace=r["trace"],
-        latency_s=float(r.get("latency_s", 0.0)),
-    )
-
-
-def goal_event_to_json(e: GoalEvent) -> dict[str, Any]:
-    return {
-        "kind": e.kind,
-        "request": None if e.request is None else e.request.to_record(),
-        "reason": e.reason,
-        "stamp_ns": seconds_to_ns(e.stamp),
-        "raw": e.raw,
-    }
-
-
-def _jsonable(obj: Any) -> Any:
-    """Traces may hold numpy scalars; JSON wants plain numbers."""
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
-def dumps(record: Any) -> str:
-    return json.dumps(record, sort_keys=True, separators=(",", ":"), default=_jsonable)
+    def on_status(self, status: dict[str, Any]) -> None:
+        self.take(STATUS_TOPIC, {**status, "position": {**self.position.here(), "key": self.position.key()}})
 
 
 # --- the recorder ----------------------------------------------------------------------------
 
 
-class McapRecorder(RuntimeEvents):
+class McapRecorder(RecordTaker):
     """Runtime hooks -> one rosbag2/MCAP recording at ``path`` (a new directory).
 
     ``frames="used"`` (default) writes the frames perception ran on, which include every frame
@@ -269,6 +217,7 @@ class McapRecorder(RuntimeEvents):
 
         if frames not in ("used", "all"):
             raise ValueError(f"McapRecorder frames must be 'used' or 'all', got {frames!r}")
+        super().__init__(cfg)
         self.path = Path(path)
         self.cfg = cfg
         self.frames = frames
@@ -286,12 +235,11 @@ class McapRecorder(RuntimeEvents):
         self.written = 0
         self.error: BaseException | None = None
         self._closed = False
-        self._last_frame_ns: int | None = None  # orders goal events among frames (clocks differ)
+        self._now_ns: int | None = None  # the newest frame's stamp: the recording's clock
+        self._early: list[tuple[str, Callable]] = []  # runtime-clock messages before any frame
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
-        self._put(
-            CONFIG_TOPIC, 0, lambda k: m.string_msg(k, dumps({"format": FORMAT, "config": to_dict(cfg)}))
-        )
+        self.take(CONFIG_TOPIC, {"format": FORMAT, "config": to_dict(cfg)})
 
     # Hooks build nothing heavy: a closure that makes the message runs on the writer thread.
 
@@ -304,6 +252,18 @@ class McapRecorder(RuntimeEvents):
             self.dropped += 1
             if self.dropped in (1, 10, 100) or self.dropped % 1000 == 0:
                 log.warning("MCAP recorder: disk too slow, %d messages dropped so far", self.dropped)
+
+    def _put_now(self, topic: str, make) -> None:
+        """A message of the runtime's clock, logged at the recording's present (the newest frame)."""
+        if self._now_ns is None:
+            self._early.append((topic, make))
+        else:
+            self._put(topic, self._now_ns, make)
+
+    def _flush_early(self, ns: int) -> None:
+        for topic, make in self._early:
+            self._put(topic, ns, make)
+        self._early.clear()
 
     def _run(self) -> None:
         while True:
@@ -327,7 +287,11 @@ class McapRecorder(RuntimeEvents):
                 log.error("MCAP recorder stopped writing %s: %s", self.path, exc)
 
     def on_frame(self, frame: CameraFrame) -> None:
-        self._last_frame_ns = ns = seconds_to_ns(frame.stamp)
+        super().on_frame(frame)
+        ns = seconds_to_ns(frame.stamp)
+        if self._now_ns is None:
+            self._flush_early(ns)
+        self._now_ns = ns if self._now_ns is None else max(self._now_ns, ns)
         if self.frames == "all":
             self._write_frame(frame, ns)
         else:  # held until perception says the runtime used it (it takes the newest: keep a few)
@@ -355,16 +319,18 @@ class McapRecorder(RuntimeEvents):
         self._put(ros.pose_topic, ns, lambda k: m.pose_stamped_msg(k, p, ns, ros.map_frame))
         self._put(POSE2D_TOPIC, ns, lambda k: k.new("geometry_msgs/msg/Pose2D", x=p.x, y=p.y, theta=p.yaw))
 
+    def take(self, topic: str, record: dict[str, Any]) -> None:
+        text = dumps(record)
+        self._put_now(topic, lambda k: m.string_msg(k, text))
+
     def on_goal(self, event: GoalEvent) -> None:
-        ros, ns = self.cfg.ros, seconds_to_ns(event.stamp)
-        rec = goal_event_to_json(event)
-        rec["after_frame_ns"] = self._last_frame_ns
-        self._put(ros.goal_events_topic, ns, lambda k: m.string_msg(k, dumps(rec)))
+        super().on_goal(event)
         req = event.request
         if event.kind == "accepted" and req is not None and req.image is not None:
-            img = req.image
-            self._put(
-                ros.goal_image_topic, ns, lambda k: m.image_msg(k, img, ns, req.goal_id or req.name, "rgb8")
+            img, ns = req.image, seconds_to_ns(event.stamp)  # the goal event's stamp_ns pairs them
+            self._put_now(
+                self.cfg.ros.goal_image_topic,
+                lambda k: m.image_msg(k, img, ns, req.goal_id or req.name, "rgb8"),
             )
 
     def on_perception(self, record: PerceptionRecord) -> None:
@@ -379,6 +345,7 @@ class McapRecorder(RuntimeEvents):
         self._put(self.cfg.ros.vlm_topic, rec["stamp_ns"], lambda k: m.string_msg(k, dumps(rec)))
 
     def on_action(self, command: ActionCommand) -> None:
+        super().on_action(command)
         rec = action_to_json(command)
         ns = rec["stamp_ns"]
         if command.action is not None:
@@ -387,20 +354,17 @@ class McapRecorder(RuntimeEvents):
         self._put(self.cfg.ros.trace_topic, ns, lambda k: m.string_msg(k, dumps(rec)))
 
     def on_map(self, snapshot: MapSnapshot) -> None:
+        super().on_map(snapshot)
         ns = seconds_to_ns(snapshot.stamp)
         p = snapshot.pose
         rec = {"stamp_ns": ns, "pose": None if p is None else [p.x, p.y, p.yaw]}
         self._put(MAPPED_TOPIC, ns, lambda k: m.string_msg(k, dumps(rec)))
 
-    def on_status(self, status: dict[str, Any]) -> None:
-        ns = seconds_to_ns(float(status.get("stamp", 0.0)))
-        text = dumps(status)
-        self._put(STATUS_TOPIC, ns, lambda k: m.string_msg(k, text))
-
     def close(self) -> None:
         """Write what is queued and finish the file (metadata, MCAP summary)."""
         if self._closed:
             return
+        self._flush_early(0)  # no frame ever came: nothing else has a time either
         self._closed = True
         self._queue.put(None)
         self._thread.join()
@@ -414,25 +378,31 @@ class McapRecorder(RuntimeEvents):
 
 @dataclass
 class Recording:
-    """Everything a replay needs, in stamp order per stream."""
+    """Everything a replay needs, in log-time order per topic (the order message indices count)."""
 
     path: Path
     config: EdgeConfig
+    format: str = FORMAT
     frames: list[CameraFrame] = field(default_factory=list)
     poses: list[PoseSample] = field(default_factory=list)
     goal_events: list[dict[str, Any]] = field(default_factory=list)
-    goal_images: dict[int, np.ndarray] = field(default_factory=dict)  # stamp ns -> RGB
+    goal_images: dict[int, np.ndarray] = field(default_factory=dict)  # goal event stamp_ns -> RGB
     perception: list[PerceptionRecord] = field(default_factory=list)
     vlm: list[VLMAnswerRecord] = field(default_factory=list)
-    actions: list[ActionCommand] = field(default_factory=list)
+    actions: list[ActionCommand] = field(default_factory=list)  # the decision traces
+    discrete_actions: list[Action] = field(default_factory=list)  # ros.action_topic, as published
     mapped: list[tuple[int, Pose2D | None]] = field(default_factory=list)  # frame stamp ns, pose used
+    statuses: list[dict[str, Any]] = field(default_factory=list)
+    safety: list[dict[str, Any]] = field(default_factory=list)
+    # the goal and safety events in the order they happened: ("goal" | "safety", index)
+    timeline: list[tuple[str, int]] = field(default_factory=list)
 
     def goal_requests(self) -> list[tuple[int | None, GoalRequest]]:
         """The accepted goals, in order, as requests the runtime can take again, each with the
         stamp (ns) of the last frame that had arrived when it was accepted (None: before any)."""
         out = []
         for e in self.goal_events:
-            if e["kind"] != "accepted" or e["request"] is None:
+            if e["kind"] != "accepted":
                 continue
             r = e["request"]
             image = None
@@ -462,20 +432,143 @@ class Recording:
         return out
 
 
-def _messages(path: Path) -> Iterator[tuple[str, int, Any]]:
+def _why(exc: BaseException) -> str:
+    if isinstance(exc, (DecodeError, m.MessageError)):
+        return str(exc)
+    if isinstance(exc, KeyError):
+        return f"missing key {exc}"
+    return f"{type(exc).__name__}: {exc}"
+
+
+class _Loader:
+    """One pass over the messages, each decoded by its topic's reader (``rd_*``)."""
+
+    def __init__(self, rec: Recording):
+        ros = rec.config.ros
+        self.rec = rec
+        self.color: dict[int, np.ndarray] = {}
+        self.info: dict[int, Intrinsics] = {}
+        self.frame_pose: dict[int, Pose2D] = {}
+        self.depth: list[tuple[int, int, np.ndarray]] = []  # ns, message index, metres
+        self.readers = {
+            ros.color_topic: self.rd_color,
+            ros.depth_topic: self.rd_depth,
+            ros.camera_info_topic: self.rd_info,
+            FRAME_POSE_TOPIC: self.rd_frame_pose,
+            POSE2D_TOPIC: self.rd_pose,
+            ros.goal_events_topic: lambda ns, msg, i: self.timed(
+                "goal", rec.goal_events, goal_event_from_json(need_json(msg.data))
+            ),
+            ros.goal_image_topic: self.rd_goal_image,
+            PERCEPTION_TOPIC: lambda ns, msg, i: rec.perception.append(
+                perception_from_json(need_json(msg.data))
+            ),
+            ros.vlm_topic: lambda ns, msg, i: rec.vlm.append(vlm_from_json(need_json(msg.data))),
+            ros.trace_topic: lambda ns, msg, i: rec.actions.append(action_from_json(need_json(msg.data))),
+            ros.action_topic: lambda ns, msg, i: rec.discrete_actions.append(m.action_from_msg(msg)),
+            MAPPED_TOPIC: self.rd_mapped,
+            STATUS_TOPIC: lambda ns, msg, i: rec.statuses.append(status_from_json(need_json(msg.data))),
+            SAFETY_TOPIC: lambda ns, msg, i: self.timed(
+                "safety", rec.safety, safety_from_json(need_json(msg.data))
+            ),
+        }
+
+    def timed(self, kind: str, records: list, record: dict[str, Any]) -> None:
+        self.rec.timeline.append((kind, len(records)))
+        records.append(record)
+
+    def rd_color(self, ns: int, msg, i: int) -> None:
+        self.color[ns] = m.image_from_msg(msg)[0]
+
+    def rd_depth(self, ns: int, msg, i: int) -> None:
+        self.depth.append((ns, i, m.depth_from_msg(msg)))
+
+    def rd_info(self, ns: int, msg, i: int) -> None:
+        self.info[ns] = m.intrinsics_from_camera_info(msg)
+
+    def rd_frame_pose(self, ns: int, msg, i: int) -> None:
+        self.frame_pose[ns] = Pose2D(msg.x, msg.y, msg.theta)
+
+    def rd_pose(self, ns: int, msg, i: int) -> None:
+        self.rec.poses.append(PoseSample(Pose2D(msg.x, msg.y, msg.theta), ns_to_seconds(ns)))
+
+    def rd_goal_image(self, ns: int, msg, i: int) -> None:
+        self.rec.goal_images[m.stamp_ns(msg.header.stamp)] = m.image_from_msg(msg)[0]
+
+    def rd_mapped(self, ns: int, msg, i: int) -> None:
+        r = need_json(msg.data)
+        pose = need(r, "pose", "list", optional=True)
+        if pose is not None and (len(pose) != 3 or not all(isinstance(v, (int, float)) for v in pose)):
+            raise DecodeError(f"key 'pose': expected [x, y, yaw], got {pose!r}")
+        self.rec.mapped.append((need(r, "stamp_ns", "int"), None if pose is None else Pose2D(*pose)))
+
+    def frames(self) -> None:
+        """Depth, colour, intrinsics and pose of one stamp -> one CameraFrame, in stamp order."""
+        rec, depth_topic = self.rec, self.rec.config.ros.depth_topic
+        for seq, (ns, i, d) in enumerate(sorted(self.depth, key=lambda t: t[0])):
+            where = f"{rec.path}: topic {depth_topic} message {i}"
+            if ns not in self.info:
+                raise RecordingError(f"{where}: no {rec.config.ros.camera_info_topic} message at its stamp")
+            t = ns_to_seconds(ns)
+            pose = self.frame_pose.get(ns)
+            try:
+                frame = CameraFrame(
+                    rgb=self.color.get(ns),
+                    depth=d,
+                    stamp=t,
+                    intrinsics=self.info[ns],
+                    seq=seq,
+                    pose=None if pose is None else PoseSample(pose, t),
+                )
+            except ValueError as exc:
+                raise RecordingError(f"{where}: {exc}") from None
+            rec.frames.append(frame)
+
+
+def _open(path: Path):
     from rosbags.rosbag2 import Reader
 
-    kit = RosbagsKit()
     try:
         reader = Reader(path)
         reader.open()
     except Exception as exc:  # rosbags raises several kinds for a file that is not a bag
         raise RecordingError(f"{path}: not a readable rosbag2/MCAP recording ({exc})") from None
-    try:
-        for conn, ns, raw in reader.messages():
-            yield conn.topic, ns, kit.deserialize(raw, conn.msgtype)
-    finally:
-        reader.close()
+    return reader
+
+
+def _scan(path: Path, reader, connections, kit: RosbagsKit, readers: dict[str, Callable]) -> None:
+    """Every message of ``connections`` to its topic's reader; any failure is one RecordingError
+    naming the topic and the message's index on it."""
+    counts: dict[str, int] = {}
+    it = iter(reader.messages(connections=connections))
+    while True:
+        try:
+            conn, ns, raw = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:  # a damaged chunk (zstd, CRC) or a cut file: find where
+            raise RecordingError(_locate_damage(path, reader, connections, exc)) from None
+        i = counts.get(conn.topic, 0)
+        counts[conn.topic] = i + 1
+        fn = readers.get(conn.topic)
+        if fn is None:
+            continue
+        try:
+            fn(ns, kit.deserialize(raw, conn.msgtype), i)
+        except Exception as exc:
+            raise RecordingError(f"{path}: topic {conn.topic} message {i}: {_why(exc)}") from None
+
+
+def _locate_damage(path: Path, reader, connections, exc: BaseException) -> str:
+    """Read topic by topic (each reads only the chunks holding it) to name the first message lost."""
+    for conn in connections:
+        n = 0
+        try:
+            for _ in reader.messages(connections=[conn]):
+                n += 1
+        except Exception as lost:
+            return f"{path}: topic {conn.topic} message {n}: unreadable ({_why(lost)})"
+    return f"{path}: unreadable ({_why(exc)})"
 
 
 def read_recording(path: str | Path) -> Recording:
@@ -483,58 +576,41 @@ def read_recording(path: str | Path) -> Recording:
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: no such recording")
-    msgs = list(_messages(path))
-    cfg_msgs = [msg for topic, _, msg in msgs if topic == CONFIG_TOPIC]
-    if not cfg_msgs:
-        raise RecordingError(f"{path}: no {CONFIG_TOPIC} message: not an AnyGoal Edge recording")
-    head = json.loads(cfg_msgs[0].data)
-    if head.get("format") != FORMAT:
-        raise RecordingError(f"{path}: format {head.get('format')!r}, this version reads {FORMAT!r}")
-    cfg = apply_overrides(EdgeConfig(), head["config"], source=f"{path}:{CONFIG_TOPIC}")
-    ros = cfg.ros
-    rec = Recording(path, cfg)
-    color: dict[int, np.ndarray] = {}
-    info: dict[int, Intrinsics] = {}
-    frame_pose: dict[int, Pose2D] = {}
-    depth: list[tuple[int, np.ndarray]] = []
-    for topic, ns, msg in msgs:
-        if topic == ros.color_topic:
-            color[ns] = m.image_from_msg(msg)[0]
-        elif topic == ros.depth_topic:
-            depth.append((ns, m.depth_from_msg(msg)))
-        elif topic == ros.camera_info_topic:
-            info[ns] = m.intrinsics_from_camera_info(msg)
-        elif topic == FRAME_POSE_TOPIC:
-            frame_pose[ns] = Pose2D(msg.x, msg.y, msg.theta)
-        elif topic == POSE2D_TOPIC:
-            rec.poses.append(PoseSample(Pose2D(msg.x, msg.y, msg.theta), ns_to_seconds(ns)))
-        elif topic == ros.goal_events_topic:
-            rec.goal_events.append(json.loads(msg.data))
-        elif topic == ros.goal_image_topic:
-            rec.goal_images[m.stamp_ns(msg.header.stamp)] = m.image_from_msg(msg)[0]
-        elif topic == PERCEPTION_TOPIC:
-            rec.perception.append(perception_from_json(json.loads(msg.data)))
-        elif topic == ros.vlm_topic:
-            rec.vlm.append(vlm_from_json(json.loads(msg.data)))
-        elif topic == ros.trace_topic:
-            rec.actions.append(action_from_json(json.loads(msg.data)))
-        elif topic == MAPPED_TOPIC:
-            r = json.loads(msg.data)
-            rec.mapped.append((int(r["stamp_ns"]), None if r["pose"] is None else Pose2D(*r["pose"])))
-    for seq, (ns, d) in enumerate(sorted(depth, key=lambda t: t[0])):
-        if ns not in info:
-            raise RecordingError(f"{path}: depth frame at {ns} ns has no camera_info")
-        t = ns_to_seconds(ns)
-        pose = frame_pose.get(ns)
-        rec.frames.append(
-            CameraFrame(
-                rgb=color.get(ns),
-                depth=d,
-                stamp=t,
-                intrinsics=info[ns],
-                seq=seq,
-                pose=None if pose is None else PoseSample(pose, t),
-            )
+    kit = RosbagsKit()
+    reader = _open(path)
+    try:
+        heads: list[Any] = []
+        config_conns = [c for c in reader.connections if c.topic == CONFIG_TOPIC]
+        if not config_conns:
+            raise RecordingError(f"{path}: no {CONFIG_TOPIC} message: not an AnyGoal Edge recording")
+        _scan(
+            path,
+            reader,
+            config_conns,
+            kit,
+            {CONFIG_TOPIC: lambda ns, msg, i: heads.append(need_json(msg.data))},
         )
-    rec.actions.sort(key=lambda c: c.seq)
+        rec = _recording(path, heads[0])
+        loader = _Loader(rec)
+        others = [c for c in reader.connections if c.topic != CONFIG_TOPIC]
+        _scan(path, reader, others, kit, loader.readers)
+        loader.frames()
+    finally:
+        reader.close()
     return rec
+
+
+def _recording(path: Path, head: Any) -> Recording:
+    where = f"{path}: topic {CONFIG_TOPIC} message 0"
+    fmt = head.get("format") if isinstance(head, dict) else None
+    if fmt not in READABLE_FORMATS:
+        raise RecordingError(
+            f"{path}: format {fmt!r}, this version reads {', '.join(map(repr, READABLE_FORMATS))}"
+        )
+    try:
+        cfg = apply_overrides(EdgeConfig(), need(head, "config", "obj"), source=f"{path}:{CONFIG_TOPIC}")
+    except DecodeError as exc:
+        raise RecordingError(f"{where}: {exc}") from None
+    except ConfigError as exc:
+        raise RecordingError(str(exc)) from None
+    return Recording(path, cfg, fmt)
