@@ -2,7 +2,7 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    format: anygoal-mcap/1
+    format: anygoal-mcap/2
   duration:
     nanoseconds: 194500000000
   files:
@@ -20,22 +20,6 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 0
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 1
-    topic_metadata:
-      name: /anygoal/config
-      offered_qos_profiles: []
-      serialization_format: cdr
-      type: std_msgs/msg/String
-      type_description_hash: 
-        RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
-  - message_count: 15
-    topic_metadata:
-      name: /anygoal/goal_events
-      offered_qos_profiles: []
-      serialization_format: cdr
-      type: std_msgs/msg/String
-      type_description_hash: 
-        RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
   - message_count: 390
     topic_metadata:
       name: /vicon/unitree/unitree
@@ -52,6 +36,22 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/Pose2D
       type_description_hash: 
         RIHS01_d68efa5b46e70f7b16ca23085474fdac5a44b638783ec42f661da64da4724ccc
+  - message_count: 1
+    topic_metadata:
+      name: /anygoal/config
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: std_msgs/msg/String
+      type_description_hash: 
+        RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
+  - message_count: 15
+    topic_metadata:
+      name: /anygoal/goal_events
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: std_msgs/msg/String
+      type_description_hash: 
+        RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
   - message_count: 195
     topic_metadata:
       name: /anygoal/status
