@@ -15,7 +15,9 @@ A recording is a directory (no pickle anywhere), format ``anygoal-recording`` ve
   SHA-256 of ``events.jsonl``) and whether the run finished.
 
 Replay first checks the recording against its manifest (a cut, reordered, edited or partial
-recording is refused with one line saying what is missing), then feeds the observations to a
+recording is refused with one line saying what is missing; so is a line with a missing key or a
+value of the wrong type, naming the line and the key, and an observation or image file that does
+not load, naming the file), then feeds the observations to a
 fresh Team and compares every action and trace; the judge's recorded answers stand in for the
 VLM (``judge_record.ReplayJudge``), and an answer asked for but not recorded, or recorded but
 never asked for, is a mismatch. New kinds of events (e.g. the VLM's answers) get
@@ -29,6 +31,7 @@ import io
 import json
 import math
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,10 +39,12 @@ import numpy as np
 
 from edge.config.loader import ConfigError, apply_overrides, to_dict
 from edge.config.schema import EdgeConfig
+from edge.decision.actions import Action
 from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection
+from edge.runtime.mcap_codec import DecodeError, need, need_fields, within
 from sim_harness.judge_record import ReplayJudge
 from sim_harness.team import Team
 
@@ -264,6 +269,11 @@ def load_observations(z, n_agents: int) -> list[Observation]:
     return obs
 
 
+def _observations(path: Path, n_agents: int) -> list[Observation]:
+    with np.load(path, allow_pickle=False) as z:
+        return load_observations(z, n_agents)
+
+
 def _read_json(path: Path, what: str) -> dict:
     if not path.is_file():
         raise RecordingError(f"{path}: missing ({what})")
@@ -287,6 +297,7 @@ class _Expect:
     """What the events must contain, from the manifest, checked line by line."""
 
     manifest: dict
+    agents: int = 1
     goals: list[dict] = field(default_factory=list)  # as read from the events
     steps: int = 0
     last_actions: list = field(default_factory=list)
@@ -314,7 +325,7 @@ def verify(root: str | Path) -> tuple[dict, dict, list[dict]]:
     raw = ev_path.read_bytes()
     lines = raw.splitlines()
     want_goals = manifest["goals"]
-    exp = _Expect(manifest)
+    exp = _Expect(manifest, _agents(root / "meta.json", meta))
     events = []
     for no, line in enumerate(lines, 1):
         try:
@@ -346,6 +357,81 @@ def verify(root: str | Path) -> tuple[dict, dict, list[dict]]:
             f"{manifest['events']['lines']}): edited or reordered"
         )
     return meta, manifest, events
+
+
+def _agents(path: Path, meta: dict) -> int:
+    n = meta.get("agents")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise RecordingError(f"{path}: 'agents' must be a whole number >= 1, got {n!r}")
+    return n
+
+
+def _checked(where: str, check, *args) -> None:
+    """``check(*args)``; a malformed field is one RecordingError naming the line and the key."""
+    try:
+        check(*args)
+    except DecodeError as exc:
+        raise RecordingError(f"{where}: {exc}") from None
+
+
+_GOAL_FIELDS = (
+    ("index", "int", False),
+    ("modality", "str", False),
+    ("category", "str", False),
+    ("text", "str", True),
+    ("stamp", "num", False),
+    ("max_steps", "int", False),
+    ("image", "str", True),
+)
+
+
+def _check_goal_fields(rec: dict) -> None:
+    need_fields(rec, _GOAL_FIELDS)
+    if rec["modality"] not in ("object", "description", "image"):
+        raise DecodeError(f"key 'modality': unknown goal modality {rec['modality']!r}")
+    if rec["image"] is not None:
+        need(rec, "image_sha256", "str")
+
+
+def _check_answer(r: dict) -> None:
+    need_fields(r, (("decision", "int", False), ("n_frontiers", "int", True), ("status", "str", False)))
+    need(r, "late", "bool", default=False)
+    if "detail" not in r:
+        raise DecodeError("missing key 'detail'")
+    a = need(r, "answer", "obj", optional=True)
+    if a is not None:
+        within("answer", lambda: (need(a, "p_vlm", "list"), need(a, "gate", "num"), need(a, "source", "str")))
+
+
+def _check_step_fields(rec: dict, n: int) -> None:
+    need_fields(rec, (("index", "int", False), ("goal", "int", False), ("obs_sha256", "str", False)))
+    actions, traces = need(rec, "actions", "list"), need(rec, "traces", "list")
+    if len(actions) != n or len(traces) != n:
+        raise DecodeError(f"{len(actions)} actions and {len(traces)} traces for {n} agents")
+    bad = [a for a in actions if a is not None and a not in Action.__members__]
+    if bad:
+        raise DecodeError(f"key 'actions': unknown action {bad[0]!r}")
+    if not all(t is None or isinstance(t, dict) for t in traces):
+        raise DecodeError("key 'traces': expected an object or null per agent")
+    judged = need(rec, "judge", "list", default=None)
+    if judged is not None:
+        if len(judged) != n or not all(isinstance(j, list) for j in judged):
+            raise DecodeError(f"key 'judge': expected a list of answers per agent ({n})")
+        for i, answers in enumerate(judged):
+            for k, r in enumerate(answers):
+                within(f"judge[{i}][{k}]", _check_answer, r)
+
+
+def _load(path: Path, what: str, load):
+    """Arrays from an observation or image file; a file that is not one is a RecordingError."""
+    try:
+        return load(path)
+    except KeyError as exc:
+        raise RecordingError(
+            f"{path}: {what}: missing an array ({exc.args[0] if exc.args else exc})"
+        ) from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise RecordingError(f"{path}: {what}: unreadable ({exc})") from None
 
 
 def _check_manifest(path: Path, m: dict) -> None:
@@ -384,6 +470,7 @@ def _close_goal(exp: _Expect, where: str) -> None:
 class _GoalReader:
     @staticmethod
     def check(rec: dict, exp: _Expect, where: str, root: Path) -> None:
+        _checked(where, _check_goal_fields, rec)
         _close_goal(exp, where)
         k = len(exp.goals)
         want = exp.manifest["goals"]
@@ -402,7 +489,9 @@ class _GoalReader:
 
     @staticmethod
     def replay(rec: dict, team: Team, root: Path, n: int, where: str) -> list[str]:
-        image = np.load(root / "obs" / rec["image"], allow_pickle=False) if rec["image"] else None
+        image = None
+        if rec["image"]:
+            image = _load(root / "obs" / rec["image"], "goal image", lambda p: np.load(p, allow_pickle=False))
         team.start_goal(
             Goal(rec["modality"], rec["category"], rec["text"], image), rec["stamp"], rec["max_steps"]
         )
@@ -412,6 +501,7 @@ class _GoalReader:
 class _StepReader:
     @staticmethod
     def check(rec: dict, exp: _Expect, where: str, root: Path) -> None:
+        _checked(where, _check_step_fields, rec, exp.agents)
         if not exp.goals:
             raise RecordingError(f"{where}: step {rec.get('index')} before any goal (lines missing)")
         if rec.get("index") != exp.steps or rec.get("goal") != exp.goals[-1]["index"]:
@@ -433,8 +523,12 @@ class _StepReader:
         judges = [j for j in team.judges if isinstance(j, ReplayJudge)]
         for i, j in enumerate(judges):
             j.expect((rec.get("judge") or [[]] * n)[i], where)
-        with np.load(root / "obs" / f"{rec['index']:06d}.npz", allow_pickle=False) as z:
-            results = team.step(load_observations(z, n))
+        obs = _load(
+            root / "obs" / f"{rec['index']:06d}.npz",
+            f"the observations of step {rec['index']}",
+            lambda p: _observations(p, n),
+        )
+        results = team.step(obs)
         bad: list[str] = []
         for j in judges:
             j.expect([], where)  # every answer recorded for this step was asked for
@@ -465,7 +559,10 @@ def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
     steps = 0
     for line_no, rec in enumerate(events, 1):
         where = f"events.jsonl:{line_no}"
-        mismatches.extend(_READERS[rec["type"]].replay(rec, team, root, n, where))
+        try:
+            mismatches.extend(_READERS[rec["type"]].replay(rec, team, root, n, where))
+        except RecordingError as exc:  # an observation or image file that does not load
+            return ReplayReport(steps, mismatches, str(exc))
         if rec["type"] == "step":
             steps += 1
         if len(mismatches) >= max_report:

@@ -612,8 +612,11 @@ def test_a_recording_never_unpickles(copy, tmp_path):
     arrays["a0_depth"] = np.array([_Payload(marker)], dtype=object)
     np.savez(obs, **arrays)  # savez pickles object arrays
     reseal(copy)
-    with pytest.raises(ValueError, match="allow_pickle"):
-        replay(copy)
+    report = replay(copy)
+    assert report.problem == (
+        f"{obs}: the observations of step 0: unreadable "
+        "(Object arrays cannot be loaded when allow_pickle=False)"
+    )
     assert not marker.exists()
 
 
@@ -696,6 +699,91 @@ def test_a_goal_image_that_carries_a_pickle_is_refused(copy, tmp_path):
     lines[12] = json.dumps(rec) + "\n"
     _write_lines(copy, lines)
     reseal(copy)
-    with pytest.raises(ValueError, match="allow_pickle"):
-        replay(copy)
+    assert replay(copy).problem == (
+        f"{img}: goal image: unreadable (Object arrays cannot be loaded when allow_pickle=False)"
+    )
     assert not marker.exists()
+
+
+# --- tampering at the first, a middle and the last step; malformed lines and files ------------
+
+
+def _tamper(root, step: int, change) -> None:
+    """``change`` the line of ``step``, as a recorder running other code would have written it:
+    the manifest's account of how the step's goal ended follows the edited actions."""
+    lines = _lines(root)
+    k = next(i for i, line in enumerate(lines) if json.loads(line).get("index") == step and '"step"' in line)
+    rec = json.loads(lines[k])
+    change(rec)
+    lines[k] = json.dumps(rec) + "\n"
+    _write_lines(root, lines)
+    man = _manifest(root)
+    goal = man["goals"][rec["goal"]]
+    last = sum(g["steps"] for g in man["goals"][: rec["goal"] + 1]) - 1
+    if step == last:
+        goal["end"] = end_of(rec["actions"])
+    (root / "manifest.json").write_text(json.dumps(man))
+    reseal(root)
+
+
+def _flip(rec) -> None:
+    a = rec["actions"][0]
+    rec["actions"][0] = "TURN_LEFT" if a != "TURN_LEFT" else "FORWARD"
+
+
+def _retrace(rec) -> None:
+    rec["traces"][1] = {**(rec["traces"][1] or {}), "tampered": True}
+
+
+@pytest.mark.parametrize("change", [_flip, _retrace], ids=["action", "trace"])
+@pytest.mark.parametrize("step", [0, 7, 14], ids=["first", "middle", "last"])
+def test_tampering_at_any_step_is_a_mismatch(copy, capsys, step, change):
+    _tamper(copy, step, change)
+    assert main(["replay", str(copy)]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == "replay differs after 15 steps"
+    assert err[0].startswith(f"events.jsonl:{step + 2 + step // 5}: step {step}: ")
+    assert ("actions [" in err[0]) if change is _flip else err[0].endswith("decision trace differs")
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        (lambda r: r.pop("traces"), "missing key 'traces'"),
+        (lambda r: r.__setitem__("actions", ["FORWARD"]), "1 actions and 2 traces for 2 agents"),
+        (lambda r: r["actions"].__setitem__(0, "JUMP"), "key 'actions': unknown action 'JUMP'"),
+        (lambda r: r.__setitem__("goal", "0"), "key 'goal': expected an integer, got '0'"),
+        (lambda r: r.__setitem__("judge", [[{"decision": 1}], []]), "judge[0][0]: missing key 'n_frontiers'"),
+    ],
+)
+def test_a_malformed_step_line_is_one_line(copy, capsys, change, why):
+    _edit_line(copy, 8, change)
+    assert main(["replay", str(copy)]) == 1
+    assert capsys.readouterr().err == f"replay refused: {copy / 'events.jsonl'}:9: {why}\n"
+
+
+def test_a_malformed_goal_line_is_one_line(copy, capsys):
+    _edit_line(copy, 6, lambda r: r.pop("modality"))
+    assert main(["replay", str(copy)]) == 1
+    assert capsys.readouterr().err == f"replay refused: {copy / 'events.jsonl'}:7: missing key 'modality'\n"
+
+
+@pytest.mark.parametrize(
+    ("damage", "why"),
+    [
+        (lambda z: z.pop("a1_pose"), "missing an array (a1_pose is not a file in the archive)"),
+        (None, "unreadable (File is not a zip file)"),
+    ],
+)
+def test_an_observation_file_that_does_not_load_is_one_line(copy, capsys, damage, why):
+    obs = copy / "obs" / "000009.npz"
+    if damage is None:
+        obs.write_bytes(obs.read_bytes()[:100])
+    else:
+        with np.load(obs) as z:
+            arrays = dict(z)
+        damage(arrays)
+        np.savez_compressed(obs, **arrays)
+    reseal(copy)
+    assert main(["replay", str(copy)]) == 1
+    assert capsys.readouterr().err == f"replay refused: {obs}: the observations of step 9: {why}\n"
