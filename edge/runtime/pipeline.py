@@ -69,6 +69,7 @@ from edge.runtime.interfaces import (
     PoseSample,
     PoseSource,
     RuntimeEvents,
+    SafetyEvent,
     VLMAnswerRecord,
     parse_goal,
 )
@@ -149,7 +150,8 @@ class Runtime:
         self.stats = {n: StageStats(n) for n in STAGES}
         self.latency = StageStats("frame_to_action")
         self.goals = GoalManager(cfg, lambda ev: self._emit("on_goal", ev), self.clock)
-        heartbeat = cfg.ros.estop_heartbeat_s if estop is not None else 0.0
+        # The heartbeat is a wall-clock watch on a live e-stop: a lockstep replay has none.
+        heartbeat = cfg.ros.estop_heartbeat_s if estop is not None and not lockstep else 0.0
         self.safety = SafetyMonitor(self.rcfg.staleness_s, heartbeat)
         set_guard = getattr(sink, "set_guard", None)
         if set_guard is not None:  # the sink's own timer holds the robot, whatever the loop is doing
@@ -421,7 +423,7 @@ class Runtime:
             now = self.clock.now()
             if state.heard:
                 self.safety.estop_heard(now)
-            if state.engaged != engaged:
+            if state.engaged != engaged:  # a repeated state is only a heartbeat
                 engaged = state.engaged
                 log.warning(
                     "e-stop %s%s",
@@ -429,6 +431,7 @@ class Runtime:
                     f": {state.reason}" * bool(state.reason),
                 )
                 self.safety.estop(state.engaged, state.reason)
+                self._emit("on_safety", SafetyEvent("estop", state.reason, engaged=state.engaged, stamp=now))
             self._apply_safety(self.safety.evaluate(now))
 
     def _maybe_ready(self) -> None:
@@ -725,6 +728,7 @@ class Runtime:
             self._apply_safety(self.safety.evaluate(self.clock.now()))
 
     def _apply_safety(self, state: SafetyState) -> None:
+        was = self._holding, self._hold_causes
         if state.hold:
             if not self._holding:
                 self._holds += 1
@@ -736,6 +740,9 @@ class Runtime:
         elif self._holding:
             log.info("resuming: fresh frames and poses again (was: %s)", self._hold_reason)
             self._holding = False
+        if (self._holding, self._hold_causes) != was:  # a hold began, changed its causes or ended
+            kind = "hold" if self._holding else "resume"
+            self._emit("on_safety", SafetyEvent(kind, state.reason, state.causes, stamp=self.clock.now()))
 
     # --- status, watchdog ------------------------------------------------------------------
 
