@@ -187,12 +187,12 @@ def test_collision_marks_an_obstacle_ahead():
     agent.observe(Observation(blank, pose, 0.0))
     crop = SharedMap.from_mappers([agent.mapper]).crop(GridSpec.from_config(cfg.map).bounds)
     r, c = (int(v) for v in crop.grid.world_to_cell(0.32 + 0.05, 0.0))
-    planning = agent._obstacles(crop)
+    planning = agent.motion.obstacles(crop)
     assert planning[r, c] and not crop.obstacle[r, c]  # the agent's own mark
     behind = tuple(int(v) for v in crop.grid.world_to_cell(-0.5, 0.0))
     assert not planning[behind]
-    agent._forget_collisions_near(crop.grid.to_lattice(r, c), 1.0)
-    assert not agent._obstacles(crop)[r, c]
+    agent.motion.forget_marks_near(crop.grid.to_lattice(r, c), 1.0)
+    assert not agent.motion.obstacles(crop)[r, c]
 
 
 class ScriptedJudge:

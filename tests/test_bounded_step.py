@@ -74,7 +74,7 @@ def test_planner_and_frontier_grids_are_the_configured_windows_on_any_extent(cfg
 def test_only_the_coarse_guide_covers_the_explored_area(cfg, runs):
     f, tile = cfg.fmm.coarse_factor, cfg.map.tile_cells
     for rooms, (agent, _) in runs.items():
-        guide = agent._guide
+        guide = agent.motion.guide
         # The explored box (-4 .. n + 4, n = 1000 or 1800 cells) grown by the planner's 10-cell
         # margin, in whole 64-cell tiles: -64 .. 1024 (50 m) or -64 .. 1856 (90 m).
         n = round(rooms * ROOM_M / cfg.map.resolution_m)

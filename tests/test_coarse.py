@@ -178,7 +178,9 @@ def _follow(agent: Agent, start, goal_rect, max_plans: int = 120):
     path, traces = [start], []
     for _ in range(max_plans):
         trace: dict = {}
-        plan = agent._plan(path[-1], goal_rect, _goal_mask(goal_rect), b"goal", shared, trace)
+        plan = agent.motion.plan(
+            path[-1], goal_rect, _goal_mask(goal_rect), b"goal", shared, agent.state.session.steps, trace
+        )
         traces.append(trace["plan"])
         if plan.reached or plan.stg is None:
             break
@@ -197,7 +199,7 @@ def test_guided_plan_down_a_corridor_exits_the_window_towards_the_goal():
     # columns. The coarse cost there: inf on three sides (the corridor's walls), and on the
     # corridor's rows of the east border (cols 26, 27: block col 6) 4 * (29.5 - 6) = 94, which
     # with the 18 cells from col 8 gives the 112.
-    cost = agent._guide.sample((-12, 28, -12, 28))
+    cost = agent.motion.guide.sample((-12, 28, -12, 28))
     assert np.isinf(cost[:2]).all() and np.isinf(cost[-2:]).all() and np.isinf(cost[:, :2]).all()
     assert np.allclose(cost[12:28, -2:], 94.0, atol=1e-4)  # the corridor's rows 0..15
     # Each short-term goal is one step (5 cells) east along the corridor, to the goal.

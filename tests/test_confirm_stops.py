@@ -171,11 +171,11 @@ def test_a_stop_with_nothing_left_to_explore_is_confirmed_too(p_yes, asked_befor
     agent = Agent(cfg, judge=judge)
     agent.start_goal(Goal("object", "chair"), 0.0)
     pose = Pose2D(0.0, 0.0, 0.0)
-    agent._obs = Observation(np.zeros((4, 4), np.float32), pose, 0.0)
+    obs = Observation(np.zeros((4, 4), np.float32), pose, 0.0)
     cell = agent.grid.world_to_lattice(1.0, 0.0)
-    agent._candidates = lambda shared: (np.atleast_1d(cell[0]), np.atleast_1d(cell[1]))
+    cands = (np.atleast_1d(cell[0]), np.atleast_1d(cell[1]))
     trace = {"confirm": {"outcome": "refused"}} if asked_before else {}
-    assert agent._stop_nothing_left(pose, None, trace).name == expected
+    assert agent.stopping.nothing_left(agent.state, obs, None, cands, trace).name == expected
     assert trace["proj_dist"] == pytest.approx(1.0, abs=0.05) and trace["stop_gate"]["allowed"]
     assert len(judge.asked) == (0 if asked_before else 1)
 
@@ -221,11 +221,11 @@ def test_the_detectors_evidence_weighs_the_yes(prior, outcomes):
     cfg = make_cfg("sim_goat", **{"vlm.confirm_prior": list(prior), "vlm.confirm_threshold": 0.5})
     agent = Agent(cfg, judge=judge)
     agent.start_goal(Goal("object", "chair"), 0.0)
-    agent._obs = Observation(np.zeros((4, 4), np.float32), Pose2D(0.0, 0.0, 0.0), 0.0)
+    obs = Observation(np.zeros((4, 4), np.float32), Pose2D(0.0, 0.0, 0.0), 0.0)
     agent.state.sightings = [Sighting(1.0, 0.0, 0.8)] * 6 + [Sighting(3.0, 0.0, 0.8)]
     for (x, y), expected in zip([(1.0, 0.0), (3.0, 0.0)], outcomes, strict=True):
         trace = {}
-        assert agent._confirmed((x, y, 0.5), trace) == (expected == "confirmed")
+        assert agent.stopping.confirmed(agent.state, obs, (x, y, 0.5), trace) == (expected == "confirmed")
         rec = trace["confirm"]
         n = 6 if x == 1.0 else 1
         assert rec["outcome"] == expected

@@ -79,16 +79,16 @@ def _run(cfg, judge, box=None, steps=2):
     if box is not None:
         box["agent"] = agent
     agent.start_goal(Goal("object", "unicorn"), 0.0)
-    real, frozen = agent._find_frontiers, []
+    real, frozen = agent.exploration.find_frontiers, []
 
-    def fixed(start, shared, rect, trace):
-        crop, found, kind = real(start, shared, rect, trace)
+    def fixed(st, start, shared, rect, frame, trace):
+        crop, found, kind = real(st, start, shared, rect, frame, trace)
         if not frozen:
             mus = list(MU) + [0.0] * len(found)
             frozen.extend(dataclasses.replace(f, mu=mus[i], var=0.0) for i, f in enumerate(found))
         return crop, list(frozen), kind
 
-    agent._find_frontiers = fixed
+    agent.exploration.find_frontiers = fixed
     results, _ = closed_loop(agent, cfg, flat_scene(), START, 999, max_steps=steps)
     return agent, results
 
@@ -154,8 +154,8 @@ def test_a_late_answer_whose_frontiers_are_gone_is_dropped_and_counted():
     box = {}
 
     def move_away():  # hand-built: the judged frontiers lie far from any current one
-        p = box["agent"]._late_pending
-        box["agent"]._late_pending = dataclasses.replace(p, anchors=p.anchors + 500)
+        p = box["agent"].late.pending
+        box["agent"].late.pending = dataclasses.replace(p, anchors=p.anchors + 500)
 
     judge = LateJudge(lambda r: 1, move_away)
     agent, res = _run(_cfg(), judge, box)
@@ -167,7 +167,7 @@ def test_a_late_answer_whose_frontiers_are_gone_is_dropped_and_counted():
 def test_with_late_answers_dropped_the_agent_waits_for_none():
     # vlm.late_answers: drop (the VLMJudge then hands none over; this judge does regardless)
     agent, res = _run(make_cfg("go1"), LateJudge(lambda r: 1))
-    assert agent._late_pending is None and res[1].trace["late_vlm"]["outcome"] == "dropped:not_pending"
+    assert agent.late.pending is None and res[1].trace["late_vlm"]["outcome"] == "dropped:not_pending"
     assert "eval" not in res[1].trace and res[1].target == res[0].target
 
 

@@ -85,18 +85,20 @@ def test_a_forward_into_a_mapped_wall_is_vetoed_and_not_turned_back_to():
     agent.observe(Observation(depth, pose, 0.0))
     shared = SharedMap.from_mappers([agent.mapper])
     trace: dict = {}
-    turned = agent._guard(Action.FORWARD, pose, pose.yaw + 0.1, shared, trace)
+    turned = agent.motion.guard(Action.FORWARD, pose, pose.yaw + 0.1, shared, trace)
     assert turned == Action.TURN_LEFT  # towards the side the plan's bearing lies on
     assert "from the footprint's path" in trace["forward_vetoed"]
-    heading = agent._veto[1]
-    assert agent._forward_clearance(pose, heading, shared) >= cfg.nav.robot_radius_m - 0.05 * 0.7072  # clear
+    heading = agent.motion.veto[1]
+    assert (
+        agent.motion.forward_clearance(pose, heading, shared) >= cfg.nav.robot_radius_m - 0.05 * 0.7072
+    )  # clear
     back: dict = {}
-    assert agent._guard(Action.TURN_RIGHT, pose, pose.yaw + 0.1, shared, back) == Action.TURN_LEFT
+    assert agent.motion.guard(Action.TURN_RIGHT, pose, pose.yaw + 0.1, shared, back) == Action.TURN_LEFT
     assert back["forward_vetoed"] == "turning to the heading chosen after a refusal here"
     there = Pose2D(pose.x, pose.y, heading)
-    assert agent._guard(Action.TURN_RIGHT, there, pose.yaw + 0.1, shared, {}) == Action.FORWARD
+    assert agent.motion.guard(Action.TURN_RIGHT, there, pose.yaw + 0.1, shared, {}) == Action.FORWARD
     clear = Pose2D(0.0, 0.0, math.pi)  # elsewhere, facing open space: FORWARD goes through
-    assert agent._guard(Action.FORWARD, clear, clear.yaw, shared, {}) == Action.FORWARD
+    assert agent.motion.guard(Action.FORWARD, clear, clear.yaw, shared, {}) == Action.FORWARD
 
 
 def test_collision_marks_drop_the_reused_distance_field():
@@ -200,7 +202,7 @@ def test_collision_marks_never_seal_the_way_the_body_came_in():
     for k in range(1, n):  # every other heading was tried and blocked: a mark ahead of each
         see(Pose2D(0.0, 0.0, k * turn), 1 + k, forward_before=True)
     # The marks alone would refuse the way back: one lies within the footprint's clearance of it.
-    marks = agent._collisions.read((-20, 20, -20, 20))["on"]
+    marks = agent.motion.marks.collisions.read((-20, 20, -20, 20))["on"]
     rows, cols = np.nonzero(marks)
     x, y = agent.grid.lattice_to_world(rows - 20, cols - 20)
     clear = cfg.nav.robot_radius_m - cfg.map.resolution_m * math.sqrt(0.5)

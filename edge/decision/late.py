@@ -11,15 +11,19 @@ the answer is about a choice that no longer exists and is dropped. The answer co
 decision: the re-allocation weighs it against the target that decision replaced (the hysteresis
 reference), not against the stand-in the decision took on UCB alone for lack of it, so the result
 is what waiting would have chosen, one arrival later.
+
+``LateAnswers`` is the agent's side of it: the decision still waiting for an answer, the one that
+arrived this step, and what became of each (applied, or why it was dropped), counted and traced.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 
-from edge.decision.judge import JudgeAnswer
+from edge.decision.judge import FrontierJudge, JudgeAnswer, LateAnswer
 
 
 @dataclass(frozen=True)
@@ -62,3 +66,81 @@ def carry_over(
         answer.decision_id, tuple(float(v) for v in out), answer.gate, answer.source, judged_now
     )
     return carried, matched
+
+
+class LateAnswers:
+    """Late answers for one agent's judge. ``apply``: ``vlm.late_answers`` is "apply" (otherwise
+    no decision waits for one, and any that arrives is dropped); ``match_px``: ``vlm.late_match_px``.
+    Per step: ``poll`` at its start, ``take`` when exploring, ``unclaimed`` at its end."""
+
+    def __init__(self, judge: FrontierJudge, apply: bool, match_px: float):
+        self.judge = judge
+        self.apply = apply
+        self.match_px = match_px
+        self.pending: LatePending | None = None  # the decision still waiting for its answer
+        self.arrived: tuple[LateAnswer, LatePending] | None = None  # this step's, not yet taken
+        self.counts: Counter[str] = Counter()
+
+    def poll(self, now: float, goal_index: int, trace) -> None:
+        """The late answer that arrived for the pending decision, if any (never waits)."""
+        self.arrived = self._poll(now, goal_index, trace)
+
+    def _poll(self, now: float, goal_index: int, trace) -> tuple[LateAnswer, LatePending] | None:
+        poll = getattr(self.judge, "late_answer", None)
+        if poll is None:
+            return None
+        late = poll(now)
+        if late is None:
+            return None
+        pend = self.pending
+        if pend is None or pend.decision_id != late.decision_id:
+            self.outcome(trace, late.decision_id, "dropped:not_pending")
+            return None
+        self.pending = None
+        if late.answer is None:
+            self.outcome(trace, late.decision_id, f"dropped:{late.status}")
+            return None
+        if pend.goal_index != goal_index:
+            self.outcome(trace, late.decision_id, "dropped:goal_changed")
+            return None
+        return late, pend
+
+    def take(self) -> tuple[LateAnswer, LatePending] | None:
+        """This step's arrival, for the evaluation to apply (once)."""
+        late, self.arrived = self.arrived, None
+        return late
+
+    def carry(
+        self, late: tuple[LateAnswer, LatePending], anchors: np.ndarray, kind: str, trace
+    ) -> tuple[JudgeAnswer, list[int]] | None:
+        """The arrival re-aligned with this step's frontiers (``carry_over``), or None (dropped)."""
+        arrived, pend = late
+        carried = None
+        if kind == pend.kind:
+            carried = carry_over(arrived.answer, pend.anchors, anchors, self.match_px)
+        self.outcome(trace, arrived.decision_id, "applied" if carried else "dropped:frontiers_gone")
+        return carried
+
+    def track(
+        self, why: str, decision_id: int, anchors: np.ndarray, kind: str, goal_index: int, prev, trace
+    ) -> None:
+        """After asking the judge (``why``: why there is no answer, "" if there is one): a newer
+        decision supersedes the pending one; an unanswered one (late) waits for its answer when
+        late answers are applied."""
+        if why == "no_judge":
+            return
+        if self.pending is not None:
+            self.outcome(trace, self.pending.decision_id, "dropped:superseded")
+            self.pending = None
+        if why == "late" and self.apply and hasattr(self.judge, "late_answer"):
+            self.pending = LatePending(decision_id, anchors.copy(), kind, goal_index, prev)
+
+    def unclaimed(self, trace) -> None:
+        """At the end of a step: an arrival the agent did not take (it was not exploring) is dropped."""
+        if self.arrived is not None:
+            self.outcome(trace, self.arrived[0].decision_id, "dropped:not_exploring")
+            self.arrived = None
+
+    def outcome(self, trace, decision: int, outcome: str) -> None:
+        self.counts[outcome] += 1
+        trace["late_vlm"] = {"decision": decision, "outcome": outcome}
