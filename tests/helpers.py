@@ -116,3 +116,23 @@ def goat_goal(cat, oid, desc="a thing", children=(), images=True) -> dict:
     elif images is None:
         g["image_goals"] = None
     return g
+
+
+def hand_map(cfg: EdgeConfig, rect, obstacle=None, explored=None, goal=None):
+    """A map drawn by hand over the lattice ``rect`` (rows, cols end exclusive): ``explored``
+    cells (default all) free or ``obstacle``, and goal evidence 1.0 where ``goal``. Returns
+    (mapper, the shared map on it); ``mapper.grid`` and ``mapper.geometry`` are the lattice."""
+    import numpy as np
+
+    from edge.decision.shared_map import SharedMap
+    from edge.demo.building import write_explored
+    from edge.mapping.mapper import Mapper
+
+    shape = (rect[1] - rect[0], rect[3] - rect[2])
+    obstacle = np.zeros(shape, bool) if obstacle is None else obstacle
+    explored = np.ones(shape, bool) if explored is None else explored
+    mapper = Mapper(cfg, intrinsics_from_config(cfg))
+    write_explored(mapper, rect, obstacle, explored)
+    if goal is not None:
+        mapper.goals.store.write(rect, {"evidence": np.where(goal, 1.0, 0.0).astype(np.float32)}, goal)
+    return mapper, SharedMap.from_mappers([mapper])
