@@ -369,3 +369,97 @@ def test_the_simulated_vlm_clock_is_checked_and_configures_the_judge():
     assert SimVLM(SimVLMParams.parse("latency=paper")).configure(cfg).vlm.latency_clock == "simulated"
     assert SimVLM(SimVLMParams.parse("clock=wall")).configure(cfg).vlm.latency_clock == "wall"
     assert "sim clock" in SimVLMParams().summary()
+
+
+# --- the agent's bookkeeping (LateAnswers), without an agent -------------------------------------
+
+
+class PollJudge:
+    """Hands over ``self.out`` at the next poll (once)."""
+
+    def __init__(self):
+        self.out = None
+
+    def judge(self, request):
+        return None
+
+    def late_answer(self, now):
+        out, self.out = self.out, None
+        return out
+
+
+def test_late_answers_wait_arrive_and_are_taken_once():
+    from edge.decision.late import LateAnswers
+
+    judge = PollJudge()
+    late = LateAnswers(judge, True, 5)
+    anchors = np.array([[100, 100], [100, 140]], float)
+    trace: dict = {}
+    late.track("late", 7, anchors, "frontier", 0, (1, 2), trace)  # decision 7 went unanswered
+    assert late.pending.decision_id == 7 and late.pending.prev == (1, 2) and trace == {}
+    anchors[0, 0] = -1  # the pending decision keeps its own copy
+    assert late.pending.anchors[0, 0] == 100
+    late.poll(1.0, 0, trace)
+    assert late.arrived is None and trace == {}  # nothing arrived
+    judge.out = LateAnswer(7, JudgeAnswer(7, (0.0, 1.0), 0.9), "arrived")
+    late.poll(2.0, 0, trace)
+    arrived = late.take()
+    assert arrived[0].decision_id == 7 and arrived[1].decision_id == 7 and late.pending is None
+    assert late.take() is None  # once
+    current = np.array([[101, 139], [60, 60]], float)
+    carried = late.carry(arrived, current, "frontier", trace)
+    assert carried[0].p_vlm == (1.0, 0.0) and carried[1] == [0]
+    assert trace["late_vlm"] == {"decision": 7, "outcome": "applied"} and late.counts == {"applied": 1}
+    assert late.carry(arrived, current, "revisit", trace) is None  # another kind of frontier
+    assert trace["late_vlm"]["outcome"] == "dropped:frontiers_gone"
+
+
+@pytest.mark.parametrize(
+    ("pending", "answer", "goal_index", "outcome"),
+    [
+        (None, JudgeAnswer(7, (1.0,), 0.9), 0, "dropped:not_pending"),
+        (8, JudgeAnswer(7, (1.0,), 0.9), 0, "dropped:not_pending"),  # for an older decision
+        (7, None, 0, "dropped:timeout"),  # it failed after all
+        (7, JudgeAnswer(7, (1.0,), 0.9), 1, "dropped:goal_changed"),
+    ],
+)
+def test_late_answers_that_are_dropped_on_arrival(pending, answer, goal_index, outcome):
+    from edge.decision.late import LateAnswers
+
+    judge = PollJudge()
+    late = LateAnswers(judge, True, 5)
+    if pending is not None:
+        late.track("late", pending, np.zeros((1, 2)), "frontier", 0, None, {})
+    judge.out = LateAnswer(7, answer, "timeout" if answer is None else "arrived")
+    trace: dict = {}
+    late.poll(2.0, goal_index, trace)
+    assert late.arrived is None and trace["late_vlm"] == {"decision": 7, "outcome": outcome}
+    assert late.counts == {outcome: 1}
+
+
+def test_late_answers_superseded_unclaimed_and_off():
+    from edge.decision.late import LateAnswers
+
+    judge = PollJudge()
+    late = LateAnswers(judge, True, 5)
+    late.track("late", 1, np.zeros((1, 2)), "frontier", 0, None, {})
+    trace: dict = {}
+    late.track("", 2, np.zeros((1, 2)), "frontier", 0, None, trace)  # decision 2 answered in time
+    assert late.pending is None and trace["late_vlm"] == {"decision": 1, "outcome": "dropped:superseded"}
+    late.track("late", 3, np.zeros((1, 2)), "frontier", 0, None, {})
+    late.track("no_judge", 4, np.zeros((1, 2)), "frontier", 0, None, {})  # nothing asked: no change
+    assert late.pending.decision_id == 3
+    judge.out = LateAnswer(3, JudgeAnswer(3, (1.0,), 0.9), "arrived")
+    late.poll(1.0, 0, {})
+    end: dict = {}
+    late.unclaimed(end)  # the agent was not exploring this step
+    assert end["late_vlm"] == {"decision": 3, "outcome": "dropped:not_exploring"} and late.arrived is None
+    off = LateAnswers(judge, False, 5)  # vlm.late_answers: drop
+    off.track("late", 5, np.zeros((1, 2)), "frontier", 0, None, {})
+    assert off.pending is None
+    assert LateAnswers(NoJudgeAtAll(), True, 5).poll(1.0, 0, {}) is None  # a judge without late answers
+
+
+class NoJudgeAtAll:
+    def judge(self, request):
+        return None
