@@ -191,7 +191,8 @@ class Agent:
             held = self.pursuit.goal_held(st, trace)
             if cands[0].size and not held:
                 action = self.pursuit.to_goal(st, start, pose, shared, cands, trace)
-                if isinstance(action, Arrived):  # None: refused, explore (or another candidate) this step
+                if isinstance(action, Arrived):  # within the stop distance: DistGate, confirmation
+                    # None: the judge refused the stop; explore (or drive to a memory) this step.
                     action = self.stopping.at_goal(st, obs, self._last_pose, action.near, trace)
             if action is None and self.memory is not None and not held:
                 action = self.pursuit.to_memory(st, start, pose, shared, trace)
