@@ -197,3 +197,77 @@ def test_realsense_and_a_ros_node_share_a_process_without_crashing_at_exit():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+def _damage(src, dst, frames=(10, 25, 40)):
+    """Flip bytes inside the depth image blobs of the given frames (as a bad SD card would)."""
+    import shutil
+    import sqlite3
+
+    shutil.copy(src, dst)
+    db = sqlite3.connect(dst)
+    rows = db.execute(
+        "SELECT m.id, m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
+        "WHERE t.name LIKE '%/Depth_%/image/data%' ORDER BY m.timestamp"
+    ).fetchall()
+    rng = np.random.default_rng(0)
+    for k in frames:
+        mid, data = rows[k]
+        b = bytearray(data)
+        for j in rng.integers(0, len(b), 50):
+            b[j] ^= 0xFF
+        db.execute("UPDATE messages SET data = ? WHERE id = ?", (bytes(b), mid))
+    db.commit()
+    db.close()
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rs_long") / "plane60.db3"
+    depth, rgb = _frames(60)
+    record(path, depth, rgb, SPEC, SPEC)
+    return path
+
+
+@pytest.fixture(scope="module")
+def paced_recording(tmp_path_factory):
+    """60 framesets recorded at the camera's own 15 fps: 4 s of file, as edge run plays it."""
+    path = tmp_path_factory.mktemp("rs_paced") / "plane60_15fps.db3"
+    depth, rgb = _frames(60)
+    record(path, depth, rgb, SPEC, SPEC, pace_s=1 / 15)
+    return path
+
+
+def test_damaged_frames_are_skipped_counted_and_the_playback_goes_on_to_the_end(long_recording, tmp_path):
+    bad = tmp_path / "bad.db3"
+    _damage(long_recording, bad)
+    cam, clean = _play(long_recording, _cfg())
+    assert cam.bad_frames == 0 and int(clean[-1].rgb[20, 20, 0]) == 59  # (the SDK may drop a first one)
+    cam, frames = _play(bad, _cfg())
+    seen = [int(f.rgb[20, 20, 0]) for f in frames]  # colour channel 0 is the frame index
+    assert cam.bad_frames == 3
+    assert seen == sorted(set(seen)) and seen[-1] == 59  # in order, none twice, to the last frame
+    assert {10, 25, 40}.isdisjoint(seen) and len(seen) >= 45  # before: the playback ended at frame 9
+    assert [f.seq for f in frames] == list(range(len(frames)))
+
+
+def test_edge_run_on_a_damaged_recording_ends_non_zero_naming_the_count(paced_recording, tmp_path, capsys):
+    from edge.cli import main
+    from edge.runtime.errors import EXIT_BAD_RECORDING
+
+    bad = tmp_path / "bad.db3"
+    _damage(paced_recording, bad, frames=(20,))
+    prof = tmp_path / "p.yaml"
+    prof.write_text(
+        "extends: go1\nperception:\n  backend: none\n"
+        "runtime:\n  startup_timeout_s: 60\n  checkpoints: false\n"
+        f"camera:\n  width: {W}\n  height: {H}\nrealsense:\n  filters: ''\n  frame_timeout_s: 0.2\n"
+    )
+    argv = ["run", "--source", "playback", "--recording", str(bad), "--no-ros", "--profile", str(prof)]
+    assert main(argv) == EXIT_BAD_RECORDING == 9
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith(
+        f"edge run: {bad}: 1 damaged frame(s) skipped, more than playback.max_bad_frames (0)"
+    )
+    prof.write_text(prof.read_text() + "playback:\n  max_bad_frames: 1\n")
+    assert main(argv) == 0  # within the limit: a normal end

@@ -103,7 +103,7 @@ def test_missing_ros_is_8(robot, capsys):
 def test_codes_are_distinct_and_the_unit_does_not_restart_the_hopeless_ones():
     codes = [errors.EXIT_OK, errors.EXIT_INTERNAL, errors.EXIT_CONFIG]
     codes += [c.exit_code for c in errors.StartupError.__subclasses__()]
-    assert sorted(codes) == list(range(9))  # 0 .. 8, each meaning one thing
+    assert sorted(codes) == list(range(10))  # 0 .. 9, each meaning one thing
     from edge.service.unit import template
 
     line = next(x for x in template().splitlines() if x.startswith("RestartPreventExitStatus="))

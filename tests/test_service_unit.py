@@ -63,7 +63,7 @@ def test_rendered_unit_has_profile_paths_and_restart_policy(tmp_path):
     assert k["StateDirectory"] == ["anygoal-edge"]  # created by systemd for User=, even if unused here
     assert k["User"] == ["robot"] and k["WorkingDirectory"] == ["/home/robot/anygoal"]
     assert "ROS_DOMAIN_ID=7" in k["Environment"]
-    assert k["RestartPreventExitStatus"] == ["2 4 7"]
+    assert k["RestartPreventExitStatus"] == ["2 4 7 9"]
     assert k["TimeoutStopSec"] == [str(int(3 * cfg.runtime.shutdown_timeout_s + 5))]
     assert "{" not in render_unit(opts, cfg)
     with pytest.raises(ValueError, match=r"must exceed runtime\.progress_timeout_s"):

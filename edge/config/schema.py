@@ -267,6 +267,18 @@ class RosConfig:
 
 
 @dataclass(frozen=True)
+class PlaybackConfig:
+    """``edge run --source playback``: what a damaged recording may cost before the run fails."""
+
+    max_bad_frames: int = param(
+        0,
+        "damaged frames skipped in a recording before the run ends non-zero (exit 9, naming the count)",
+        lo=0,
+        hi=1000000,
+    )
+
+
+@dataclass(frozen=True)
 class RealSenseConfig:
     """The live camera and .db3 playback (same SDK path); resolution comes from ``camera``."""
 
@@ -670,6 +682,7 @@ class EdgeConfig:
     actuation: ActuationConfig = field(default_factory=ActuationConfig)
     ros: RosConfig = field(default_factory=RosConfig)
     realsense: RealSenseConfig = field(default_factory=RealSenseConfig)
+    playback: PlaybackConfig = field(default_factory=PlaybackConfig)
     stop_gate: StopGateConfig = field(default_factory=StopGateConfig)
     fmm: FMMConfig = field(default_factory=FMMConfig)
     decision: DecisionConfig = field(default_factory=DecisionConfig)

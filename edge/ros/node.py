@@ -28,7 +28,6 @@ are called on the loop thread and only publish. Message types are standard (READ
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import json
 import logging
@@ -46,6 +45,7 @@ from edge.decision.actions import Action
 from edge.ros import messages as m
 from edge.ros.actuation import TwistExecutor, twist_profile
 from edge.ros.kit import RclpyKit
+from edge.ros.qos import Deliveries, qos, subscribe_twice
 from edge.runtime.errors import MiddlewareError
 from edge.runtime.interfaces import (
     ActionCommand,
@@ -164,17 +164,6 @@ class RosNode:
             rclpy.shutdown(context=self.context)
 
 
-def qos(reliable: bool = True, latched: bool = False, depth: int = 10):
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
-
-
 class _Bridged:
     """Callback -> loop hand-off that exists from ``start()`` on (items before it are dropped)."""
 
@@ -255,41 +244,6 @@ class RosPoseSource(_Bridged):
         return self._items()
 
 
-class _Deliveries:
-    """One topic read through two subscriptions of different QoS (a reader of each kind, so every
-    publisher matches one and the reliable ones keep their delivery guarantee): each message is
-    taken once, by publisher, source time and sequence number. ``latest_only``: a message older
-    than one already taken from the same publisher is dropped too (a state topic: the newest wins)."""
-
-    def __init__(self, latest_only: bool):
-        self.latest_only = latest_only
-        self._seen: collections.deque = collections.deque(maxlen=256)
-        self._newest: dict[bytes, int] = {}
-        self._lock = threading.Lock()
-
-    def first(self, info) -> bool:
-        gid, stamp = info.get("publisher_gid") or {}, info.get("source_timestamp")
-        seq = info.get("publication_sequence_number")
-        if not stamp or seq is None:  # a middleware that does not say: every delivery counts
-            return True
-        writer = bytes(gid.get("data", b""))
-        key = (writer, stamp, seq)
-        with self._lock:
-            if key in self._seen or (self.latest_only and seq <= self._newest.get(writer, -1)):
-                return False
-            self._seen.append(key)
-            self._newest[writer] = max(seq, self._newest.get(writer, -1))
-            return True
-
-
-def _subscribe_twice(ros: RosNode, msgtype: str, topic: str, callback, depth: int = 10, latched=None) -> None:
-    """``callback(msg, info)`` from a reliable and a best-effort reader (``latched``: from a
-    reliable transient-local and a reliable volatile reader instead)."""
-    kinds = [qos(True, True, depth), qos(True, False, depth)] if latched else [qos(True), qos(False)]
-    for profile in kinds:
-        ros.node.create_subscription(ros.kit.cls(msgtype), topic, callback, profile)
-
-
 class RosEStop(_Bridged):
     """EStop: ``std_msgs/Bool``. Read by a best-effort reader, which matches every publisher
     (joystick and radio bridges often publish best-effort), and a reliable one, so a reliable
@@ -304,8 +258,8 @@ class RosEStop(_Bridged):
         self.ros, self.topic = ros, topic
         self._engaged: bool | None = None
         self.publishers: tuple[str, ...] | None = None  # "node (reliability, durability)" per publisher
-        self._deliveries = _Deliveries(latest_only=True)
-        _subscribe_twice(ros, "std_msgs/msg/Bool", topic, self._on_msg)
+        self._deliveries = Deliveries(latest_only=True)
+        subscribe_twice(ros, "std_msgs/msg/Bool", topic, self._on_msg)
         self._check_publishers()
         self._timer = ros.node.create_timer(1.0, self._check_publishers)
 
@@ -357,11 +311,11 @@ class RosGoals:
 
         self.ros, self.submitter = ros, submitter
         self._result = SetParametersResult
-        self._text, self._images = _Deliveries(latest_only=False), _Deliveries(latest_only=False)
+        self._text, self._images = Deliveries(latest_only=False), Deliveries(latest_only=False)
         cfg = ros.cfg.ros
         node = ros.node
-        _subscribe_twice(ros, "std_msgs/msg/String", cfg.goal_topic, self._on_text, latched=True)
-        _subscribe_twice(ros, "sensor_msgs/msg/Image", cfg.goal_image_topic, self._on_image, 2, latched=True)
+        subscribe_twice(ros, "std_msgs/msg/String", cfg.goal_topic, self._on_text, latched=True)
+        subscribe_twice(ros, "sensor_msgs/msg/Image", cfg.goal_image_topic, self._on_image, 2, latched=True)
         node.declare_parameter("goal", "")
         node.add_on_set_parameters_callback(self._on_params)
 

@@ -23,6 +23,7 @@ from edge.runtime.errors import (
     EXIT_OK,
     CheckpointStorageError,
     MiddlewareError,
+    RecordingDamaged,
     SourceError,
     StartupError,
 )
@@ -290,6 +291,12 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
         summary.decisions,
         summary.goals_finished,
     )
+    bad, limit = getattr(source, "bad_frames", 0), cfg.playback.max_bad_frames
+    if bad > limit:
+        raise RecordingDamaged(
+            f"{args.recording}: {bad} damaged frame(s) skipped, more than playback.max_bad_frames ({limit}); "
+            f"the run went on to the end ({summary.frames} frames, {summary.decisions} decisions)"
+        )
     return EXIT_OK
 
 

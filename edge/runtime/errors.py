@@ -1,6 +1,6 @@
 """Start-up failures of ``edge run``: one line each and a distinct exit code, so systemd's restart
 policy and the operator can tell them apart (the unit does not restart on 2, 4 and 7: restarting
-cannot fix a bad config, missing model weights or a broken goals file).
+cannot fix a bad config, missing model weights, a broken goals file or a damaged recording).
 
 | code | meaning                                                       | restarted |
 |------|---------------------------------------------------------------|-----------|
@@ -13,6 +13,7 @@ cannot fix a bad config, missing model weights or a broken goals file).
 | 6    | the checkpoint directory cannot be created or written          | yes       |
 | 7    | the goals file cannot be read or is not a list of goals        | no        |
 | 8    | the middleware (ROS 2) is missing or the node failed to start  | yes       |
+| 9    | a recording had more damaged frames than playback.max_bad_frames | no      |
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ EXIT_NO_POSE = 5
 EXIT_CHECKPOINT = 6
 EXIT_GOALS = 7
 EXIT_MIDDLEWARE = 8
+EXIT_BAD_RECORDING = 9
 
-NO_RESTART = (EXIT_CONFIG, EXIT_MODELS, EXIT_GOALS)
+NO_RESTART = (EXIT_CONFIG, EXIT_MODELS, EXIT_GOALS, EXIT_BAD_RECORDING)
 
 
 class StartupError(RuntimeError):
@@ -70,3 +72,10 @@ class MiddlewareError(StartupError):
     """ROS 2 is missing or the node could not start."""
 
     exit_code = EXIT_MIDDLEWARE
+
+
+class RecordingDamaged(StartupError):
+    """A played recording had more damaged (skipped) frames than ``playback.max_bad_frames``; the
+    run went on to the end, and its exit code says the input was not whole."""
+
+    exit_code = EXIT_BAD_RECORDING

@@ -18,6 +18,9 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import datetime
+import logging
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -29,6 +32,11 @@ from edge.config.schema import EdgeConfig
 from edge.geometry.intrinsics import Intrinsics
 from edge.runtime.errors import SourceError
 from edge.runtime.interfaces import CameraFrame
+from edge.runtime.sources.db3_index import RecordedFrames, damaged_index, read_recorded_frames
+
+log = logging.getLogger("edge.runtime.realsense")
+PLAYBACK_POLL_MS = 50  # how often a playback that may have stopped is looked at
+END_SLACK_NS = 300_000_000  # real time: a stop this close to the last frame is the end
 
 FILTERS = REALSENSE_FILTERS
 
@@ -86,6 +94,16 @@ class RealSenseCamera:
         self._seq = 0
         self._last_depth: int | None = None
         self._playback: Any = None
+        self._rcfg: Any = None
+        # Playback: the file's depth frames, the last one delivered, where (file ns) and when
+        # (monotonic s) the playback last started, and the damaged frames skipped.
+        self._recorded: RecordedFrames | None = None
+        self._last_index: int | None = None
+        self._last_stamp: float | None = None
+        self._started: tuple[int, float] = (0, 0.0)
+        self._damaged: set[int] = set()  # frames skipped, by index in the file
+        self._damage_events = 0
+        self._skipped_after: int | None = None  # the last delivered frame at the previous skip
 
     # --- set-up ----------------------------------------------------------------------------
 
@@ -96,8 +114,10 @@ class RealSenseCamera:
             if not self.playback.is_file():
                 raise SourceError(f"RealSense playback: {self.playback} does not exist")
             rcfg.enable_device_from_file(str(self.playback), repeat_playback=False)
+            self._recorded = read_recorded_frames(self.playback)
         else:
             self._configure_live(rs, rcfg)
+        self._rcfg = rcfg
         self._pipe = rs.pipeline()
         try:
             profile = self._pipe.start(rcfg)
@@ -112,6 +132,7 @@ class RealSenseCamera:
         if self.playback is not None:
             self._playback = device.as_playback()
             self._playback.set_real_time(self.real_time)
+            self._started = (0, time.monotonic())
         else:
             for sensor in device.query_sensors():
                 if sensor.supports(rs.option.global_time_enabled):
@@ -178,13 +199,19 @@ class RealSenseCamera:
         if self._pipe is None:
             raise RuntimeError("RealSenseCamera.read before open")
         timeout_ms = int(self.cfg.realsense.frame_timeout_s * 1000)
+        if self._playback is not None:  # poll: a stopped playback is seen within one poll
+            timeout_ms = min(timeout_ms, PLAYBACK_POLL_MS)
+        patience = 10 * max(1, int(self.cfg.realsense.frame_timeout_s * 1000) // timeout_ms)
         half_period_ms = 500.0 / self.cfg.realsense.fps
         waits = 0
         while True:
             ok, frames = self._pipe.try_wait_for_frames(timeout_ms)
             if not ok:
                 waits += 1
-                if self._playback is not None and (self._played_out() or waits >= 10):
+                if self._playback is not None and (self._played_out() or waits >= patience):
+                    if self._played_out() and self._skip_damage():
+                        waits = 0
+                        continue
                     return None
                 if self._playback is not None:
                     continue  # a busy machine, not the end of the file
@@ -194,7 +221,12 @@ class RealSenseCamera:
                 continue
             if abs(depth.get_timestamp() - color.get_timestamp()) > half_period_ms:
                 continue
+            if self._last_stamp is not None and depth.get_timestamp() <= self._last_stamp:
+                continue  # after a skip: never a frame twice, never one out of order
             self._last_depth = depth.get_frame_number()
+            self._last_stamp = depth.get_timestamp()
+            if self._recorded is not None:
+                self._last_index = self._recorded.index_of(self._last_stamp)
             break
         for f in self._filters:
             frames = f.process(frames).as_frameset()
@@ -215,6 +247,62 @@ class RealSenseCamera:
         )
         self._seq += 1
         return frame
+
+    @property
+    def bad_frames(self) -> int:
+        """Damaged places a playback skipped: a run of frames the SDK could not get past counts
+        once (each restart that delivered nothing moved one frame further on)."""
+        return self._damage_events
+
+    def _skip_damage(self) -> bool:
+        """The SDK stops a playback at the first frame it cannot decode. Before the end of the
+        file, count that frame (``damaged_index``), restart the playback past it and go on (True);
+        at the end, False. Frames are only ever delivered in order, none twice; the frame after a
+        damaged one is lost with it (the SDK resumes one frame after the place sought)."""
+        rec, last = self._recorded, self._last_index
+        if rec is None or last is None:
+            return False
+        reached = None
+        if self.real_time:  # the playback kept the recorded pace from where it last started
+            at, since = self._started
+            reached = at + (time.monotonic() - since - PLAYBACK_POLL_MS / 1000) * 1e9
+            if reached >= rec.at_ns[-1] - END_SLACK_NS:
+                return False  # it reached the end (frames nobody took in time were dropped)
+        elif last >= len(rec) - 1:
+            return False
+        k = damaged_index(rec, last, reached, self._damaged)
+        if k >= len(rec):
+            return False
+        self._damaged.add(k)
+        if self._skipped_after != last:  # a new damaged place, not a retry past the same one
+            self._skipped_after = last
+            self._damage_events += 1
+            log.warning(
+                "RealSense playback %s: frame %d of %d (%.3f s into the file) is damaged: skipped (%d)",
+                self.playback.name,
+                k,
+                len(rec),
+                rec.at_ns[k] / 1e9,
+                self._damage_events,
+            )
+        if k + 1 >= len(rec):
+            return False
+        # The SDK resumes with the frame after the one sought (measured: any earlier place plays the
+        # damaged frame again), so frame k + 1 is lost with it: the price of going on.
+        target = rec.at_ns[k + 1]
+        with contextlib.suppress(RuntimeError):
+            self._pipe.stop()
+        profile = self._pipe.start(self._rcfg)
+        self._playback = profile.get_device().as_playback()
+        self._playback.set_real_time(self.real_time)
+        self._playback.pause()
+        self._playback.seek(datetime.timedelta(microseconds=target / 1000))
+        self._playback.resume()
+        rs, deadline = _rs(), time.monotonic() + 1.0
+        while self._playback.current_status() != rs.playback_status.playing and time.monotonic() < deadline:
+            time.sleep(0.005)  # a restarted playback reads 'stopped' until it plays again
+        self._started = (target, time.monotonic())
+        return True
 
     def _played_out(self) -> bool:
         rs = _rs()
@@ -244,6 +332,11 @@ class RealSenseSource:
     @property
     def intrinsics(self) -> Intrinsics | None:
         return self.camera.intrinsics
+
+    @property
+    def bad_frames(self) -> int:
+        """Damaged frames a playback skipped (0 live)."""
+        return self.camera.bad_frames
 
     async def start(self) -> None:
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="realsense")
