@@ -59,11 +59,10 @@ def test_no_import_cycle_among_the_decision_modules():
 
 def test_the_agent_is_short_and_no_module_is_long():
     assert len((DECISION / "agent.py").read_text().splitlines()) <= 300
-    owned_elsewhere = {ROOT / "edge" / "runtime" / "pipeline.py"}
     long = [
         str(p.relative_to(ROOT))
         for p in (ROOT / "edge").rglob("*.py")
-        if p not in owned_elsewhere and len(p.read_text().splitlines()) > 700
+        if len(p.read_text().splitlines()) > 700
     ]
     assert long == []
 

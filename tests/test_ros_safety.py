@@ -148,24 +148,24 @@ def test_stale_pose_or_frame_zeroes_the_twist_and_holds_then_resumes(system):
         stop()
         t_stop = time.monotonic()
         # Zero velocity within the 0.5 s limit (plus safety ticks and delivery), then nothing moves.
-        assert wait_for(lambda: s.rt._holding and _last_is_zero(s.vel), timeout=3)
+        assert wait_for(lambda: s.rt.holds.holding and _last_is_zero(s.vel), timeout=3)
         t_held = time.monotonic()
         assert t_held - t_stop < 0.5 + 0.5
-        assert "no fresh" in s.rt._hold_reason
+        assert "no fresh" in s.rt.holds.reason
         time.sleep(1.0)
         assert _moving(s.vel, since=t_held + 0.05) == []
         resume()
         t_resume = time.monotonic()
         assert wait_for(lambda t=t_resume: len(_moving(s.vel, since=t)) > 0, timeout=10), "did not resume"
-        assert not s.rt._holding
+        assert not s.rt.holds.holding
 
 
 def test_estop_holds_the_robot_until_released(system):
     s = system
     assert wait_for(lambda: len(_moving(s.vel)) > 0, timeout=15)
     s.estop.publish(m.bool_msg(s.peer.kit, True))
-    assert wait_for(lambda: s.rt._holding and _last_is_zero(s.vel), timeout=3)
-    assert "e-stop" in s.rt._hold_reason
+    assert wait_for(lambda: s.rt.holds.holding and _last_is_zero(s.vel), timeout=3)
+    assert "e-stop" in s.rt.holds.reason
     t_held = time.monotonic()
     time.sleep(1.0)  # fresh frames and poses keep coming: still held
     assert _moving(s.vel, since=t_held + 0.05) == []
@@ -232,7 +232,7 @@ def test_per_goal_caps_end_each_goal_through_ros_and_the_next_starts(system):
     t = time.monotonic()
     time.sleep(0.5)
     assert _moving(s.vel, since=t) == []
-    assert not s.rt._holding  # a cap is not a safety hold: the runtime just has no goal
+    assert not s.rt.holds.holding  # a cap is not a safety hold: the runtime just has no goal
 
 
 # --- issue 22: an e-stop from any publisher QoS, its heartbeat, holds on a timer of their own ---------
@@ -248,8 +248,8 @@ def test_estop_from_a_best_effort_or_a_reliable_publisher_engages_and_releases(s
     for _ in range(3):  # engaged: held, whatever the publisher's reliability
         pub.publish(m.bool_msg(s.peer.kit, True))
         time.sleep(0.05)
-    assert wait_for(lambda: s.rt._holding and _last_is_zero(s.vel), timeout=3)
-    assert "e-stop (" in s.rt._hold_reason
+    assert wait_for(lambda: s.rt.holds.holding and _last_is_zero(s.vel), timeout=3)
+    assert "e-stop (" in s.rt.holds.reason
     t_held = time.monotonic()
     time.sleep(0.8)
     assert _moving(s.vel, since=t_held + 0.05) == []
@@ -269,7 +269,7 @@ def test_a_silent_estop_publisher_holds_within_the_heartbeat(system):
     pub = s.peer.publisher(s.cfg.ros.estop_topic, "std_msgs/msg/Bool", reliable=False)
     assert connected(pub)
     time.sleep(1.0)
-    assert s.rt._holding and "no e-stop message yet" in s.rt._hold_reason  # before the first message
+    assert s.rt.holds.holding and "no e-stop message yet" in s.rt.holds.reason  # before the first message
     assert _moving(s.vel) == []
     beating = {"on": True, "last": 0.0}
 
@@ -285,10 +285,10 @@ def test_a_silent_estop_publisher_holds_within_the_heartbeat(system):
     beating["on"] = False  # the bridge dies mid-motion
     thread.join(1)
     silent_at = beating["last"]
-    assert wait_for(lambda: s.rt._holding, timeout=3)
+    assert wait_for(lambda: s.rt.holds.holding, timeout=3)
     zero = next(t for t, msg in list(s.vel) if t > silent_at + 0.3 and msg.linear.x == msg.angular.z == 0.0)
     assert zero - silent_at <= 0.5 + 0.1, f"held {zero - silent_at:.3f} s after the last e-stop message"
-    assert "no e-stop message for" in s.rt._hold_reason and "estop_heartbeat_s 0.5" in s.rt._hold_reason
+    assert "no e-stop message for" in s.rt.holds.reason and "estop_heartbeat_s 0.5" in s.rt.holds.reason
     assert _moving(s.vel, since=zero + 0.05) == []
 
 
@@ -317,7 +317,7 @@ def test_staleness_zeroes_the_twist_on_its_own_timer_at_any_phase_of_the_decisio
             s.camera.paused = True
         time.sleep(0.03)
         last = src.last
-        assert wait_for(lambda: s.rt._holding, timeout=3)
+        assert wait_for(lambda: s.rt.holds.holding, timeout=3)
         time.sleep(0.15)
         after = [(t, msg) for t, msg in list(s.vel) if t > last]
         moving = [t for t, msg in after if msg.linear.x != 0.0 or msg.angular.z != 0.0]
@@ -329,7 +329,7 @@ def test_staleness_zeroes_the_twist_on_its_own_timer_at_any_phase_of_the_decisio
             s.mocap.on = True
         else:
             s.camera.paused = False
-        assert wait_for(lambda: not s.rt._holding, timeout=5)
+        assert wait_for(lambda: not s.rt.holds.holding, timeout=5)
     assert cut_moving >= 10, f"only {cut_moving} of 20 cuts came while the robot moved"
     assert max(latencies) <= s.cfg.runtime.staleness_s + 0.05, sorted(latencies)
     assert s.io.sink.guard_halts >= 1

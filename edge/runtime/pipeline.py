@@ -38,22 +38,16 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
-from edge.decision.agent import Agent, Observation, StepResult
+from edge.decision.agent import Agent, StepResult
 from edge.decision.goals import Goal
-from edge.decision.memory import ObjectMemory
-from edge.decision.shared_map import SharedMap
-from edge.geometry.intrinsics import Intrinsics
-from edge.geometry.transforms import Pose2D
-from edge.mapping.frame import intrinsics_from_config
-from edge.mapping.mapper import Mapper
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
-from edge.runtime.checkpoint import Checkpoint, Checkpointer, CheckpointRefused
+from edge.runtime.checkpoint import Checkpointer, CheckpointRefused
 from edge.runtime.clock import Clock, Pacer, RateGate, WallClock
+from edge.runtime.core import CoreStep
 from edge.runtime.errors import PoseError, SourceError, StartupError
+from edge.runtime.goal_inbox import GoalInbox
 from edge.runtime.goals import GoalManager
 from edge.runtime.interfaces import (
     ActionCommand,
@@ -64,25 +58,25 @@ from edge.runtime.interfaces import (
     GoalError,
     GoalRequest,
     GoalSource,
-    MapSnapshot,
     PerceptionRecord,
     PoseSample,
     PoseSource,
     RuntimeEvents,
     SafetyEvent,
     VLMAnswerRecord,
-    parse_goal,
 )
 from edge.runtime.judges import RecordingJudge
+from edge.runtime.lifelong import restore
 from edge.runtime.mailbox import Mailbox
 from edge.runtime.poses import PoseBuffer
-from edge.runtime.safety import SafetyMonitor, SafetyState
+from edge.runtime.safety import Holds, SafetyMonitor, SafetyState
 from edge.runtime.stats import StageStats
+from edge.runtime.status import status_line, team_status, unhealthy
+from edge.runtime.time_bases import TimeBaseCheck
 
 log = logging.getLogger("edge.runtime")
 
 STAGES = ("frames", "poses", "perception", "mapping", "decision", "act")
-TIME_BASE_WINDOW_S = 10.0  # frames and poses that mostly do not pair within this: two clocks
 
 
 @dataclass
@@ -93,14 +87,6 @@ class _Perceived:
     goal: Goal | None
     detect: bool
     output: PerceptionOutput
-
-
-@dataclass
-class _StepOut:
-    result: StepResult | None
-    mapping_ms: float
-    decision_ms: float | None
-    snapshot: MapSnapshot | None
 
 
 @dataclass(frozen=True)
@@ -150,6 +136,7 @@ class Runtime:
         self.stats = {n: StageStats(n) for n in STAGES}
         self.latency = StageStats("frame_to_action")
         self.goals = GoalManager(cfg, lambda ev: self._emit("on_goal", ev), self.clock)
+        self.inbox = GoalInbox(self.goals, cfg.goals.max_text_chars)
         # The heartbeat is a wall-clock watch on a live e-stop: a lockstep replay has none.
         heartbeat = cfg.ros.estop_heartbeat_s if estop is not None and not lockstep else 0.0
         self.safety = SafetyMonitor(self.rcfg.staleness_s, heartbeat)
@@ -158,13 +145,11 @@ class Runtime:
             set_guard(self._guard)
         self.poses = PoseBuffer(self.rcfg.pose_buffer_s, self.rcfg.pose_tolerance_s)
         self.period = 1.0 / cfg.map.update_hz
-        self.agent: Agent | None = None
-        self._intrinsics: Intrinsics | None = None
         self._judge = self._make_judge(judge)
         self._disabled: set[tuple[int, str]] = set()
-        self._want_maps = any(type(e).on_map is not RuntimeEvents.on_map for e in self.events)
+        want_maps = any(type(e).on_map is not RuntimeEvents.on_map for e in self.events)
+        self.core = CoreStep(cfg, self._judge, team, want_maps)  # the core thread's agent
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._submit_lock = threading.Lock()
         self._loop_thread: int | None = None
         self._stop: asyncio.Event | None = None
         self._stop_reason = ""
@@ -174,10 +159,7 @@ class Runtime:
         self._last_seq: int | None = None
         self._frames_in = 0
         self._decisions = 0
-        self._holding = False
-        self._hold_reason = ""
-        self._hold_causes: tuple[str, ...] = ()
-        self._holds = 0
+        self.holds = Holds(sink, lambda ev: self._emit("on_safety", ev), self.clock)
         self._interrupted = False
         self._stopping = False
         self._ready = False
@@ -191,48 +173,25 @@ class Runtime:
         self._perc_goal: Goal | None = None
         self._perc_count = 0
         # core-thread state
-        self._agent_gen: int | None = None
-        self._progress: tuple[int, int, float] | None = None
-        self._pending: dict[str, tuple[dict, dict]] | None = None  # restored map/memory sections
         self._restored_seq: int | None = None
         self._restored = False  # the checkpoint folder was read: saving is allowed from here on
-        self._paired = self._unpaired = 0  # mapping-stage frames that found / did not find a pose
-        self._time_bases_checked = False
+        self._time_bases = TimeBaseCheck(self.rcfg.startup_timeout_s)
 
     # --- public API ----------------------------------------------------------------------------
+
+    @property
+    def agent(self) -> Agent | None:
+        """The one agent (built with the first frame); touched only on the core thread."""
+        return self.core.agent
 
     def submit(self, raw: Any, source: str = "") -> GoalRequest:
         """Queue a goal from any thread; GoalError (logged, reported) when it is malformed. A goal
         submitted before ``run`` is queued (the restored checkpoint's goals go first)."""
-        with self._submit_lock:
-            loop = self._loop
-            if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
-                return self.goals.submit(raw, source)
-        try:  # parse (and load an image goal) here, off the loop
-            req = parse_goal(raw, source, max_text_chars=self.cfg.goals.max_text_chars)
-        except GoalError as exc:
-            loop.call_soon_threadsafe(self.goals.reject, exc, raw)
-            raise
-
-        async def on_loop() -> GoalRequest:
-            return self.goals.submit(req, source)
-
-        fut = asyncio.run_coroutine_threadsafe(on_loop(), loop)
-        try:
-            return fut.result(timeout=5.0)
-        except TimeoutError:
-            raise GoalError("the runtime did not take the goal within 5 s", source) from None
+        return self.inbox.submit(raw, source)
 
     def reject(self, reason: str, source: str, raw: Any = "") -> None:
-        """Report a goal that could not even be read (a malformed image message) from any thread:
-        logged and a 'rejected' goal event, as every malformed goal."""
-        exc = GoalError(reason, source)
-        with self._submit_lock:
-            loop = self._loop
-            if loop is None or threading.get_ident() == self._loop_thread or not loop.is_running():
-                self.goals.reject(exc, raw)
-                return
-        loop.call_soon_threadsafe(self.goals.reject, exc, raw)
+        """Report a goal that could not even be read (a malformed image message), from any thread."""
+        self.inbox.reject(reason, source, raw)
 
     def request_stop(self, reason: str = "stop requested") -> None:
         """Thread-safe; SIGTERM's handler. The run ends cleanly: STOP, zero twist, checkpoint."""
@@ -250,9 +209,9 @@ class Runtime:
         ck = self.checkpointer
         return {
             "uptime_s": round(now - self._t0, 3),
-            "state": "holding" if self._holding else ("running" if cur else "idle"),
-            "hold_reason": self._hold_reason if self._holding else "",
-            "holds": self._holds,
+            "state": "holding" if self.holds.holding else ("running" if cur else "idle"),
+            "hold_reason": self.holds.reason if self.holds.holding else "",
+            "holds": self.holds.count,
             "goal": None
             if cur is None
             else {"describe": cur.request.describe(), "id": cur.request.goal_id, "gen": cur.gen},
@@ -277,26 +236,21 @@ class Runtime:
             "watchdog": {"fed": self._watchdog_fed, "unhealthy": self._watchdog_unhealthy},
             # peers (alive, goal index, tiles held, claim), refused messages by reason, bytes sent
             # by kind, the last peer events
-            "team": None if self.team is None else _team_status(self.team.status()),
+            "team": None if self.team is None else team_status(self.team.status()),
         }
 
     def healthy(self) -> str:
         """'' while the pipeline makes progress; else why not (the watchdog is then not fed)."""
-        now = self.clock.now()
-        limit = self.rcfg.progress_timeout_s
-        for s in self.stats.values():
-            if s.busy_since is not None and now - s.busy_since > limit:
-                return f"stage {s.name} busy on one item for {now - s.busy_since:.1f} s"
-        if now - self._last_progress > limit:
-            return f"no mapping step completed for {now - self._last_progress:.1f} s"
-        return ""
+        return unhealthy(
+            self.stats.values(), self.clock.now(), self.rcfg.progress_timeout_s, self._last_progress
+        )
 
     # --- run -------------------------------------------------------------------------------
 
     async def run(self) -> RunSummary:
-        with self._submit_lock:  # goals submitted before this went to the queue directly
-            self._loop = asyncio.get_running_loop()
-            self._loop_thread = threading.get_ident()
+        self._loop = asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()
+        self.inbox.bind(self._loop)  # goals submitted before this went to the queue directly
         self._stop = asyncio.Event()
         self._frame_box, self._perceived_box = Mailbox("frames"), Mailbox("perceived")
         self._perc_exec = ThreadPoolExecutor(1, thread_name_prefix="edge-perception")
@@ -473,31 +427,6 @@ class Runtime:
                 continue
             await self._step(p)
 
-    def _check_time_bases(self, stamp: float, paired: bool) -> None:
-        """PoseError (exit 5) when frames never find a pose although poses arrive: for
-        ``runtime.startup_timeout_s`` none did, or more than half of those of the first 10 s did
-        not. Almost always two clocks (wall clock against a recording's time), which would
-        otherwise run without a single decision and exit 0."""
-        if self.lockstep:
-            return
-        if paired:
-            self._paired += 1
-        else:
-            self._unpaired += 1
-        if self._time_bases_checked or self.poses.newest is None:
-            return
-        elapsed = self.clock.now() - self._t0
-        failed = self._paired == 0 and elapsed > self.rcfg.startup_timeout_s
-        if elapsed >= TIME_BASE_WINDOW_S:
-            self._time_bases_checked = True
-            failed = failed or self._unpaired > self._paired
-        if failed:
-            raise PoseError(
-                f"{self._unpaired} of {self._paired + self._unpaired} frames found no pose: frames stamped "
-                f"{_stamp(stamp)} s, poses {_stamp(self.poses.newest.stamp)} s: poses must be in the "
-                "frames' time base (the recording's, in playback)"
-            )
-
     async def _in(self, executor, stats: StageStats | None, fn: Callable, *args):
         if stats is not None:
             stats.begin(self.clock.now())
@@ -548,7 +477,10 @@ class Runtime:
             st.drop("goal_switched")
             return
         pose = self.poses.at(p.frame.stamp)
-        self._check_time_bases(p.frame.stamp, pose is not None)
+        if not self.lockstep:  # a simulation or replay pairs every frame with its own pose
+            newest = self.poses.newest
+            elapsed = self.clock.now() - self._t0
+            self._time_bases.frame(elapsed, p.frame.stamp, pose is not None, newest and newest.stamp)
         if pose is None:
             st.drop("no_pose")
             return
@@ -562,7 +494,17 @@ class Runtime:
         st.begin(self.clock.now())
         try:
             out = await asyncio.get_running_loop().run_in_executor(
-                self._core_exec, self._step_sync, p, pose.pose, gen, budget, decide, interrupted, goal_id
+                self._core_exec,
+                self.core.step,
+                p.frame,
+                p.output,
+                p.goal,
+                pose.pose,
+                gen,
+                budget,
+                decide,
+                interrupted,
+                goal_id,
             )
         except Exception as exc:
             st.abort()
@@ -586,7 +528,7 @@ class Runtime:
 
     def _act(self, p: _Perceived, res: StepResult, gen: int) -> None:
         st = self.stats["act"]
-        if self._holding or self._stopping:
+        if self.holds.holding or self._stopping:
             st.drop("held")
             self._interrupted = True
             return
@@ -614,106 +556,6 @@ class Runtime:
         elif res.action is None:
             self.goals.finish(gen, res.status)
 
-    # --- the core thread -----------------------------------------------------------------
-
-    def _step_sync(
-        self, p: _Perceived, pose: Pose2D, gen, budget, decide: bool, interrupted: bool, goal_id: str = ""
-    ) -> _StepOut:
-        frame, out = p.frame, p.output
-        team = self.team
-        if team is not None:
-            pose = team.world_pose(pose)
-        agent = self._ensure_agent(frame.intrinsics)
-        if interrupted:
-            agent.interrupted()
-        if gen is not None and gen != self._agent_gen:
-            agent.start_goal(p.goal, frame.stamp, max_steps=budget[0], max_wall_s=budget[1])
-            self._agent_gen = gen
-            if team is not None:
-                team.start_goal(goal_id)
-        obs = Observation(
-            depth=frame.depth,
-            pose=pose,
-            stamp=frame.stamp,
-            rgb=frame.rgb,
-            goal_detections=out.goal_detections,
-            object_detections=out.object_detections,
-            relevance=out.relevance,
-        )
-        t0 = time.perf_counter()
-        agent.observe(obs)
-        t1 = time.perf_counter()
-        result = None
-        if decide and team is None:
-            result = agent.decide(obs, SharedMap.from_mappers([agent.mapper]), [])
-        elif decide:
-            over = team.before_decide()
-            if over is not None:  # the team's rule: a peer's accepted STOP ends the goal for everyone
-                result = StepResult(None, f"goal ended by {over}", None, None)
-            else:
-                shared = SharedMap([agent.mapper, *team.sources()], self.cfg)
-                result = agent.decide(obs, shared, team.peer_targets())
-        if team is not None:
-            target = agent.state.target if agent.state is not None else None
-            score = target.score if target is not None else 0.0
-            found = target is not None and target.kind == "goal"
-            team.after_step(agent.mapper, result, frame.stamp, (pose.x, pose.y), score, found)
-        t2 = time.perf_counter()
-        if agent.state is not None and gen == self._agent_gen:
-            s = agent.state.session
-            self._progress = (gen, s.steps, frame.stamp - s.start_stamp)
-        snap = self._snapshot(agent, frame, pose, result, interrupted) if self._want_maps else None
-        return _StepOut(result, (t1 - t0) * 1e3, (t2 - t1) * 1e3 if decide else None, snap)
-
-    def _ensure_agent(self, intrinsics: Intrinsics) -> Agent:
-        if self.agent is None:
-            self.agent = Agent(self.cfg, 0, judge=self._judge, intrinsics=intrinsics)
-            self._intrinsics = intrinsics
-            if self._pending is not None:
-                self._import_into(self.agent.mapper, self.agent.memory, self._pending)
-                self._pending = None
-        elif intrinsics != self._intrinsics:
-            raise SourceError(
-                f"camera intrinsics changed while running ({self._intrinsics} -> {intrinsics}); restart"
-            )
-        return self.agent
-
-    def _snapshot(
-        self, agent: Agent, frame: CameraFrame, pose: Pose2D, result: StepResult | None, interrupted: bool
-    ) -> MapSnapshot:
-        grid = agent.grid
-        target = kind = None
-        if agent.state is not None and agent.state.target is not None:
-            x, y = grid.cell_to_world(*agent.state.target.cell)
-            target, kind = (float(x), float(y)), agent.state.target.kind
-        frontiers: tuple = ()
-        ev = (result.trace or {}).get("eval") if result is not None else None
-        if ev and ev.get("frontiers"):
-            cells = [f["anchor"] for f in ev["frontiers"]]
-            xs, ys = grid.cell_to_world([c[0] for c in cells], [c[1] for c in cells])
-            frontiers = tuple(zip(map(float, xs), map(float, ys), strict=True))
-        rows, cols = agent.mapper.candidate_cells()
-        xs, ys = grid.cell_to_world(rows[:500], cols[:500])
-        ros = agent.mapper.to_ros_occupancy()  # the explored bounding box (None before any update)
-        if ros is None:
-            occupancy, origin = np.zeros((0, 0), np.int8), (grid.origin_x, grid.origin_y)
-        else:
-            occupancy, origin = ros.data.reshape(ros.height, ros.width), (ros.origin_x, ros.origin_y)
-        return MapSnapshot(
-            stamp=frame.stamp,
-            occupancy=occupancy,
-            resolution_m=grid.resolution,
-            origin_xy=origin,
-            frontiers=frontiers,
-            target=target,
-            target_kind=kind,
-            goal_candidates=tuple(zip(map(float, xs), map(float, ys), strict=True)),
-            pose=pose,
-            frame_seq=frame.seq,
-            interrupted=interrupted,
-            decided=result is not None,
-        )
-
     # --- safety ------------------------------------------------------------------------------
 
     def _guard(self) -> str:
@@ -728,21 +570,8 @@ class Runtime:
             self._apply_safety(self.safety.evaluate(self.clock.now()))
 
     def _apply_safety(self, state: SafetyState) -> None:
-        was = self._holding, self._hold_causes
-        if state.hold:
-            if not self._holding:
-                self._holds += 1
-                log.warning("holding (zero velocity): %s", state.reason)
-            if not self._holding or state.causes != self._hold_causes:
-                self.sink.hold(state.reason)
-            self._holding, self._hold_reason, self._hold_causes = True, state.reason, state.causes
+        if self.holds.apply(state):
             self._interrupted = True
-        elif self._holding:
-            log.info("resuming: fresh frames and poses again (was: %s)", self._hold_reason)
-            self._holding = False
-        if (self._holding, self._hold_causes) != was:  # a hold began, changed its causes or ended
-            kind = "hold" if self._holding else "resume"
-            self._emit("on_safety", SafetyEvent(kind, state.reason, state.causes, stamp=self.clock.now()))
 
     # --- status, watchdog ------------------------------------------------------------------
 
@@ -753,7 +582,7 @@ class Runtime:
             s = self.status()
             self._emit("on_status", s)
             if self.notifier is not None:
-                self.notifier.status(_status_line(s))
+                self.notifier.status(status_line(s))
 
     async def _watchdog_task(self) -> None:
         pacer = Pacer(self.clock, 1.0 / self.notifier.watchdog_interval_s)
@@ -774,63 +603,17 @@ class Runtime:
     # --- checkpoints -----------------------------------------------------------------------
 
     def _restore(self) -> None:
-        """Load the lifelong map (or the previous file when the current one cannot be restored).
-        Until this returns, nothing is ever written: a failed start leaves the folder as it was."""
-        ckr = self.checkpointer
-        if ckr is None:
+        """The lifelong state, read before anything is written (``edge/runtime/lifelong.py``)."""
+        if self.checkpointer is None:
             return
-        ckr.prepare()
-        while (ck := ckr.load()) is not None:
-            try:
-                self._check_restorable(ck)
-            except (KeyError, TypeError, ValueError) as exc:
-                ckr.quarantine(ck.path, "incompatible", str(exc))
-                ckr.loaded_cells = 0
-                continue
-            self._pending = {k: ck.sections[k] for k in ("map", "memory") if k in ck.sections}
-            if "goals" in ck.sections:
-                self.goals.import_state(*ck.sections["goals"])
-            self._restored_seq = ck.seq
-            log.info(
-                "restored checkpoint %s (seq %d, %.0f s old): map (%d explored cells), %s, %d goal(s)",
-                ck.path.name,
-                ck.seq,
-                time.time() - ck.header["saved_at"],
-                ckr.loaded_cells,
-                "object memory" if "memory" in ck.sections else "no object memory",
-                len(self.goals.queue) + (self.goals.current is not None),
-            )
-            break
-        else:
-            log.info("no checkpoint in %s: starting with an empty map", ckr.dir)
+        restored = restore(self.checkpointer, self.cfg, self.goals)
+        if restored is not None:
+            self.core.pending, self._restored_seq = restored.pending, restored.seq
         self._restored = True
-
-    def _check_restorable(self, ck: Checkpoint) -> None:
-        """Import every section into throwaway objects: an incompatible file fails here, at start."""
-        mapper = Mapper(self.cfg, intrinsics_from_config(self.cfg))
-        memory = ObjectMemory(self.cfg.memory) if self.cfg.memory.enabled else None
-        self._import_into(mapper, memory, ck.sections)
-        if "goals" in ck.sections:
-            GoalManager(self.cfg, lambda ev: None, self.clock).import_state(*ck.sections["goals"])
-
-    @staticmethod
-    def _import_into(mapper: Mapper, memory: ObjectMemory | None, sections) -> None:
-        if "map" in sections:
-            mapper.import_state(*sections["map"])
-        if memory is not None and "memory" in sections:
-            memory.import_state(*sections["memory"])
-
-    def _export_sync(self) -> tuple[dict, tuple[int, int, float] | None]:
-        if self.agent is None:
-            return dict(self._pending or {}), None
-        sections = {"map": self.agent.mapper.export_state()}
-        if self.agent.memory is not None:
-            sections["memory"] = self.agent.memory.export_state()
-        return sections, self._progress
 
     async def _checkpoint(self) -> None:
         loop = asyncio.get_running_loop()
-        sections, progress = await loop.run_in_executor(self._core_exec, self._export_sync)
+        sections, progress = await loop.run_in_executor(self._core_exec, self.core.export)
         sections["goals"] = self.goals.export_state(progress)
         extra = {"clock": self.clock.now(), "decisions": self._decisions}
         await loop.run_in_executor(self._io_exec, self.checkpointer.save, sections, extra)
@@ -913,22 +696,3 @@ class Runtime:
             except Exception:
                 log.exception("event hook %s.%s failed; disabled", type(ev).__name__, hook)
                 self._disabled.add(key)
-
-
-def _stamp(t: float) -> str:
-    return f"{t:.2e}" if abs(t) >= 1e5 else f"{t:.1f}"
-
-
-def _team_status(st: dict) -> dict:
-    return {**st, "peer_events": st["peer_events"][-20:]}
-
-
-def _status_line(s: dict) -> str:
-    goal = s["goal"]["describe"] if s["goal"] else "no goal"
-    m = s["stages"]["mapping"]
-    parts = [s["state"], goal, f"decisions {s['decisions']}", f"frames {s['frames']}"]
-    if "ms_p50" in m:
-        parts.append(f"step {m['ms_p50']:.0f} ms")
-    if s["hold_reason"]:
-        parts.append(f"hold: {s['hold_reason']}")
-    return "; ".join(parts)

@@ -15,8 +15,14 @@ timer, in the executor thread) evaluates it between decisions, so a hold never w
 
 from __future__ import annotations
 
+import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
+
+from edge.runtime.interfaces import SafetyEvent
+
+log = logging.getLogger("edge.runtime")
 
 
 @dataclass(frozen=True)
@@ -89,3 +95,34 @@ class SafetyMonitor:
                 continue
             causes.append(what)
         return SafetyState(bool(why), "; ".join(why), tuple(causes))
+
+
+class Holds:
+    """Whether the runtime holds the robot, why, and how often. Each evaluation may begin a hold,
+    change its causes or end it; the sink hears a zero-velocity hold at each beginning and change,
+    and each change is reported (``emit(SafetyEvent)``: recorded, so a replay can follow it)."""
+
+    def __init__(self, sink, emit: Callable[[SafetyEvent], None], clock):
+        self.sink, self.emit, self.clock = sink, emit, clock
+        self.holding = False
+        self.reason = ""
+        self.causes: tuple[str, ...] = ()
+        self.count = 0
+
+    def apply(self, state: SafetyState) -> bool:
+        """Act on one evaluation; True while held."""
+        was = self.holding, self.causes
+        if state.hold:
+            if not self.holding:
+                self.count += 1
+                log.warning("holding (zero velocity): %s", state.reason)
+            if not self.holding or state.causes != self.causes:
+                self.sink.hold(state.reason)
+            self.holding, self.reason, self.causes = True, state.reason, state.causes
+        elif self.holding:
+            log.info("resuming: fresh frames and poses again (was: %s)", self.reason)
+            self.holding = False
+        if (self.holding, self.causes) != was:  # a hold began, changed its causes or ended
+            kind = "hold" if self.holding else "resume"
+            self.emit(SafetyEvent(kind, state.reason, state.causes, stamp=self.clock.now()))
+        return self.holding
