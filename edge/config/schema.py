@@ -23,14 +23,7 @@ def param(
     length: int | None = None,
 ) -> Any:
     """A config field with its allowed range; ``lo_open`` makes the lower bound exclusive."""
-    meta = {
-        "doc": doc,
-        "lo": lo,
-        "hi": hi,
-        "lo_open": lo_open,
-        "choices": choices,
-        "length": length,
-    }
+    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "length": length}
     if isinstance(default, (list, tuple)):
         value = tuple(default)
         return field(default_factory=lambda: value, metadata=meta)
@@ -435,6 +428,9 @@ class PerceptionConfig:
     sam3_min_confidence: float = param(0.30, "SAM3 minimum goal-detection confidence", lo=0, hi=1)
     gdino_box_threshold: float = param(0.35, "GroundingDINO box threshold (tuned: 0.55)", lo=0, hi=1)
     gdino_text_threshold: float = param(0.25, "GroundingDINO text threshold (tuned: 0.40)", lo=0, hi=1)
+    mask: str = param(
+        "sam", "box -> mask: MobileSAM, or depth_box (no SAM: depth_mask.py)", choices=("sam", "depth_box")
+    )
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ the file and the manifest field) on the first problem, so a robot never starts h
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ from edge.config.schema import EdgeConfig, OnnxConfig
 from edge.decision.goals import Goal
 from edge.perception.errors import ModelError, PerceptionError
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
-from edge.perception.manifest import check_files, load_manifest
+from edge.perception.manifest import Manifest, check_files, load_manifest
 from edge.perception.session import load_session
 
 
@@ -50,14 +51,29 @@ def build_perception(cfg: EdgeConfig, manifest_path: str | Path | None = None) -
     from edge.perception.onnx_perception import OnnxPerception
 
     manifest = load_manifest(manifest_path or cfg.perception.manifest)
+    manifest = used_models(manifest, cfg)
     problems = check_files(manifest)
     if problems:
         raise ModelError(problems)
     m = manifest.models
     yolo = YoloWorld(m["yolo_world"], cfg.perception, cfg.onnx)
-    sam = MobileSam(m["sam_encoder"], m["sam_decoder"], cfg.perception, cfg.onnx)
+    sam = (
+        MobileSam(m["sam_encoder"], m["sam_decoder"], cfg.perception, cfg.onnx)
+        if "sam_encoder" in m
+        else None
+    )
     clip = Clip(m["clip_image"], m["clip_text"], cfg.onnx)
     return OnnxPerception(cfg, manifest, yolo, sam, clip)
+
+
+def used_models(manifest: Manifest, cfg: EdgeConfig) -> Manifest:
+    """The manifest's models this config runs: with ``perception.mask: depth_box`` the SAM entries
+    stay in the file (the format lists five roles) but their files are neither checked nor loaded,
+    so a CPU-only robot need not carry them."""
+    if cfg.perception.mask != "depth_box":
+        return manifest
+    keep = {role: spec for role, spec in manifest.models.items() if not role.startswith("sam_")}
+    return dataclasses.replace(manifest, models=keep)
 
 
 def check_models(manifest_path: str | Path, onnx_cfg: OnnxConfig | None = None) -> list[str]:

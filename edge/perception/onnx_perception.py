@@ -31,6 +31,7 @@ import numpy as np
 from edge.config.schema import EdgeConfig
 from edge.decision.goals import Goal
 from edge.mapping.goal_projector import GoalDetection
+from edge.perception.depth_mask import DepthBoxMasks
 from edge.perception.errors import InputError
 from edge.perception.interface import PerceptionInput, PerceptionOutput
 from edge.perception.manifest import Manifest
@@ -113,10 +114,14 @@ class OnnxPerception:
 
     name = "onnx"
 
-    def __init__(self, cfg: EdgeConfig, manifest: Manifest, yolo: YoloWorld, sam: MobileSam, clip: Clip):
+    def __init__(
+        self, cfg: EdgeConfig, manifest: Manifest, yolo: YoloWorld, sam: MobileSam | None, clip: Clip
+    ):
+        """``sam`` None: ``perception.mask: depth_box`` (edge/perception/depth_mask.py)."""
         self.cfg, self.pcfg = cfg, cfg.perception
         self.manifest = manifest
         self.yolo, self.sam, self.clip = yolo, sam, clip
+        self.depth_box = DepthBoxMasks(cfg.camera) if sam is None else None
         self.vocabulary = vocabulary_names(self.pcfg.vocabulary)
         self._prepared: _Prepared | None = None
 
@@ -129,7 +134,8 @@ class OnnxPerception:
         return {
             "name": "ONNX",
             "summary": (
-                f"ONNX YOLO-World@{self.yolo.size} + MobileSAM + CLIP ({provider}; weights: "
+                f"ONNX YOLO-World@{self.yolo.size} + {'MobileSAM' if self.sam else 'depth-box masks'} + "
+                f"CLIP ({provider}; weights: "
                 f"{self.manifest.weights}; manifest {self.manifest.path})"
             ),
             "params": {
@@ -185,11 +191,39 @@ class OnnxPerception:
         if not detect:
             timings["total_ms"] = (time.perf_counter() - t0) * 1e3
             return PerceptionOutput(None, (), relevance, timings_ms=timings)
-        goal_dets, others = self._detect(frame.rgb, goal, prep, timings)
+        goal_dets, others = self._detect(frame.rgb, goal, prep, timings, frame.depth)
         timings["total_ms"] = (time.perf_counter() - t0) * 1e3
         return PerceptionOutput(tuple(goal_dets), tuple(others), relevance, timings_ms=timings)
 
-    def _detect(self, rgb: np.ndarray, goal: Goal, prep: _Prepared, timings: dict[str, float]):
+    def detect_only(self, frame: PerceptionInput, goal: Goal) -> PerceptionOutput:
+        """The detector alone (boxes, masks, crop CLIP), no relevance: the work of
+        ``perception.async_detector``'s worker (edge/perception/async_detector.py)."""
+        cam = self.cfg.camera
+        check_frame(frame, cam.height, cam.width)
+        if self._prepared is None or self._prepared.key != self._key(goal):
+            self.prepare_goal(goal)
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        goal_dets, others = self._detect(frame.rgb, goal, self._prepared, timings, frame.depth)
+        timings["detector_ms"] = (time.perf_counter() - t0) * 1e3
+        return PerceptionOutput(tuple(goal_dets), tuple(others), None, timings_ms=timings)
+
+    def _masks(self, rgb: np.ndarray, depth: np.ndarray, boxes: list, timings: dict[str, float]):
+        t = time.perf_counter()
+        if self.depth_box is not None:
+            masks = self.depth_box.masks(depth, boxes)
+            timings["depth_box_ms"] = (time.perf_counter() - t) * 1e3
+            return masks
+        self.sam.set_image(rgb)
+        timings["sam_encoder_ms"] = (time.perf_counter() - t) * 1e3
+        t = time.perf_counter()
+        masks = [self.sam.segment(box)[0] for box in boxes]
+        timings["sam_decoder_ms"] = (time.perf_counter() - t) * 1e3
+        return masks
+
+    def _detect(
+        self, rgb: np.ndarray, goal: Goal, prep: _Prepared, timings: dict[str, float], depth: np.ndarray
+    ):
         t = time.perf_counter()
         dets = self.yolo.detect(rgb)
         timings["yolo_ms"] = (time.perf_counter() - t) * 1e3
@@ -199,16 +233,10 @@ class OnnxPerception:
         )[: self.pcfg.max_detections]
         if not order:
             return [], []
-        t = time.perf_counter()
-        self.sam.set_image(rgb)
-        timings["sam_encoder_ms"] = (time.perf_counter() - t) * 1e3
-        t = time.perf_counter()
-        kept = []
-        for i in order:
-            mask, _ = self.sam.segment(dets.boxes.xyxy[i])
-            if int(mask.sum()) >= self.pcfg.min_mask_area_px:
-                kept.append((i, mask))
-        timings["sam_decoder_ms"] = (time.perf_counter() - t) * 1e3
+        masks = self._masks(rgb, depth, [dets.boxes.xyxy[i] for i in order], timings)
+        kept = [
+            (i, m) for i, m in zip(order, masks, strict=True) if int(m.sum()) >= self.pcfg.min_mask_area_px
+        ]
         if not kept:
             return [], []
         t = time.perf_counter()
