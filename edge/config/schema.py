@@ -431,6 +431,7 @@ class PerceptionConfig:
     mask: str = param(
         "sam", "box -> mask: MobileSAM, or depth_box (no SAM: depth_mask.py)", choices=("sam", "depth_box")
     )
+    async_detector: bool = param(False, "robot process: the detector in its own worker (async_detector.py)")
 
 
 @dataclass(frozen=True)

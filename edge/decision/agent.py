@@ -132,7 +132,9 @@ class Agent:
     def observe(self, obs: Observation) -> MappingReport:
         self.motion.moved(self._last_action, self._last_pose, obs.pose)
         detections = None if obs.goal_detections is None else list(obs.goal_detections)
-        report = self.mapper.update(obs.depth, obs.pose, obs.relevance, detections, obs.object_detections)
+        report = self.mapper.update(
+            obs.depth, obs.pose, obs.relevance, detections, obs.object_detections, obs.detected_on
+        )
         if self.memory is not None and self.state is not None:
             step = self.state.session.steps
             pairs = list(report.others)

@@ -21,7 +21,7 @@ from edge.decision.goals import GoalSession
 from edge.decision.memory import MemoryEntry
 from edge.decision.stop_evidence import Sighting
 from edge.geometry.transforms import Pose2D
-from edge.mapping.goal_projector import GoalDetection
+from edge.mapping.goal_projector import GoalDetection, SourceFrame
 from edge.mapping.tiles import Layer, Rect, TileStore
 
 Cell = tuple[int, int]
@@ -29,7 +29,8 @@ Cell = tuple[int, int]
 
 @dataclass(frozen=True)
 class Observation:
-    """One synchronised sensor sample. ``goal_detections`` is None when the detector did not run."""
+    """One synchronised sensor sample. ``goal_detections`` is None when the detector did not run.
+    ``detected_on``: where the detections were computed on an older frame, that frame (posed)."""
 
     depth: np.ndarray
     pose: Pose2D
@@ -38,6 +39,7 @@ class Observation:
     goal_detections: tuple[GoalDetection, ...] | None = None
     object_detections: tuple[GoalDetection, ...] = ()
     relevance: float | None = None
+    detected_on: SourceFrame | None = None
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,18 @@ class GoalDetection:
             raise ValueError(f"GoalDetection.mask must be a 2-D array, got shape {np.shape(self.mask)}")
 
 
+@dataclass(frozen=True)
+class SourceFrame:
+    """The frame a set of detections was computed on, where that is not the frame being mapped
+    (``perception.async_detector``: the result of an older frame reaches a later tick). The masks
+    are projected with this depth at this pose, never the mapped frame's; ``pose`` is filled in by
+    the runtime (the pose at ``stamp``), perception leaves it None."""
+
+    stamp: float
+    depth: np.ndarray
+    pose: Pose2D | None = None
+
+
 def evidence_confidence(det: GoalDetection) -> float:
     """What one detection adds to the goal evidence: its confidence, times its match score where it
     has one, so a doubtful instance of the right category builds evidence slowly (or not at all)."""

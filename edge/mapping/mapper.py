@@ -25,6 +25,7 @@ from edge.mapping.goal_projector import (
     GoalDetection,
     GoalProjector,
     Projection,
+    SourceFrame,
     check_detection,
     evidence_confidence,
 )
@@ -176,6 +177,7 @@ class Mapper(TiledLayers):
         relevance: float | None = None,
         detections: list[GoalDetection] | None = None,
         others: list[GoalDetection] | tuple[GoalDetection, ...] = (),
+        detected_on: SourceFrame | None = None,
     ) -> MappingReport:
         """Integrate one depth frame taken at ``pose``.
 
@@ -184,6 +186,9 @@ class Mapper(TiledLayers):
         leaves the mean neutral but still records coverage in the variance.
         ``detections``: goal masks from the detector; None when it did not run this frame.
         ``others``: detections of other objects, only checked and located (object memory).
+        ``detected_on``: the older frame ``detections`` and ``others`` were computed on (an async
+        detector's result), posed; they are projected with its depth at its pose, and evidence
+        decays in its view. None: they are this frame's.
         """
         if relevance is not None and not 0.0 <= relevance <= 1.0:
             raise ValueError(f"relevance must be in [0, 1] or None, got {relevance!r}")
@@ -192,21 +197,24 @@ class Mapper(TiledLayers):
         frame = self.projector.project(depth, pose)
         self.last_frame = frame
         touched = self.occupancy.integrate(frame, (pose, self.cfg.nav.robot_radius_m))
+        seen_on, seen_touched = frame, touched  # the frame the detections were computed on
+        if detected_on is not None and (detections is not None or others):
+            seen_on, seen_touched = self._source_view(detected_on)
         strided = None
         if detections is not None:
             strided = [
                 (self.projector.strided(np.asarray(d.mask, dtype=bool)), evidence_confidence(d))
                 for d in detections
             ]
-        projections = self.goals.update(frame, strided, touched)
+        projections = self.goals.update(seen_on, strided, seen_touched)
         # The view, then each accepted detection (Eq. 1 in that order), in one pass over the tiles.
         observations = [self._view_observation(frame, self.cfg.bvm.mu0 if relevance is None else relevance)]
         observations += [self._goal_observation(p) for p in projections if p.accepted]
         self.value_map.observe_many([o for o in observations if o is not None])
         if others:
             grid, exp = (
-                (self.geometry.window(touched[0]), touched[1])
-                if touched is not None
+                (self.geometry.window(seen_touched[0]), seen_touched[1])
+                if seen_touched is not None
                 else (self.geometry.window((0, 0, 0, 0)), np.zeros((0, 0), dtype=bool))
             )
             located = tuple(
@@ -214,7 +222,7 @@ class Mapper(TiledLayers):
                     d,
                     check_detection(
                         self.cfg.projector,
-                        frame,
+                        seen_on,
                         self.projector.strided(np.asarray(d.mask, dtype=bool)),
                         d.confidence,
                         exp,
@@ -231,6 +239,17 @@ class Mapper(TiledLayers):
             visible_cells=int(np.count_nonzero(frame.visible)),
             others=located,
         )
+
+    def _source_view(self, src: SourceFrame) -> tuple[ProjectedFrame, tuple[Rect, np.ndarray] | None]:
+        """The detections' own frame, projected at its own pose, and the explored layer over its
+        view as the map holds it now (that frame itself may never have been mapped)."""
+        if src.pose is None:
+            raise ValueError(f"detections of the frame at {src.stamp!r} need that frame's pose")
+        frame = self.projector.project(src.depth, src.pose)
+        view = frame.view
+        if view is None:
+            return frame, None
+        return frame, (view[0], self.occupancy.store.read(view[0], ("explored",))["explored"])
 
     def _view_observation(self, frame: ProjectedFrame, mu_obs: float):
         if not frame.visible.size:

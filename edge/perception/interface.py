@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from edge.decision.goals import Goal
-from edge.mapping.goal_projector import GoalDetection
+from edge.mapping.goal_projector import GoalDetection, SourceFrame
 
 
 @dataclass(frozen=True)
@@ -36,12 +36,17 @@ class PerceptionInput:
 @dataclass(frozen=True)
 class PerceptionOutput:
     """``goal_detections`` is None when the detector did not run on this frame (no evidence
-    decays); an empty tuple means it ran and saw nothing."""
+    decays); an empty tuple means it ran and saw nothing.
+
+    ``detected_on``: None when the detections (goal and object) are this frame's; else the older
+    frame they were computed on (``perception.async_detector``), whose depth and pose the mapping
+    layer projects them with. The relevance is always this frame's."""
 
     goal_detections: tuple[GoalDetection, ...] | None
     object_detections: tuple[GoalDetection, ...] = ()
     relevance: float | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    detected_on: SourceFrame | None = None
 
 
 class Perception(Protocol):

@@ -7,6 +7,7 @@ the results, so the agent and its maps are never touched by two threads."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -57,8 +58,11 @@ class CoreStep:
         goal_id: str = "",
     ) -> StepOut:
         team = self.team
+        src = out.detected_on  # an async detector's result: its own frame, posed by the runtime
         if team is not None:
             pose = team.world_pose(pose)
+            if src is not None:
+                src = dataclasses.replace(src, pose=team.world_pose(src.pose))
         agent = self.ensure_agent(frame.intrinsics)
         if interrupted:
             agent.interrupted()
@@ -75,6 +79,7 @@ class CoreStep:
             goal_detections=out.goal_detections,
             object_detections=out.object_detections,
             relevance=out.relevance,
+            detected_on=src,
         )
         t0 = time.perf_counter()
         agent.observe(obs)

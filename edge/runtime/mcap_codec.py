@@ -187,6 +187,7 @@ def _dets(r: dict[str, Any], key: str, optional: bool) -> tuple[GoalDetection, .
 
 def perception_to_json(rec: PerceptionRecord) -> dict[str, Any]:
     out = rec.output
+    src = {} if out.detected_on is None else {"detected_on_ns": seconds_to_ns(out.detected_on.stamp)}
     return {
         "frame_seq": rec.frame_seq,
         "stamp_ns": seconds_to_ns(rec.stamp),
@@ -197,6 +198,7 @@ def perception_to_json(rec: PerceptionRecord) -> dict[str, Any]:
         "object_detections": [_det_record(d) for d in out.object_detections],
         "relevance": out.relevance,
         "timings_ms": out.timings_ms,
+        **src,  # an async detector's result: the stamp of the frame it was computed on
     }
 
 

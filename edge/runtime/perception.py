@@ -44,6 +44,11 @@ def build_robot_perception(cfg: EdgeConfig) -> Perception:
             "does not have; install the ONNX perception package or set perception.backend: none"
         ) from None
     try:
-        return build_perception(cfg)
+        perception = build_perception(cfg)
     except Exception as exc:  # ModelError and whatever a damaged model file raises
         raise ModelLoadError(f"perception ({backend}) failed to load: {exc}") from None
+    if cfg.perception.async_detector:  # the robot process only: simulation and replays stay lockstep
+        from edge.perception.async_detector import AsyncDetector
+
+        perception = AsyncDetector(perception)
+    return perception

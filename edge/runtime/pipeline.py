@@ -68,7 +68,7 @@ from edge.runtime.interfaces import (
 from edge.runtime.judges import RecordingJudge
 from edge.runtime.lifelong import restore
 from edge.runtime.mailbox import Mailbox
-from edge.runtime.poses import PoseBuffer
+from edge.runtime.poses import PoseBuffer, posed
 from edge.runtime.safety import Holds, SafetyMonitor, SafetyState
 from edge.runtime.stats import StageStats
 from edge.runtime.status import status_line, team_status, unhealthy
@@ -497,7 +497,7 @@ class Runtime:
                 self._core_exec,
                 self.core.step,
                 p.frame,
-                p.output,
+                posed(p.output, self.poses, st),  # an async result: the pose at its own frame's stamp
                 p.goal,
                 pose.pose,
                 gen,

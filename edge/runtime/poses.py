@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 
 from edge.decision.actions import wrap_angle
 from edge.geometry.transforms import Pose2D
+from edge.perception.interface import PerceptionOutput
 from edge.runtime.interfaces import PoseSample
+from edge.runtime.stats import StageStats
 
 
 class PoseBuffer:
@@ -73,3 +76,18 @@ def interpolate(a: PoseSample, b: PoseSample, stamp: float) -> Pose2D:
         pa.y + w * (pb.y - pa.y),
         wrap_angle(pa.yaw + w * wrap_angle(pb.yaw - pa.yaw)),
     )
+
+
+def posed(out: PerceptionOutput, poses: PoseBuffer, stats: StageStats) -> PerceptionOutput:
+    """``out`` with an async detector's result (``detected_on``: an older frame) given the pose at
+    that frame's own stamp. Without a pose there the result is dropped (counted as
+    ``detection_no_pose``): it is never paired with a newer frame's pose. An output whose
+    detections are its own frame's passes unchanged."""
+    src = out.detected_on
+    if src is None or src.pose is not None:
+        return out
+    sample = poses.at(src.stamp)
+    if sample is None:
+        stats.drop("detection_no_pose")
+        return dataclasses.replace(out, goal_detections=None, object_detections=(), detected_on=None)
+    return dataclasses.replace(out, detected_on=dataclasses.replace(src, pose=sample.pose))

@@ -285,6 +285,11 @@ def replay(path: str | Path, max_report: int = 10) -> ReplayReport:
     rec = read_recording(path)
     if not rec.frames:
         raise RecordingError(f"{path}: the recording holds no frames")
+    if rec.config.perception.async_detector:
+        raise RecordingError(
+            f"{path}: recorded with perception.async_detector: true; a replay does not reproduce "
+            "asynchronous detections (each one's source frame and pose are not replayed)"
+        )
     io = ReplayIO(rec, ManualClock(rec.frames[0].stamp))
     outputs = ReplayOutputs(rec.config)
     asyncio.run(lockstep_runtime(rec, io, estop=io.estop, events=[outputs]).run())
