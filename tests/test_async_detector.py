@@ -274,3 +274,26 @@ async def test_the_runtime_never_pairs_a_result_with_a_newer_frames_pose(monkeyp
     assert len(set(stamps)) == len(stamps)  # each result is applied once
     assert set(stamps) <= set(inner.started)
     assert all(o.detected_on is None for o in seen if o.goal_detections is None)
+
+
+# --- recordings -----------------------------------------------------------------------------------
+
+
+def test_recorded_async_results_name_their_frame_and_replay_refuses_them(monkeypatch):
+    from pathlib import Path
+
+    from edge.runtime import replay as replay_mod
+    from edge.runtime.interfaces import CameraFrame, PerceptionRecord
+    from edge.runtime.mcap_codec import perception_to_json
+    from edge.runtime.recording_mcap import Recording, RecordingError
+
+    det = GoalDetection(np.zeros((H, W), bool), 0.5, "chair")
+    mine = PerceptionOutput((det,), (), 0.5)
+    older = PerceptionOutput((det,), (), 0.5, detected_on=SourceFrame(1.5, np.zeros((H, W), np.float32)))
+    assert "detected_on_ns" not in perception_to_json(PerceptionRecord(3, 2.0, True, mine))  # as before
+    assert perception_to_json(PerceptionRecord(3, 2.0, False, older))["detected_on_ns"] == 1_500_000_000
+    cfg = make_cfg("go1", **{"perception.async_detector": True})
+    frames = [CameraFrame(None, np.zeros((H, W), np.float32), 1.0, intrinsics_from_config(cfg), 1)]
+    monkeypatch.setattr(replay_mod, "read_recording", lambda path: Recording(Path(path), cfg, frames=frames))
+    with pytest.raises(RecordingError, match="async_detector"):
+        replay_mod.replay("run.mcap")
