@@ -237,7 +237,7 @@ def test_every_field_documents_itself():
         ),
         (
             "extends: go2\n",
-            "config error: unknown profile 'go2': expected one of go1, sim_goat, sim_goat_paper;"
+            "config error: unknown profile 'go2': expected one of go1, go1_cpu, sim_goat, sim_goat_paper;"
             " did you mean 'go1'?",
         ),
         ("extends: 3\n", "config error: extends = 3 (in {p}): expected a profile name"),

@@ -1,6 +1,6 @@
 """``perception.mask: depth_box`` (edge/perception/depth_mask.py): the box's pixels at its nearest
 substantial depth mode, on a rendered frame and at the edges; the ONNX perception without SAM; the
-config key."""
+config keys and the go1_cpu profile."""
 
 from __future__ import annotations
 
@@ -12,13 +12,15 @@ import pytest
 from helpers import make_cfg
 from perception_fixtures import build_model_set, overrides
 
-from edge.config.loader import ConfigError, load_file, load_profile
+from edge.config.loader import ConfigError, load_file, load_profile, to_dict
 from edge.decision.goals import Goal
 from edge.demo.boxworld import Box, render
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
 from edge.perception import ModelError, PerceptionInput, build_perception
+from edge.perception.async_detector import AsyncDetector
 from edge.perception.depth_mask import clip_box, depth_box_mask, nearest_mode
+from edge.runtime.perception import build_robot_perception
 
 H, W = 240, 424
 RANGE = {"min_depth_m": 0.3, "max_depth_m": 5.0}  # go1's camera band
@@ -154,6 +156,32 @@ def test_sam_masks_still_need_the_sam_files(no_sam_manifest):
 # --- config --------------------------------------------------------------------------------------
 
 
+def test_go1_cpu_profile_is_go1_with_the_cpu_chain():
+    cpu, go1 = to_dict(load_profile("go1_cpu")), to_dict(load_profile("go1"))
+    changed = {(s, k): cpu[s][k] for s in cpu for k in cpu[s] if cpu[s][k] != go1[s][k]}
+    assert changed == {
+        ("perception", "input_size"): 320,
+        ("perception", "mask"): "depth_box",
+        ("perception", "async_detector"): True,
+        ("onnx", "providers"): "cpu",
+    }
+    assert (go1["perception"]["mask"], go1["perception"]["async_detector"]) == ("sam", False)
+
+
+def test_go1_cpu_runs_without_sam_files_and_the_detector_async(no_sam_manifest):
+    cfg = make_cfg("go1_cpu", **overrides(**{"perception.manifest": str(no_sam_manifest)}))
+    p = build_robot_perception(cfg)
+    assert isinstance(p, AsyncDetector) and p.inner.sam is None and p.inner.yolo.size == 320
+    goal = p.prepare_goal(Goal("object", "chair"))
+    rgb, depth = np.full((H, W, 3), 128, np.uint8), np.full((H, W), 2.0, np.float32)
+    assert p.perceive(PerceptionInput(rgb, depth, 1.0), goal, True).goal_detections is None
+    assert p.wait_idle(30)
+    out = p.perceive(PerceptionInput(rgb, depth, 1.5), goal, False)
+    assert out.detected_on.stamp == 1.0 and [d.label for d in out.goal_detections] == ["chair", "chair"]
+    assert "async_depth_box_ms" in out.timings_ms and "clip_view_ms" in out.timings_ms
+    p.close()
+
+
 def test_bad_mask_value_names_the_key(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("extends: go1\nperception:\n  mask: sam2\n")
@@ -167,3 +195,10 @@ def test_bad_mask_value_names_the_key(tmp_path):
         proc.stderr
         == f"config error: perception.mask = 'sam2' (in {path}): expected one of 'sam', 'depth_box'\n"
     )
+
+
+def test_config_show_go1_cpu():
+    proc = subprocess.run(
+        [sys.executable, "-m", "edge", "config", "show", "go1_cpu"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and "mask: depth_box" in proc.stdout and "async_detector: true" in proc.stdout
