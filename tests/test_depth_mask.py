@@ -202,3 +202,30 @@ def test_config_show_go1_cpu():
         [sys.executable, "-m", "edge", "config", "show", "go1_cpu"], capture_output=True, text=True
     )
     assert proc.returncode == 0 and "mask: depth_box" in proc.stdout and "async_detector: true" in proc.stdout
+
+
+def test_perception_bench_measures_the_cpu_chain_and_labels_test_graphs(tmp_path):
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(root / "bench" / "perception.py"),
+            "--reps",
+            "2",
+            "--manifest",
+            str(tmp_path / "no.yaml"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "NOT full-size" in proc.stderr and "export venv" in proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["models"].startswith("TEST GRAPHS") and "NOT full-size" in out["models"]
+    assert out["cpu_chain_step_ms"] > 0 and out["cpu_chain_over_skfmm"] > 0 and out["cpu_chain_tick_ms"] > 0
+    assert "depth_box_ms" in out["cpu_chain_last_timings_ms"] and len(out["loadavg"]["start"]) == 3
