@@ -5,6 +5,11 @@ The architecture of Radford et al. 2021 as released: a 12-layer, 768-wide vision
 both projected to 512. Parameter names follow OpenAI's release (``visual.conv1.weight``,
 ``transformer.resblocks.0.attn.in_proj_weight``, ``text_projection``...), so their state dict
 (the ``ViT-B-32.pt`` TorchScript archive, or open_clip's ``openai`` weights) loads unchanged.
+
+``source`` picks the MLP activation the weights were trained with: OpenAI's release uses QuickGELU,
+open_clip's LAION models plain GELU. Both state dicts have the same names and shapes and load
+strictly into either, so the source must be said (``--clip-source``), never guessed: the wrong
+activation gives wrong features for detection, matching and relevance alike.
 """
 
 from __future__ import annotations
@@ -27,8 +32,11 @@ class QuickGELU(nn.Module):
         return x * torch.sigmoid(1.702 * x)
 
 
+ACTIVATIONS = {"openai": QuickGELU, "laion": nn.GELU}
+
+
 class ResidualAttentionBlock(nn.Module):
-    def __init__(self, width: int, heads: int, causal: bool, context: int):
+    def __init__(self, width: int, heads: int, causal: bool, context: int, source: str = "openai"):
         super().__init__()
         self.attn = nn.MultiheadAttention(width, heads)
         self.ln_1 = LayerNorm(width)
@@ -36,7 +44,7 @@ class ResidualAttentionBlock(nn.Module):
             OrderedDict(
                 [
                     ("c_fc", nn.Linear(width, width * 4)),
-                    ("gelu", QuickGELU()),
+                    ("gelu", ACTIVATIONS[source]()),
                     ("c_proj", nn.Linear(width * 4, width)),
                 ]
             )
@@ -53,10 +61,12 @@ class ResidualAttentionBlock(nn.Module):
 
 
 class Transformer(nn.Module):
-    def __init__(self, width: int, layers: int, heads: int, causal: bool = False, context: int = 77):
+    def __init__(
+        self, width: int, layers: int, heads: int, causal: bool = False, context: int = 77, source="openai"
+    ):
         super().__init__()
         self.resblocks = nn.Sequential(
-            *[ResidualAttentionBlock(width, heads, causal, context) for _ in range(layers)]
+            *[ResidualAttentionBlock(width, heads, causal, context, source) for _ in range(layers)]
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -64,14 +74,16 @@ class Transformer(nn.Module):
 
 
 class VisionTransformer(nn.Module):
-    def __init__(self, resolution=224, patch=32, width=768, layers=12, heads=12, output_dim=512):
+    def __init__(
+        self, resolution=224, patch=32, width=768, layers=12, heads=12, output_dim=512, source="openai"
+    ):
         super().__init__()
         self.conv1 = nn.Conv2d(3, width, kernel_size=patch, stride=patch, bias=False)
         scale = width**-0.5
         self.class_embedding = nn.Parameter(scale * torch.randn(width))
         self.positional_embedding = nn.Parameter(scale * torch.randn((resolution // patch) ** 2 + 1, width))
         self.ln_pre = LayerNorm(width)
-        self.transformer = Transformer(width, layers, heads)
+        self.transformer = Transformer(width, layers, heads, source=source)
         self.ln_post = LayerNorm(width)
         self.proj = nn.Parameter(scale * torch.randn(width, output_dim))
 
@@ -100,14 +112,24 @@ class CLIP(nn.Module):
         transformer_width=512,
         transformer_heads=8,
         transformer_layers=12,
+        source="openai",
     ):
         super().__init__()
+        if source not in ACTIVATIONS:
+            raise ValueError(f"CLIP source {source!r}: expected one of {', '.join(ACTIVATIONS)}")
+        self.source = source
         self.context_length = context_length
         self.visual = VisionTransformer(
-            image_resolution, vision_patch_size, vision_width, vision_layers, vision_width // 64, embed_dim
+            image_resolution,
+            vision_patch_size,
+            vision_width,
+            vision_layers,
+            vision_width // 64,
+            embed_dim,
+            source,
         )
         self.transformer = Transformer(
-            transformer_width, transformer_layers, transformer_heads, True, context_length
+            transformer_width, transformer_layers, transformer_heads, True, context_length, source
         )
         self.vocab_size = vocab_size
         self.token_embedding = nn.Embedding(vocab_size, transformer_width)
@@ -143,9 +165,11 @@ class CLIP(nn.Module):
         return x[torch.arange(x.shape[0]), eot] @ self.text_projection
 
 
-def load_clip(checkpoint: str | None) -> CLIP:
-    """A random-init model (``checkpoint`` None) or OpenAI/open_clip ViT-B/32 weights."""
-    model = CLIP()
+def load_clip(checkpoint: str | None, source: str = "openai", **sizes) -> CLIP:
+    """A random-init model (``checkpoint`` None) or ViT-B/32 weights from ``source`` (openai: the
+    release or open_clip's ``openai`` tag; laion: open_clip's LAION training). ``sizes``: a smaller
+    architecture (tests)."""
+    model = CLIP(source=source, **sizes)
     if checkpoint is None:
         return model.eval()
     try:

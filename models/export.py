@@ -6,9 +6,10 @@
 
 What it writes (file names are the manifest's; the runtime reads names and shapes from there):
 - ``yolo_world.onnx``: ``images`` (1, 3, H, W) float32 in [0, 1] (letterboxed) and ``txt_feats``
-  (1, SLOTS, 512) L2-normalised CLIP text embeddings -> ``output0`` (1, 4 + SLOTS, anchors). H and W
-  are dynamic (any multiple of 32), so one file serves 640 and 320. The vocabulary is an input:
-  a new goal name costs one CLIP text pass, not a new export.
+  (1, N, 512) L2-normalised CLIP text embeddings of the bare class names -> ``output0`` (1, 4 + N,
+  anchors). H, W (any multiple of 32) and N (1 to ``--slots``) are dynamic: one file serves 640 and
+  320, and the runtime feeds exactly its vocabulary (``models/yolo_world_head.py``). The vocabulary
+  is an input: a new goal name costs one CLIP text pass, not a new export.
 - ``sam_encoder.onnx`` / ``sam_decoder.onnx``: MobileSAM's TinyViT encoder and the prompt decoder
   with the official SAM ONNX signature (see ``models/sam_decoder.py``).
 - ``clip_image.onnx`` / ``clip_text.onnx``: the projected CLIP ViT-B/32 towers, batch dynamic.
@@ -111,6 +112,9 @@ def export_yolo_world(checkpoint: str | None, out: Path, slots: int, imgsz: int,
     head = model.model[-1]
     head.nc, head.export, head.format, head.dynamic = slots, True, "onnx", True
     model.names = {i: f"slot{i}" for i in range(slots)}
+    from models.yolo_world_head import make_exact
+
+    make_exact(head)  # the text-feature count stays dynamic: the runtime feeds exactly its vocabulary
 
     class Wrapper(torch.nn.Module):
         def __init__(self, m):
@@ -127,20 +131,25 @@ def export_yolo_world(checkpoint: str | None, out: Path, slots: int, imgsz: int,
     with torch.no_grad():
         expected = wrap(images, feats)
     path = out / "yolo_world.onnx"
-    _progress(f"YOLO-World: exporting {path} ({slots} text slots, dynamic H x W)")
+    _progress(f"YOLO-World: exporting {path} (1..{slots} text features, dynamic H x W)")
     _onnx_export(
         wrap,
         (images, feats),
         path,
         ["images", "txt_feats"],
         ["output0"],
-        {"images": {2: "height", 3: "width"}, "output0": {2: "anchors"}},
+        {
+            "images": {2: "height", 3: "width"},
+            "txt_feats": {1: "num_classes"},
+            "output0": {1: "num_outputs", 2: "anchors"},
+        },
     )
     _set_metadata(path, {"anygoal_role": "yolo_world", "kind": "open_vocab", "slots": str(slots)})
     _compare(path, {"images": images, "txt_feats": feats}, [expected], atol=1e-2)
     half = torch.rand(1, 3, imgsz // 2, imgsz // 2)
+    few = feats[:, :5]
     with torch.no_grad():
-        _compare(path, {"images": half, "txt_feats": feats}, [wrap(half, feats)], atol=1e-2)
+        _compare(path, {"images": half, "txt_feats": few}, [wrap(half, few)], atol=1e-2)
     return pre
 
 
@@ -197,7 +206,9 @@ def export_mobile_sam(checkpoint: str | None, out: Path, keep: bool = False) -> 
     return enc_pre, dec_pre
 
 
-def export_clip(checkpoint: str | None, out: Path, keep: bool = False) -> tuple[dict, dict]:
+def export_clip(
+    checkpoint: str | None, out: Path, keep: bool = False, source: str = "openai"
+) -> tuple[dict, dict]:
     image_pre = {
         "side": 224,
         "mean": [0.48145466, 0.4578275, 0.40821073],
@@ -212,9 +223,9 @@ def export_clip(checkpoint: str | None, out: Path, keep: bool = False) -> tuple[
     from edge.perception.tokenizer import default_tokenizer
     from models.clip_arch import ImageTower, TextTower, load_clip
 
-    _progress(f"CLIP ViT-B/32: building {'random init' if checkpoint is None else checkpoint}")
+    _progress(f"CLIP ViT-B/32 ({source}): building {'random init' if checkpoint is None else checkpoint}")
     torch.manual_seed(0)
-    clip = load_clip(checkpoint)
+    clip = load_clip(checkpoint, source)
     image_tower, text_tower = ImageTower(clip).eval(), TextTower(clip).eval()
     images = torch.randn(2, 3, 224, 224)
     tokens = torch.from_numpy(
@@ -248,6 +259,21 @@ def export_clip(checkpoint: str | None, out: Path, keep: bool = False) -> tuple[
     return image_pre, text_pre
 
 
+def yolo_extra(slots: int) -> dict:
+    """The detector's manifest fields: a dynamic text-feature count fed exactly, the CLIP it was
+    trained with (YOLO-World v2: OpenAI ViT-B/32), FP16, and its engine profile's ranges."""
+    return {
+        "precision": "fp16",
+        "text_clip": "openai",
+        "text_slots": "exact",
+        "dims": {"height": [320, 640, 640], "width": [320, 640, 640], "num_classes": [1, 8, slots]},
+    }
+
+
+def clip_extra(source: str) -> dict:
+    return {"precision": "fp16", "source": source, "dims": {"batch": [1, 4, 16]}}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m models.export", description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -256,6 +282,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--yolo-world", help="Ultralytics YOLO-World v2 checkpoint (yolov8s-worldv2.pt)")
     p.add_argument("--mobile-sam", help="MobileSAM checkpoint (mobile_sam.pt)")
     p.add_argument("--clip", help="CLIP ViT-B/32 weights (OpenAI ViT-B-32.pt or an open_clip state dict)")
+    p.add_argument(
+        "--clip-source",
+        choices=("openai", "laion"),
+        default="openai",
+        help="where the --clip weights come from: openai (QuickGELU; what YOLO-World v2 was trained "
+        "with) or laion (open_clip LAION, plain GELU); written into the manifest",
+    )
     p.add_argument("--out", default="models", help="directory for the .onnx files and manifest.yaml")
     p.add_argument("--slots", type=int, default=DEFAULT_SLOTS, help="YOLO-World text slots (vocabulary size)")
     p.add_argument("--imgsz", type=int, default=640, help="trace size for YOLO-World (H, W stay dynamic)")
@@ -275,13 +308,27 @@ def main(argv: list[str] | None = None) -> int:
     keep = args.keep_existing
     yolo_pre = export_yolo_world(args.yolo_world, out, args.slots, args.imgsz, keep)
     enc_pre, dec_pre = export_mobile_sam(args.mobile_sam, out, keep)
-    img_pre, txt_pre = export_clip(args.clip, out, keep)
+    img_pre, txt_pre = export_clip(args.clip, out, keep, args.clip_source)
     entries = {
-        "yolo_world": describe_file("yolo_world", out / "yolo_world.onnx", out, yolo_pre, kind="open_vocab"),
-        "sam_encoder": describe_file("sam_encoder", out / "sam_encoder.onnx", out, enc_pre),
-        "sam_decoder": describe_file("sam_decoder", out / "sam_decoder.onnx", out, dec_pre),
-        "clip_image": describe_file("clip_image", out / "clip_image.onnx", out, img_pre),
-        "clip_text": describe_file("clip_text", out / "clip_text.onnx", out, txt_pre),
+        "yolo_world": describe_file(
+            "yolo_world", out / "yolo_world.onnx", out, yolo_pre, "open_vocab", yolo_extra(args.slots)
+        ),
+        "sam_encoder": describe_file(
+            "sam_encoder", out / "sam_encoder.onnx", out, enc_pre, extra={"precision": "fp32"}
+        ),
+        "sam_decoder": describe_file(
+            "sam_decoder",
+            out / "sam_decoder.onnx",
+            out,
+            dec_pre,
+            extra={"precision": "fp32", "dims": {"num_points": [2, 2, 4]}},
+        ),
+        "clip_image": describe_file(
+            "clip_image", out / "clip_image.onnx", out, img_pre, extra=clip_extra(args.clip_source)
+        ),
+        "clip_text": describe_file(
+            "clip_text", out / "clip_text.onnx", out, txt_pre, extra=clip_extra(args.clip_source)
+        ),
     }
     source = "RANDOM INIT (untrained: plumbing and latency only)" if args.random_init else "user checkpoints"
     header = (

@@ -1,14 +1,19 @@
 # The onboard models: what `python -m models.export` writes next to this file, with their signatures,
 # dtypes and preprocessing constants. sha256 is null here: the export (from your checkpoints) fills it,
 # and the runtime refuses a file whose hash or signature differs (`edge models check`).
-#   yolo_world   YOLO-World v2-s, open vocabulary: `txt_feats` holds L2-normalised CLIP text embeddings,
-#                one per slot (32 slots: goal + standing vocabulary); unused slots are zero and masked.
+#   yolo_world   YOLO-World v2-s, open vocabulary: `txt_feats` holds the L2-normalised CLIP text embeddings
+#                of the bare class names, exactly the vocabulary (N from 1 to perception.max_text_slots;
+#                text_slots: exact). A fixed-N file needs text_slots: padded (zero slots, a warning at start).
+#                text_clip: the CLIP the detector was trained with (YOLO-World v2: OpenAI ViT-B/32); the
+#                clip_text tower's source must be the same, or the runtime refuses to start.
 #                A plain fixed-vocabulary Ultralytics export works too: kind fixed_vocab, `images` only,
 #                output [1, 4+nc, anchors], class names from its metadata.
 #   sam_encoder  MobileSAM TinyViT image encoder (longest side 1024, SAM mean/std, zero pad).
 #   sam_decoder  SAM prompt decoder, the official SAM/MobileSAM ONNX signature (box corners, labels 2 and 3).
 #   clip_image   CLIP ViT-B/32 image tower, projected (224 px, bicubic, centre crop, CLIP mean/std).
 #   clip_text    CLIP ViT-B/32 text tower, projected (CLIP BPE, 77 tokens, end-of-text pooling).
+# precision: TensorRT FP16 or FP32 per model (MobileSAM's encoder is erroneous under FP16: SAM stays fp32).
+# dims: each named dimension's [min, opt, max], the TensorRT optimisation profile (one engine per model).
 version: 1
 weights: null   # the export writes where the weights came from (checkpoint names, or RANDOM INIT)
 models:
@@ -16,16 +21,20 @@ models:
     file: yolo_world.onnx
     sha256: null
     kind: open_vocab
+    text_slots: exact
+    text_clip: openai
+    precision: fp16
+    dims: {height: [320, 640, 640], width: [320, 640, 640], num_classes: [1, 8, 32]}
     inputs:
     - name: images
       shape: [1, 3, height, width]
       dtype: float32
     - name: txt_feats
-      shape: [1, 32, 512]
+      shape: [1, num_classes, 512]
       dtype: float32
     outputs:
     - name: output0
-      shape: [1, 36, anchors]
+      shape: [1, num_outputs, anchors]
       dtype: float32
     preprocess:
       pad_value: 114
@@ -34,6 +43,7 @@ models:
   sam_encoder:
     file: sam_encoder.onnx
     sha256: null
+    precision: fp32
     inputs:
     - name: image
       shape: [1, 3, 1024, 1024]
@@ -49,6 +59,8 @@ models:
   sam_decoder:
     file: sam_decoder.onnx
     sha256: null
+    precision: fp32
+    dims: {num_points: [2, 2, 4]}
     inputs:
     - name: image_embeddings
       shape: [1, 256, 64, 64]
@@ -84,6 +96,9 @@ models:
   clip_image:
     file: clip_image.onnx
     sha256: null
+    source: openai
+    precision: fp16
+    dims: {batch: [1, 4, 16]}
     inputs:
     - name: image
       shape: [batch, 3, 224, 224]
@@ -100,6 +115,9 @@ models:
   clip_text:
     file: clip_text.onnx
     sha256: null
+    source: openai
+    precision: fp16
+    dims: {batch: [1, 4, 16]}
     inputs:
     - name: tokens
       shape: [batch, 77]

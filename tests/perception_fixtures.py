@@ -60,10 +60,11 @@ def text_embeddings(names, workdir: Path) -> np.ndarray:
     return e / np.linalg.norm(e, axis=1, keepdims=True)
 
 
-def build_model_set(workdir: Path, slots: int = 8) -> Path:
+def build_model_set(workdir: Path, slots: int | None = None, clip_source: str = "openai") -> Path:
     """The five test graphs (anchors as above, embeddings of their names) and their manifest."""
     workdir.mkdir(parents=True, exist_ok=True)
-    return graphs.model_set(workdir, ANCHOR_BOXES, text_embeddings(ANCHOR_NAMES, workdir), slots)
+    embeddings = text_embeddings(ANCHOR_NAMES, workdir)
+    return graphs.model_set(workdir, ANCHOR_BOXES, embeddings, slots, clip_source)
 
 
 def frame_box(k: int) -> tuple[float, float, float, float]:

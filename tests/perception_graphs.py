@@ -84,10 +84,15 @@ def clip_image(path: Path, seed: int = 1) -> Path:
 
 
 def yolo_world(
-    path: Path, boxes_cxcywh: np.ndarray, embeddings: np.ndarray, slots: int = 8, size: int | None = None
+    path: Path,
+    boxes_cxcywh: np.ndarray,
+    embeddings: np.ndarray,
+    slots: int | None = None,
+    size: int | None = None,
 ) -> Path:
     """``boxes_cxcywh`` (A, 4) in input pixels, ``embeddings`` (A, 512) unit vectors, one per anchor;
-    ``size`` fixes the input side (default: dynamic)."""
+    ``slots`` fixes the number of text features (default: dynamic, ``num_classes``); ``size`` fixes
+    the input side (default: dynamic)."""
     a = boxes_cxcywh.shape[0]
     emb = embeddings / np.linalg.norm(embeddings, axis=1, keepdims=True)
     nodes = [
@@ -111,9 +116,9 @@ def yolo_world(
         nodes,
         [
             _vi("images", TensorProto.FLOAT, [1, 3, size or "height", size or "width"]),
-            _vi("txt_feats", TensorProto.FLOAT, [1, slots, DIM]),
+            _vi("txt_feats", TensorProto.FLOAT, [1, slots or "num_classes", DIM]),
         ],
-        [_vi("output0", TensorProto.FLOAT, [1, 4 + slots, a])],
+        [_vi("output0", TensorProto.FLOAT, [1, 4 + slots if slots else "num_outputs", a])],
         inits,
         path,
         {"kind": "open_vocab"},
@@ -216,9 +221,11 @@ def model_set(
     out: Path,
     boxes_cxcywh: np.ndarray,
     anchor_embeddings: np.ndarray,
-    slots: int = 8,
+    slots: int | None = None,
+    clip_source: str = "openai",
 ) -> Path:
-    """All five graphs and their manifest in ``out``; returns the manifest path."""
+    """All five graphs and their manifest in ``out``; returns the manifest path. ``slots``: a
+    fixed-N detector (stated ``text_slots: padded``); default the dynamic N of a real export."""
     out.mkdir(parents=True, exist_ok=True)
     yolo_world(out / "yolo_world.onnx", boxes_cxcywh, anchor_embeddings, slots)
     sam_encoder(out / "sam_encoder.onnx")
@@ -232,8 +239,14 @@ def model_set(
         "clip_image": ({"side": 224, "mean": list(CLIP_MEAN), "std": list(CLIP_STD)}, None),
         "clip_text": ({"context_length": 77}, None),
     }
+    extra = {
+        "yolo_world": {"text_clip": "openai", "text_slots": "padded" if slots else "exact"},
+        "clip_image": {"source": clip_source},
+        "clip_text": {"source": clip_source},
+    }
     entries = {
-        role: describe_file(role, out / f"{role}.onnx", out, p, kind=k) for role, (p, k) in pre.items()
+        role: describe_file(role, out / f"{role}.onnx", out, p, kind=k, extra=extra.get(role))
+        for role, (p, k) in pre.items()
     }
     write_manifest(
         out / "manifest.yaml", entries, "# test graphs (tests/perception_graphs.py)", "TEST GRAPHS"

@@ -176,10 +176,17 @@ def test_missing_rgb_is_named(perception):
         perception.perceive(PerceptionInput(None, np.zeros((H, W), np.float32), 0.0), goal, True)
 
 
-def test_vocabulary_larger_than_the_slots(manifest):
+def test_vocabulary_larger_than_the_slots(tmp_path, manifest):
     names = ",".join(f"thing{i}" for i in range(8))  # goal + 8 > 8 slots
-    p = build_perception(make_cfg("go1", **overrides(**{"perception.vocabulary": names})), manifest)
+    padded = build_model_set(tmp_path / "padded", slots=8)  # a fixed-N file, stated as padded
+    p = build_perception(make_cfg("go1", **overrides(**{"perception.vocabulary": names})), padded)
     with pytest.raises(InputError, match=r"^vocabulary: 9 names exceed the 8 text slots of yolo_world\.onnx"):
+        p.prepare_goal(Goal("object", "chair"))
+    cfg = make_cfg("go1", **overrides(**{"perception.vocabulary": names, "perception.max_text_slots": 8}))
+    p = build_perception(cfg, manifest)  # a dynamic-N file: bounded by the config
+    with pytest.raises(
+        InputError, match=r"^vocabulary: 9 names exceed the 8 text slots of perception\.max_text_slots"
+    ):
         p.prepare_goal(Goal("object", "chair"))
 
 

@@ -400,6 +400,12 @@ class PerceptionConfig:
         hi=300,
     )
     min_mask_area_px: int = param(100, "masks smaller than this are dropped", lo=0, hi=10**7)
+    max_text_slots: int = param(
+        32,
+        "most names the detector gets at once (goal + vocabulary; a dynamic-N export's range)",
+        lo=1,
+        hi=1024,
+    )
     vocabulary: str = param(
         "chair,couch,bed,toilet,tv,dining table,potted plant,sink,refrigerator,oven,microwave,"
         "bathtub,cabinet,lamp,mirror,picture,book,clock,vase,towel,shelf,desk,washing machine,fireplace",
@@ -446,7 +452,9 @@ class OnnxConfig:
         "execution providers in order of preference (tensorrt, cuda, cpu); unavailable ones fall back",
     )
     trt_cache_dir: str = param("~/.cache/anygoal/trt", "TensorRT engine and timing cache directory")
-    trt_fp16: bool = param(True, "TensorRT FP16 kernels")
+    trt_fp16: bool = param(
+        True, "TensorRT FP16 where the manifest's model entry says precision: fp16 (false: FP32 everywhere)"
+    )
     cuda_device: int = param(0, "GPU index for the CUDA and TensorRT providers", lo=0, hi=64)
     intra_op_threads: int = param(0, "threads inside one operator (0: onnxruntime's default)", lo=0, hi=256)
     inter_op_threads: int = param(1, "threads across operators", lo=0, hi=256)

@@ -7,6 +7,7 @@ the file and the manifest field) on the first problem, so a robot never starts h
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +15,10 @@ from edge.config.schema import EdgeConfig, OnnxConfig
 from edge.decision.goals import Goal
 from edge.perception.errors import ModelError, PerceptionError
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
-from edge.perception.manifest import check_files, load_manifest
+from edge.perception.manifest import check_clip_sources, check_files, load_manifest
 from edge.perception.session import load_session
+
+log = logging.getLogger("edge.perception")
 
 
 class NoPerception:
@@ -51,8 +54,11 @@ def build_perception(cfg: EdgeConfig, manifest_path: str | Path | None = None) -
 
     manifest = load_manifest(manifest_path or cfg.perception.manifest)
     problems = check_files(manifest)
-    if problems:
-        raise ModelError(problems)
+    refused, warnings = check_clip_sources(manifest)
+    if problems or refused:
+        raise ModelError(refused + problems)
+    for line in warnings:
+        log.warning("%s", line)
     m = manifest.models
     yolo = YoloWorld(m["yolo_world"], cfg.perception, cfg.onnx)
     sam = MobileSam(m["sam_encoder"], m["sam_decoder"], cfg.perception, cfg.onnx)
@@ -70,7 +76,7 @@ def check_models(manifest_path: str | Path, onnx_cfg: OnnxConfig | None = None) 
         manifest = load_manifest(manifest_path)
     except ModelError as exc:
         return exc.problems
-    problems = check_files(manifest)
+    problems = check_clip_sources(manifest)[0] + check_files(manifest)
     cpu = OnnxConfig(providers="cpu", warmup_runs=0) if onnx_cfg is None else onnx_cfg
     for spec in manifest.models.values():
         if not spec.path.is_file():

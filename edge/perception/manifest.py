@@ -7,7 +7,16 @@ line per problem; ``check_signature`` compares a loaded session with its entry. 
 both at start (``build_perception``), ``edge models check`` runs them for a person.
 
 A shape dimension is an integer (must match exactly) or a name (any size; the graph may be
-dynamic there or fixed).
+dynamic there or fixed). ``dims`` gives each named dimension its range ``[min, opt, max]``: the
+TensorRT optimisation profile, so an engine is built once per model and never rebuilt at run time.
+
+Per model also: ``precision`` (``fp16`` or ``fp32``; TensorRT only: MobileSAM's encoder is known to
+break under FP16, so the SAM models default to fp32, the detector and CLIP to fp16); the CLIP towers'
+``source`` and the detector's ``text_clip`` (``openai`` or ``laion``: YOLO-World v2 was trained on
+OpenAI ViT-B/32 text features, and another CLIP's features make its scores wrong); and the
+detector's ``text_slots`` (``exact``: a dynamic number of text features, fed exactly the vocabulary;
+``padded``: a fixed count, unused slots zero, accepted only when stated, with a warning, because
+YOLO-World's text-guided neck still sees the zero slots).
 """
 
 from __future__ import annotations
@@ -33,6 +42,16 @@ ORT_DTYPES = {
     "tensor(bool)": "bool",
 }
 YOLO_KINDS = ("open_vocab", "fixed_vocab")
+PRECISIONS = ("fp16", "fp32")
+DEFAULT_PRECISION = {
+    "yolo_world": "fp16",
+    "sam_encoder": "fp32",
+    "sam_decoder": "fp32",
+    "clip_image": "fp16",
+    "clip_text": "fp16",
+}
+CLIP_SOURCES = ("openai", "laion")
+TEXT_SLOTS = ("exact", "padded")
 
 
 @dataclass(frozen=True)
@@ -54,6 +73,10 @@ class ModelSpec:
     outputs: tuple[TensorSpec, ...]
     preprocess: dict[str, Any] = field(default_factory=dict)
     kind: str | None = None  # yolo_world only: open_vocab (txt_feats input) or fixed_vocab
+    precision: str = "fp32"
+    clip_source: str | None = None  # clip towers: their source; yolo_world: the CLIP it was trained on
+    text_slots: str | None = None  # yolo_world open_vocab: exact (dynamic N) or padded (fixed N)
+    dims: dict[str, tuple[int, int, int]] = field(default_factory=dict)  # name -> (min, opt, max)
 
     def input(self, name: str) -> TensorSpec:
         return next(t for t in self.inputs if t.name == name)
@@ -115,6 +138,18 @@ def load_manifest(path: str | Path) -> Manifest:
         pre = entry.get("preprocess") or {}
         if not isinstance(pre, dict):
             raise ModelError(f"{where}.preprocess: expected a mapping, got {pre!r}")
+        precision = entry.get("precision", DEFAULT_PRECISION[role])
+        if precision not in PRECISIONS:
+            raise ModelError(f"{where}.precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+        source_key = "text_clip" if role == "yolo_world" else "source"
+        source = entry.get(source_key)
+        if source is not None and source not in CLIP_SOURCES:
+            raise ModelError(
+                f"{where}.{source_key}: expected one of {', '.join(CLIP_SOURCES)}, got {source!r}"
+            )
+        slots = entry.get("text_slots")
+        if slots is not None and slots not in TEXT_SLOTS:
+            raise ModelError(f"{where}.text_slots: expected one of {', '.join(TEXT_SLOTS)}, got {slots!r}")
         models[role] = ModelSpec(
             role=role,
             path=(path.parent / str(entry["file"])).resolve(),
@@ -123,8 +158,57 @@ def load_manifest(path: str | Path) -> Manifest:
             outputs=tuple(_tensor(f"{where}.outputs[{i}]", t) for i, t in enumerate(entry["outputs"])),
             preprocess=dict(pre),
             kind=kind,
+            precision=precision,
+            clip_source=source if role in ("yolo_world", "clip_image", "clip_text") else None,
+            text_slots=slots,
+            dims=_dims(f"{where}.dims", entry.get("dims")),
         )
     return Manifest(path, models, str(doc.get("weights") or "unknown"))
+
+
+def _dims(where: str, doc: Any) -> dict[str, tuple[int, int, int]]:
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ModelError(f"{where}: expected a mapping of dimension name -> [min, opt, max], got {doc!r}")
+    out = {}
+    for name, rng in doc.items():
+        ok = isinstance(rng, list) and len(rng) == 3 and all(type(v) is int and v > 0 for v in rng)
+        if not ok or not rng[0] <= rng[1] <= rng[2]:
+            raise ModelError(
+                f"{where}.{name}: expected [min, opt, max] positive integers in order, got {rng!r}"
+            )
+        out[str(name)] = (rng[0], rng[1], rng[2])
+    return out
+
+
+def check_clip_sources(manifest: Manifest) -> tuple[list[str], list[str]]:
+    """(problems, warnings): the detector's text features must come from the CLIP it was trained
+    with (a refusal otherwise); a matcher CLIP of another source only weakens matching (a warning)."""
+    m = manifest.models
+    want = m["yolo_world"].clip_source if m["yolo_world"].kind == "open_vocab" else None
+    problems, warnings = [], []
+    if want is None:
+        return problems, warnings
+    text = m["clip_text"].clip_source
+    if text is None:
+        warnings.append(
+            f"{manifest.path}: models.clip_text.source is not stated; assuming it is models.yolo_world."
+            f"text_clip ({want!r}) (re-export with python -m models.export --clip-source)"
+        )
+    elif text != want:
+        problems.append(
+            f"{manifest.path}: models.clip_text.source = {text!r} but models.yolo_world.text_clip = "
+            f"{want!r}: the detector's text features must come from the CLIP it was trained with "
+            f"(export the CLIP with --clip-source {want})"
+        )
+    image = m["clip_image"].clip_source
+    if image is not None and image != want:
+        warnings.append(
+            f"{manifest.path}: models.clip_image.source = {image!r} differs from the detector's CLIP "
+            f"({want!r}): matching and relevance use another embedding space than detection"
+        )
+    return problems, warnings
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -201,8 +285,10 @@ def describe_file(
     manifest_dir: Path,
     preprocess: dict[str, Any] | None = None,
     kind: str | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """A manifest entry read off a real file: its sha256 and the signature onnxruntime sees."""
+    """A manifest entry read off a real file: its sha256 and the signature onnxruntime sees;
+    ``extra`` adds the fields the file cannot say (precision, source, text_slots, dims)."""
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
@@ -226,6 +312,7 @@ def describe_file(
     entry["inputs"] = tensors(sess.get_inputs())
     entry["outputs"] = tensors(sess.get_outputs())
     entry["preprocess"] = dict(preprocess or {})
+    entry.update(extra or {})
     return entry
 
 

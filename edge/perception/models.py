@@ -52,8 +52,11 @@ class Detections:
 
 class YoloWorld:
     """``open_vocab``: inputs (images, text features (1, N, 512)), the vocabulary set at run time
-    from CLIP text embeddings, unused slots masked in decoding. ``fixed_vocab``: a plain
-    Ultralytics export (images only), class names from its metadata."""
+    from CLIP text embeddings. With a dynamic N (manifest ``text_slots: exact``) the graph gets
+    exactly the vocabulary's features, as Ultralytics' ``set_classes`` gives the model; a fixed-N
+    file is accepted only with ``text_slots: padded`` (unused slots zero, masked in decoding, with a
+    warning: the text-guided neck still sees them, so scores differ from the exact vocabulary).
+    ``fixed_vocab``: a plain Ultralytics export (images only), class names from its metadata."""
 
     def __init__(self, spec: ModelSpec, pcfg: PerceptionConfig, ocfg: OnnxConfig):
         self.spec, self.cfg = spec, pcfg
@@ -82,14 +85,27 @@ class YoloWorld:
                 raise ModelError(f"{spec.path}: an open_vocab YOLO-World needs a text-feature input")
             self.text_name = spec.inputs[1].name
             shape = next(i.shape for i in ins if i.name == self.text_name)
-            self.slots = _static(shape[1]) or _static(spec.inputs[1].shape[1])
+            fixed = _static(shape[1]) or _static(spec.inputs[1].shape[1])
             self.dim = _static(shape[2]) or 512
-            if self.slots is None:
+            self.exact = fixed is None
+            if self.exact:
+                self.slots = pcfg.max_text_slots
+            elif spec.text_slots == "padded":
+                self.slots = fixed
+                log.warning(
+                    "%s: %d fixed text slots, zero-padded (models.yolo_world.text_slots: padded): scores "
+                    "differ from the vocabulary alone; export with a dynamic N (python -m models.export)",
+                    spec.path.name,
+                    fixed,
+                )
+            else:
                 raise ModelError(
-                    f"{spec.path}: text-feature input '{self.text_name}' needs a fixed slot count"
+                    f"{spec.path}: text-feature input '{self.text_name}' has a fixed {fixed} slots: "
+                    "export it with a dynamic count (python -m models.export), or state "
+                    "models.yolo_world.text_slots: padded to accept zero padding"
                 )
             self.names: tuple[str, ...] = ()
-            self._feats = np.zeros((1, self.slots, self.dim), dtype=np.float32)
+            self._feats = np.zeros((1, 1 if self.exact else self.slots, self.dim), dtype=np.float32)
         else:
             self.names = self._fixed_names()
             self.slots = len(self.names)
@@ -122,9 +138,10 @@ class YoloWorld:
                     f"fixed-vocabulary detector {self.spec.path.name}"
                 )
         elif len(names) > self.slots:
+            where = "perception.max_text_slots" if self.exact else f"{self.spec.path.name}"
             raise InputError(
-                f"vocabulary: {len(names)} names exceed the {self.slots} text slots of "
-                f"{self.spec.path.name} (shorten perception.vocabulary or export more slots)"
+                f"vocabulary: {len(names)} names exceed the {self.slots} text slots of {where} "
+                "(shorten perception.vocabulary or allow more slots)"
             )
 
     def set_vocabulary(self, names: list[str], text_features: np.ndarray | None) -> None:
@@ -132,7 +149,7 @@ class YoloWorld:
         stay zero and are masked in decoding. Fixed vocabulary: the names select classes."""
         self.validate_vocabulary(names)
         if self.open_vocab:
-            feats = np.zeros((1, self.slots, self.dim), dtype=np.float32)
+            feats = np.zeros((1, len(names) if self.exact else self.slots, self.dim), dtype=np.float32)
             feats[0, : len(names)] = l2_normalise(text_features)
             self._feats = feats
             self._active = list(range(len(names)))

@@ -1,9 +1,10 @@
 """The robot's perception: YOLO-World boxes -> MobileSAM masks -> CLIP match scores and relevance.
 
 Per goal (``prepare_goal``): the vocabulary is the goal's category plus the standing vocabulary
-(``perception.vocabulary``), embedded once by the CLIP text tower (cached per name), so a new goal
-costs text passes, never a new model. The goal itself is embedded (text for object and
-description goals, the photo for image goals) into ``Goal.embedding``.
+(``perception.vocabulary``), embedded once by the CLIP text tower (cached per name) as bare names,
+as YOLO-World's text slots expect, so a new goal costs text passes, never a new model. The goal
+itself is embedded (text for object and description goals, the photo for image goals) into
+``Goal.embedding``.
 
 Per frame (``perceive``):
 - relevance: CLIP image embedding of the whole view against the goal embedding, cosine mapped to
@@ -155,7 +156,9 @@ class OnnxPerception:
         if not self.yolo.open_vocab:  # the standing vocabulary is a wish list; the goal is not
             names = [n for n in names if n == label or n in self.yolo.names]
         self.yolo.validate_vocabulary(names)
-        feats = self.clip.embed_texts([self._prompt(n) for n in names]) if self.yolo.open_vocab else None
+        # The detector's slots get the bare names (what Ultralytics' set_classes embeds, and what
+        # YOLO-World's confidence threshold assumes); the prompt template is CLIP's own matching.
+        feats = self.clip.embed_texts(names) if self.yolo.open_vocab else None
         self.yolo.set_vocabulary(names, feats)
         if goal.modality == "image":
             emb = self.clip.embed_images([goal_image(goal)])[0]

@@ -3,12 +3,16 @@
 Providers come from ``onnx.providers`` in order of preference. One this onnxruntime build does
 not have is skipped, and the log says why; one that is present but fails to initialise (no GPU,
 missing CUDA libraries) is caught the same way by comparing what the session actually got.
-TensorRT gets an engine cache directory (the first start on a robot builds the engines, later
-starts load them) and FP16.
+TensorRT gets, per model, the manifest's precision (FP16 only where the model's entry says fp16
+and ``onnx.trt_fp16`` allows it) and an explicit optimisation profile for every dynamic input (the
+manifest's ``dims`` ranges), so each engine is built once and never rebuilt at run time. Each model
+has a cache folder of its own keyed by its sha256, precision and profile: a new file, precision or
+profile builds a new engine instead of onnxruntime rebuilding (or wrongly reusing) a shared cache.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -40,10 +44,62 @@ def parse_providers(text: str) -> list[str]:
     return names
 
 
-def provider_chain(cfg: OnnxConfig, available: list[str] | None = None) -> list[tuple[str, dict[str, Any]]]:
-    """The providers to ask for, with their options, after dropping the unavailable ones (logged).
+def profile_shapes(spec: ModelSpec) -> tuple[str, str, str] | None:
+    """TensorRT's ``trt_profile_min_shapes`` / ``opt`` / ``max`` strings for ``spec``'s dynamic inputs
+    (``name:1x3x320x320,...``), or None when every input is static. ModelError names a dynamic
+    dimension without a range in the manifest."""
+    parts: list[list[str]] = [[], [], []]
+    for t in spec.inputs:
+        if all(isinstance(d, int) for d in t.shape):
+            continue
+        dims: list[tuple[int, int, int]] = []
+        for d in t.shape:
+            if isinstance(d, int):
+                dims.append((d, d, d))
+            elif d in spec.dims:
+                dims.append(spec.dims[d])
+            else:
+                raise ModelError(
+                    f"{spec.path}: input {t.name} dimension {d!r} has no range (models.{spec.role}.dims."
+                    f"{d}: [min, opt, max]); TensorRT needs one to build the engine once"
+                )
+        for k in range(3):
+            parts[k].append(f"{t.name}:" + "x".join(str(r[k]) for r in dims))
+    if not parts[0]:
+        return None
+    return ",".join(parts[0]), ",".join(parts[1]), ",".join(parts[2])
 
-    CPU always closes the chain, so a GPU build on a machine without a GPU still runs.
+
+def tensorrt_options(cfg: OnnxConfig, spec: ModelSpec | None) -> dict[str, Any]:
+    """The TensorRT provider options of one model's session."""
+    fp16 = cfg.trt_fp16 and (spec is None or spec.precision == "fp16")
+    root = Path(cfg.trt_cache_dir).expanduser()
+    opts: dict[str, Any] = {"device_id": cfg.cuda_device, "trt_fp16_enable": fp16}
+    cache = root
+    if spec is not None:
+        shapes = profile_shapes(spec)
+        if shapes is not None:
+            opts["trt_profile_min_shapes"], opts["trt_profile_opt_shapes"], opts["trt_profile_max_shapes"] = (
+                shapes
+            )
+        digest = hashlib.sha256(repr((spec.sha256, "fp16" if fp16 else "fp32", shapes)).encode()).hexdigest()
+        cache = root / f"{spec.role}-{digest[:16]}"
+    cache.mkdir(parents=True, exist_ok=True)
+    opts.update(
+        trt_engine_cache_enable=True,
+        trt_engine_cache_path=str(cache),
+        trt_timing_cache_enable=True,
+        trt_timing_cache_path=str(root),
+    )
+    return opts
+
+
+def provider_chain(
+    cfg: OnnxConfig, available: list[str] | None = None, spec: ModelSpec | None = None
+) -> list[tuple[str, dict[str, Any]]]:
+    """The providers to ask for, with their options (per model with ``spec``), after dropping the
+    unavailable ones (logged). CPU always closes the chain, so a GPU build on a machine without
+    a GPU still runs.
     """
     available = ort.get_available_providers() if available is None else available
     chain: list[tuple[str, dict[str, Any]]] = []
@@ -58,16 +114,7 @@ def provider_chain(cfg: OnnxConfig, available: list[str] | None = None) -> list[
             continue
         opts: dict[str, Any] = {}
         if short == "tensorrt":
-            cache = str(Path(cfg.trt_cache_dir).expanduser())
-            Path(cache).mkdir(parents=True, exist_ok=True)
-            opts = {
-                "device_id": cfg.cuda_device,
-                "trt_fp16_enable": cfg.trt_fp16,
-                "trt_engine_cache_enable": True,
-                "trt_engine_cache_path": cache,
-                "trt_timing_cache_enable": True,
-                "trt_timing_cache_path": cache,
-            }
+            opts = tensorrt_options(cfg, spec)
         elif short == "cuda":
             opts = {"device_id": cfg.cuda_device}
         chain.append((name, opts))
@@ -90,7 +137,7 @@ def load_session(spec: ModelSpec, cfg: OnnxConfig) -> ort.InferenceSession:
     path = spec.path
     if not path.is_file():
         raise ModelError(f"{path}: missing (manifest models.{spec.role}.file)")
-    chain = provider_chain(cfg)
+    chain = provider_chain(cfg, spec=spec)
     try:
         sess = ort.InferenceSession(
             str(path),
