@@ -219,7 +219,7 @@ class ActuationConfig:
 
 @dataclass(frozen=True)
 class RosConfig:
-    """The ROS 2 node: names, frames and topics (standard message types; README, "ROS 2")."""
+    """The ROS 2 node: names, frames and topics (standard message types; docs/ros.md)."""
 
     node_name: str = param("anygoal_edge", "ROS 2 node name")
     namespace: str = param("", "node namespace ('' = global topic names)")
@@ -638,7 +638,7 @@ class GoalsConfig:
 @dataclass(frozen=True)
 class TeamConfig:
     """A decentralized team across machines (edge/team): each robot its own process, talking only
-    over ROS 2 DDS (map deltas, frontier claims, goal events, heartbeats; README, "Team").
+    over ROS 2 DDS (map deltas, frontier claims, goal events, heartbeats; docs/team.md).
 
     Frames: every robot maps in one shared world frame. ``frame: mocap`` (the paper's deployment)
     takes poses as given, already in the motion-capture frame; ``frame: initial_pose`` (as ROS's

@@ -4,7 +4,7 @@ Pure functions: no rclpy, no node. Every builder passes every field, so the same
 live node (rclpy classes) and the MCAP recorder (rosbags classes). Readers accept either kind of
 message (attribute access only; arrays through the buffer protocol).
 
-Where the paper's stack used custom types, the standard ones used instead (README, "ROS 2"):
+Where the paper's stack used custom types, the standard ones used instead (docs/ros.md):
 
 | paper                                  | here                                                    |
 |----------------------------------------|---------------------------------------------------------|

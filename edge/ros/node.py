@@ -2,7 +2,7 @@
 
 One node in a context of its own, spun by an executor on a thread of its own. rclpy callbacks
 hand samples to the asyncio loop through ``ThreadBridge`` (newest wins); sinks and event hooks
-are called on the loop thread and only publish. Message types are standard (README, "ROS 2"):
+are called on the loop thread and only publish. Message types are standard (docs/ros.md):
 
 | direction | topic (``ros`` config)          | type                                   |
 |-----------|---------------------------------|----------------------------------------|

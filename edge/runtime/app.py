@@ -199,7 +199,7 @@ class _Submitter:
 
 
 def _open_team(cfg: EdgeConfig, args):
-    """With ``team.enabled``: this robot's end of the team over ROS 2 DDS (edge/team; README, "Team"),
+    """With ``team.enabled``: this robot's end of the team over ROS 2 DDS (edge/team; docs/team.md),
     on a node of its own; None for a lone robot."""
     if not cfg.team.enabled:
         return None
