@@ -30,7 +30,8 @@ from typing import Any
 import yaml
 
 from calibration import analysis, plots
-from calibration.readers import CalibrationError, open_run
+from calibration.readers import CalibrationError
+from calibration.runs import open_run
 from edge.config.loader import ConfigError, load, load_file, profile_names, to_yaml
 from edge.decision.stop_evidence import FEATURES
 

@@ -12,7 +12,7 @@ outcome, optional ``truth``.
 Readers: ``HarnessRun`` (a ``sim_harness run`` output directory), ``Recording`` (a parity
 recording, or any directory with ``meta.json`` + ``events.jsonl``) and ``McapRun``
 (``calibration/mcap_run.py``: the robot's ``edge run --record`` MCAP). Each has the same methods and
-an ``accepts`` test.
+an ``accepts`` test; ``calibration/runs.py``'s ``open_run`` picks one. This module imports neither.
 """
 
 from __future__ import annotations
@@ -263,23 +263,3 @@ class Recording:
 
     def outcome(self) -> dict[str, Any] | None:
         return None  # a recording does not know whether its STOPs succeeded
-
-
-READERS: list[type] = [HarnessRun, Recording]
-
-
-def open_run(path: str | Path) -> RunReader:
-    from calibration.mcap_run import McapRun  # it imports this module's CalibrationError
-
-    p = Path(path)
-    if not p.exists():
-        raise CalibrationError(f"{p}: no such file or directory")
-    for reader in (*READERS, McapRun):
-        if reader.accepts(p):
-            return reader(p)
-    if (p / "recording").is_dir() and Recording.accepts(p / "recording"):
-        return Recording(p / "recording")
-    raise CalibrationError(
-        f"{p}: neither a harness output (decisions.jsonl: rerun with this version of sim_harness), "
-        "a recording (meta.json + events.jsonl) nor an MCAP recording (edge run --record)"
-    )

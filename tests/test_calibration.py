@@ -412,7 +412,7 @@ def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
     from mcap_helpers import SeededJudge, record_sim, rewrite
 
     from calibration.mcap_run import McapRun
-    from calibration.readers import open_run
+    from calibration.runs import open_run
     from edge.runtime.recording_mcap import read_recording
 
     class MarkingJudge(SeededJudge):  # says which frontiers it lettered, as VLMJudge does
