@@ -99,7 +99,7 @@ def bandwidth(cfg, episodes, agents: int, max_steps: int):
 
 def propagation(cfg, deltas: list[bytes], limit: int) -> list[float]:
     """ms from robot A's publication to the tiles being in robot B's map, over DDS on loopback."""
-    from edge.team.ros_transport import RosTransport
+    from edge.ros.team_transport import RosTransport
 
     t = cfg.team
     pre = f"/bench_team_{os.getpid()}"

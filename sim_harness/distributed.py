@@ -98,9 +98,9 @@ def wait_for_peers(member, peers: set[str], timeout_s: float) -> bool:
 
 def robot_main(args: argparse.Namespace) -> int:
     """One robot process: every episode, in order, as agent ``args.index`` of ``args.agents``."""
+    from edge.ros.team_transport import RosTransport
     from edge.runtime.sim import run_episode
     from edge.team.member import TeamMember
-    from edge.team.ros_transport import RosTransport
     from sim_harness.cli import _backend, _preset, _run_config, select_episodes
     from sim_harness.runner import RunOptions
 

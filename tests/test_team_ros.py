@@ -17,8 +17,8 @@ from test_tiles import ROOM
 
 from edge.geometry.transforms import Pose2D
 from edge.mapping.mapper import Mapper
+from edge.ros.team_transport import RosTransport
 from edge.team.link import TeamLink
-from edge.team.ros_transport import RosTransport
 
 
 def _cfg(robot: str):

@@ -206,8 +206,8 @@ def _open_team(cfg: EdgeConfig, args):
     if args.no_ros:
         raise MiddlewareError("team.enabled: the team talks over ROS 2 DDS; it cannot run with --no-ros")
     try:
+        from edge.ros.team_transport import RosTransport
         from edge.team.member import TeamMember
-        from edge.team.ros_transport import RosTransport
     except ImportError as exc:
         raise MiddlewareError(f"team.enabled: ROS 2 is unavailable ({exc}); install 'ros'") from None
     member = TeamMember(cfg, RosTransport(cfg))

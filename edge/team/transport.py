@@ -1,5 +1,5 @@
 """How team messages travel: a ``Transport`` sends bytes on one of four channels and hands back what
-arrived. ``RosTransport`` (edge/team/ros_transport.py) is the real one; ``MemoryBus`` connects links in
+arrived. ``RosTransport`` (edge/ros/team_transport.py) is the real one; ``MemoryBus`` connects links in
 one process for tests, with a fault injector that drops a share of the messages of chosen channels.
 """
 

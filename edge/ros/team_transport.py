@@ -13,6 +13,7 @@ the same four topics; a robot ignores its own messages.
 
 The node lives in its own rclpy context and executor thread (``edge.ros.node.RosNode``);
 callbacks only queue the bytes (``Inbox``), the runtime's step takes them in (``TeamLink.poll``).
+This is the ROS side of edge/team, so it lives here: edge/team stays below edge/ros.
 """
 
 from __future__ import annotations
