@@ -32,18 +32,14 @@ from _baseline import skfmm_240_ms
 
 from edge.config.loader import load_profile
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import (
-    BUNDLED_EPISODES,
-    BUNDLED_SCENES,
-    build_parser,
-    select_episodes,
-    setup_run,
-    worker_args,
-)
+from sim_harness.cli import build_parser, worker_args
 from sim_harness.episodes import load_episodes
 from sim_harness.parallel import EpisodePool
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.perception_models import DEFAULT_PRESET, PRESETS
-from sim_harness.runner import RunOptions, build_perception, goal_for, run, run_episode
+from sim_harness.run_setup import select_episodes, setup_run
+from sim_harness.runner import RunOptions, build_perception, goal_for, run_episode
+from sim_harness.serial import run
 from sim_harness.sim_perception import SimFrame
 
 

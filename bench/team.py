@@ -35,8 +35,8 @@ from edge.team.link import TeamLink
 from edge.team.protocol import decode, encode
 from edge.team.transport import MemoryBus
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import load_episodes
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import EpisodeSim, RunOptions
 from sim_harness.team import Team
 

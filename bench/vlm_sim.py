@@ -22,9 +22,10 @@ from pathlib import Path
 
 from edge.config.loader import load_profile
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import load_episodes
-from sim_harness.runner import RunOptions, run
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
+from sim_harness.runner import RunOptions
+from sim_harness.serial import run
 from sim_harness.sim_vlm import SimVLM, SimVLMParams
 
 

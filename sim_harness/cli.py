@@ -3,25 +3,22 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import gzip
 import json
 import sys
 from pathlib import Path
 
-from edge.config.loader import ConfigError, load
-from sim_harness.episodes import EpisodeError, load_episodes, write_split
+from edge.config.loader import ConfigError
+from sim_harness.episodes import EpisodeError, write_split
 from sim_harness.metrics import json_safe
-from sim_harness.perception_models import DEFAULT_PRESET, PRESETS, RELEVANCE_MODES, make_preset
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
+from sim_harness.perception_models import DEFAULT_PRESET, PRESETS, RELEVANCE_MODES
+from sim_harness.run_setup import select_episodes, setup_run
 from sim_harness.scene import SceneError
-
-DATA = Path(__file__).parent / "data"
-BUNDLED_EPISODES = DATA / "episodes" / "bundled" / "bundled.json.gz"
-BUNDLED_SCENES = DATA / "scenes"
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sim_harness.runner import run
+    from sim_harness.serial import run
 
     if args.distributed:
         from sim_harness.distributed import cmd_run_distributed
@@ -119,49 +116,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def select_episodes(args) -> list:
-    """The episodes the run's arguments select (before ``--shard``)."""
-    episodes = load_episodes(args.episodes)
-    if args.per_scene is not None:
-        episodes = first_per_scene(episodes, args.per_scene)
-    return episodes if args.limit is None else episodes[: args.limit]
-
-
-def setup_run(args):
-    """The config, run options, backend, perception and VLM endpoint the run's arguments describe.
-    Each ``--workers`` process builds its own with this, from the same arguments."""
-    from sim_harness.runner import RunOptions
-
-    cfg = _run_config(args)
-    preset = _preset(args)
-    vlm = None
-    if args.vlm:
-        from sim_harness.sim_vlm import open_vlm
-
-        vlm = open_vlm(args.vlm)
-        cfg = vlm.configure(cfg)
-    perception = None
-    if args.perception == "onnx":  # the real models on rendered RGB (random weights: plumbing + latency)
-        from edge.perception import build_perception
-
-        cfg = dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, backend="onnx"))
-        perception = build_perception(cfg)
-    backend = _backend(args, cfg)
-    opts = RunOptions(
-        agents=args.agents, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=preset
-    )
-    return cfg, opts, backend, perception, vlm
-
-
-def _run_config(args: argparse.Namespace):
-    """The profile with the run's policy and memory switches."""
-    cfg = load(args.profile)
-    cfg = dataclasses.replace(cfg, decision=dataclasses.replace(cfg.decision, policy=args.policy))
-    if args.no_memory:
-        cfg = dataclasses.replace(cfg, memory=dataclasses.replace(cfg.memory, enabled=False))
-    return cfg
-
-
 def worker_args(args) -> dict:
     """The run's arguments as plain values: what a worker process gets to rebuild the run."""
     return {k: v for k, v in vars(args).items() if k != "func"}
@@ -177,41 +131,6 @@ def parse_shard(text: str) -> tuple[int, int]:
     if not sep or n < 1 or not 0 <= i < n:
         raise ValueError(f"--shard: expected i/n with 0 <= i < n (e.g. 0/4), got {text!r}")
     return i, n
-
-
-def first_per_scene(episodes: list, k: int) -> list:
-    """The first ``k`` episodes of every scene, in file order."""
-    seen: dict[str, int] = {}
-    out = []
-    for e in episodes:
-        if seen.get(e.scene_id, 0) < k:
-            out.append(e)
-            seen[e.scene_id] = seen.get(e.scene_id, 0) + 1
-    return out
-
-
-def _preset(args):
-    overrides = list(args.perception_param or [])
-    for flag in ("miss_rate", "false_positive_rate"):
-        value = getattr(args, flag)
-        if value is not None:
-            if args.perception_model != "ideal":
-                raise ValueError(
-                    f"--{flag.replace('_', '-')} applies to --perception-model ideal; the simulated "
-                    "models set recall and false positives through --perception-param detector.KEY=VALUE"
-                )
-            overrides.append(f"{flag}={value}")
-    return make_preset(args.perception_model, overrides, args.relevance)
-
-
-def _backend(args, cfg):
-    if args.backend == "habitat":
-        from sim_harness.habitat_backend import HabitatBackend
-
-        return HabitatBackend(cfg, args.scenes)
-    from sim_harness.backend import BuiltinBackend
-
-    return BuiltinBackend(cfg, args.scenes)
 
 
 def _cmd_merge(args: argparse.Namespace) -> int:

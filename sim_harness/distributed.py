@@ -101,14 +101,14 @@ def robot_main(args: argparse.Namespace) -> int:
     from edge.ros.team_transport import RosTransport
     from edge.runtime.sim import run_episode
     from edge.team.member import TeamMember
-    from sim_harness.cli import _backend, _preset, _run_config, select_episodes
+    from sim_harness.run_setup import run_backend, run_config, run_preset, select_episodes
     from sim_harness.runner import RunOptions
 
-    cfg = _run_config(args)
+    cfg = run_config(args)
     episodes = select_episodes(args)
-    backend = AgentView(_backend(args, cfg), args.index, args.agents)
+    backend = AgentView(run_backend(args, cfg), args.index, args.agents)
     opts = RunOptions(
-        agents=1, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=_preset(args)
+        agents=1, rule=args.rule, seed=args.seed, max_steps=args.max_steps, perception=run_preset(args)
     )
     out = Path(args.out)
     first = args.first_episode  # > 0 or a rejoin: a restarted robot picks up where the team is
@@ -212,7 +212,7 @@ def collect(out: Path) -> tuple[list[SubtaskOutcome], list[dict]]:
 
 def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
     """Start ``args.agents`` robot processes, wait for them, merge and write the results."""
-    from sim_harness.cli import _preset
+    from sim_harness.run_setup import run_preset
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -224,7 +224,7 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
     env[RUN_ENV] = f"p{os.getpid()}"  # topics of this run only, whatever else shares the domain
 
     def start(i: int, extra: tuple[str, ...] = (), suffix: str = ""):
-        cmd = [sys.executable, "-m", "sim_harness.distributed", "robot", "--index", str(i), *extra, *forward]
+        cmd = [sys.executable, "-m", "sim_harness.robot_process", "--index", str(i), *extra, *forward]
         log = (out / f"{robot_id(i)}{suffix}.log").open("w")
         return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT), log
 
@@ -261,7 +261,7 @@ def run_distributed(args: argparse.Namespace, forward: list[str]) -> dict:
         for k, v in t["drops"].items():
             drops[k] = drops.get(k, 0) + v
     metrics["run"] = {
-        "perception": _preset(args).describe(),
+        "perception": run_preset(args).describe(),
         "vlm": "none (UCB only)",
         "policy": args.policy,
         "agents": args.agents,
@@ -320,23 +320,3 @@ def cmd_run_distributed(args: argparse.Namespace) -> int:
         f"{Path(args.out) / 'metrics.json'}, logs {Path(args.out) / 'robot*.log'}"
     )
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    from sim_harness.cli import build_parser
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if len(argv) < 3 or argv[0] != "robot" or argv[1] != "--index":
-        print("usage: python -m sim_harness.distributed robot --index I [run options]", file=sys.stderr)
-        return 2
-    index, rest = int(argv[2]), argv[3:]
-    first, attempt = 0, 0
-    if rest[:1] == ["--first-episode"]:
-        first, attempt, rest = int(rest[1]), 1, rest[2:]
-    args = build_parser().parse_args(["run", *rest])
-    args.index, args.first_episode, args.attempt = index, first, attempt
-    return robot_main(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

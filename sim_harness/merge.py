@@ -193,7 +193,7 @@ def merge(dirs: list[Path], out: Path) -> dict:
     """Merge shard result directories into ``out``; returns the merged metrics."""
     from edge.config.schema import EdgeConfig
     from sim_harness.decision_log import RunLog
-    from sim_harness.runner import _metrics, _Results, _write_json
+    from sim_harness.serial import _metrics, _Results, _write_json
 
     if not dirs:
         raise MergeError("no shard directories given")

@@ -1,14 +1,14 @@
 """``sim_harness run --workers K``: episodes in a pool of K spawned processes.
 
 Each worker rebuilds the run from the run's command-line arguments (plain values: strings, numbers,
-lists) with the same ``cli.setup_run`` the serial run uses: its own config, backend, perception and,
+lists) with the same ``run_setup.setup_run`` the serial run uses: its own config, backend, perception and,
 for ``--vlm sim``, its own simulated VLM server (the simulated model answers as a pure function of
 the prompt, so every server answers alike). A job names an episode by (scene id, episode id); the
 worker runs it with ``runner.run_episode`` exactly as the serial loop does, draws the episode's
 picture itself, and hands back one JSON text: the subtask outcomes, the error if any, the episode's
 decision-log lines (``decisions``, ``detections``, ``confirms``) as written text, and the counts
 behind the run's decision summary. Nothing else crosses the process boundary, in either direction:
-no objects, no pickled state. ``runner.run`` puts the records back in episode order, so the files
+no objects, no pickled state. ``serial.run`` puts the records back in episode order, so the files
 are those of a serial run.
 
 Workers ignore SIGINT: Ctrl-C reaches the parent, which keeps every finished episode and ends the
@@ -61,7 +61,7 @@ def _ignore_sigint() -> None:
 
 
 def _build(args: dict) -> dict:
-    from sim_harness.cli import select_episodes, setup_run
+    from sim_harness.run_setup import select_episodes, setup_run
 
     ns = argparse.Namespace(**args)
     cfg, opts, backend, perception, vlm = setup_run(ns)

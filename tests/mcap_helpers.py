@@ -17,8 +17,8 @@ from edge.runtime.pipeline import Runtime
 from edge.runtime.recording_mcap import McapRecorder
 from edge.runtime.sim import SimEpisodeIO
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import load_episodes
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import EpisodeSim, RunOptions
 
 DATA = Path(__file__).parent / "data"

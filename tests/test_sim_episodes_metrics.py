@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from helpers import goat_goal as _goal
 
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import EpisodeError, load_episodes, write_split
 from sim_harness.generator import generate_episodes, generate_scene
 from sim_harness.metrics import SPL, DistanceToGoal, SoftSPL, SubtaskOutcome, aggregate, outcome_kind
 from sim_harness.oracle import OracleConfig, OraclePerception
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.scene import load_scene
 
 

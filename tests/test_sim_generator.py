@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from sim_harness.cli import BUNDLED_SCENES
 from sim_harness.generator import generate_scene
+from sim_harness.paths import BUNDLED_SCENES
 from sim_harness.scene import scene_from_dict
 
 

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from sim_harness.cli import BUNDLED_SCENES, main
+from sim_harness.cli import main
+from sim_harness.paths import BUNDLED_SCENES
 from tests.sim_helpers import small_profile
 
 FILES = (

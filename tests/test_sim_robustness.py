@@ -10,6 +10,7 @@ import json
 import pytest
 
 import sim_harness.runner as runner
+import sim_harness.serial as serial
 from sim_harness.cli import main
 from tests.sim_helpers import small_profile
 
@@ -60,7 +61,7 @@ def runs(tmp_path_factory):
             ran.append(ep.episode_id)
             return real(ep, *a, **kw)
 
-        mp.setattr(runner, "run_episode", counting)
+        mp.setattr(serial, "run_episode", counting)
         rc_resume = main([*args, "--resume", str(cut)])
     finally:
         mp.undo()

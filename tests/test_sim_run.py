@@ -93,8 +93,8 @@ def test_replay_cli_exit_codes(recorded_run):
 
 def test_two_agents_each_drive_and_share_one_map():
     from sim_harness.backend import BuiltinBackend
-    from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
     from sim_harness.episodes import load_episodes
+    from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
     from sim_harness.runner import EpisodeSim, RunOptions
     from sim_harness.team import Team
 
@@ -195,8 +195,8 @@ def test_view_point_distances_recompute_missing_view_points():
     import dataclasses
 
     from sim_harness.backend import BuiltinBackend
-    from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
     from sim_harness.episodes import load_episodes
+    from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 
     cfg = load_profile("sim_goat")
     ep = load_episodes(BUNDLED_EPISODES)[0]
@@ -246,8 +246,9 @@ def test_results_table_row_matches_metrics(recorded_run):
 
 
 def test_per_scene_takes_the_first_episodes_of_every_scene():
-    from sim_harness.cli import BUNDLED_EPISODES, first_per_scene
     from sim_harness.episodes import load_episodes
+    from sim_harness.paths import BUNDLED_EPISODES
+    from sim_harness.run_setup import first_per_scene
 
     eps = load_episodes(BUNDLED_EPISODES)
     one = first_per_scene(eps, 1)

@@ -18,9 +18,10 @@ from edge.config import load_profile
 from edge.decision.scoring import minmax
 from edge.decision.stop_evidence import posterior
 from edge.mapping.value_map import ucb
-from sim_harness.cli import BUNDLED_EPISODES, main
+from sim_harness.cli import main
 from sim_harness.episodes import load_episodes
 from sim_harness.frames import hab_to_map_xy
+from sim_harness.paths import BUNDLED_EPISODES
 from sim_harness.recording import replay
 from tests.helpers import reseal
 

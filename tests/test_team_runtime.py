@@ -16,10 +16,10 @@ from edge.team.link import TeamLink
 from edge.team.member import TeamMember
 from edge.team.transport import MemoryBus
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.distributed import AgentView, collect, merge
 from sim_harness.episodes import load_episodes
 from sim_harness.metrics import SubtaskOutcome
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import RunOptions
 
 

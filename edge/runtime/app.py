@@ -306,9 +306,10 @@ class Terminated(Exception):
 
 def _run_sim(cfg: EdgeConfig, args) -> int:
     from sim_harness.backend import BuiltinBackend
-    from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
     from sim_harness.episodes import load_episodes
-    from sim_harness.runner import RunOptions, run
+    from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
+    from sim_harness.runner import RunOptions
+    from sim_harness.serial import run
 
     episodes = load_episodes(args.episodes or str(BUNDLED_EPISODES))
     if args.limit is not None:
