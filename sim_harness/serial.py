@@ -34,10 +34,12 @@ from sim_harness.runner import RunOptions, episode_picture_for, run_episode
 
 
 class Progress:
-    """A one-line progress bar on stderr (no dependency)."""
+    """A one-line progress bar on stderr (no dependency): the ``sys.stderr`` of when the run starts,
+    not of when this module was first imported (which a test's captured, since closed, stream may be)."""
 
-    def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.stream, self.t0, self.done = total, stream, time.perf_counter(), 0
+    def __init__(self, total: int, stream=None):
+        self.stream = sys.stderr if stream is None else stream
+        self.total, self.t0, self.done = total, time.perf_counter(), 0
         self.skipped = 0
 
     def update(self, note: str, skipped: bool = False) -> None:
