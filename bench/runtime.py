@@ -37,11 +37,11 @@ from edge.runtime.clock import WallClock
 from edge.runtime.interfaces import RuntimeEvents
 from edge.runtime.perception import NullPerception
 from edge.runtime.pipeline import Runtime
-from edge.runtime.sim import SimEpisodeIO
 from sim_harness.backend import BuiltinBackend
 from sim_harness.episodes import load_episodes
 from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import EpisodeSim, RunOptions
+from sim_harness.runtime_source import SimEpisodeIO
 
 
 class Timing(RuntimeEvents):

@@ -99,10 +99,10 @@ def wait_for_peers(member, peers: set[str], timeout_s: float) -> bool:
 def robot_main(args: argparse.Namespace) -> int:
     """One robot process: every episode, in order, as agent ``args.index`` of ``args.agents``."""
     from edge.ros.team_transport import RosTransport
-    from edge.runtime.sim import run_episode
     from edge.team.member import TeamMember
     from sim_harness.run_setup import run_backend, run_config, run_preset, select_episodes
     from sim_harness.runner import RunOptions
+    from sim_harness.runtime_source import run_episode
 
     cfg = run_config(args)
     episodes = select_episodes(args)

@@ -15,11 +15,11 @@ from edge.decision.judge import JudgeAnswer
 from edge.runtime.clock import ManualClock
 from edge.runtime.pipeline import Runtime
 from edge.runtime.recording_mcap import McapRecorder
-from edge.runtime.sim import SimEpisodeIO
 from sim_harness.backend import BuiltinBackend
 from sim_harness.episodes import load_episodes
 from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import EpisodeSim, RunOptions
+from sim_harness.runtime_source import SimEpisodeIO
 
 DATA = Path(__file__).parent / "data"
 

@@ -329,11 +329,11 @@ def test_the_runtime_records_late_answers_and_replays_identically(tmp_path):
     from edge.runtime.pipeline import Runtime
     from edge.runtime.recording_mcap import McapRecorder, read_recording
     from edge.runtime.replay import replay as mcap_replay
-    from edge.runtime.sim import SimEpisodeIO
     from sim_harness.backend import BuiltinBackend
     from sim_harness.episodes import load_episodes
     from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
     from sim_harness.runner import EpisodeSim, RunOptions
+    from sim_harness.runtime_source import SimEpisodeIO
 
     cfg = load_file(Path(__file__).parent / "data" / "sim_replay.yaml")
     cfg = dataclasses.replace(cfg, vlm=dataclasses.replace(cfg.vlm, enabled=True, late_answers="apply"))

@@ -14,7 +14,6 @@ import pytest
 
 from edge.cli import main as edge_main
 from edge.config.loader import load_profile
-from edge.runtime.sim import run_episode as runtime_episode
 from sim_harness.backend import BuiltinBackend
 from sim_harness.cli import main as harness_main
 from sim_harness.episodes import load_episodes
@@ -22,6 +21,7 @@ from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.recording import Recorder
 from sim_harness.runner import RunOptions
 from sim_harness.runner import run_episode as harness_episode
+from sim_harness.runtime_source import run_episode as runtime_episode
 from tests.runtime_fakes import Recorder as Events
 
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from edge.config.loader import load_profile
-from edge.runtime.sim import run_episode as runtime_episode
 from edge.team.link import TeamLink
 from edge.team.member import TeamMember
 from edge.team.transport import MemoryBus
@@ -21,6 +20,7 @@ from sim_harness.episodes import load_episodes
 from sim_harness.metrics import SubtaskOutcome
 from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import RunOptions
+from sim_harness.runtime_source import run_episode as runtime_episode
 
 
 def _team_cfg(robot: str):

@@ -1,18 +1,22 @@
 """``edge run``: build the runtime from the command line (sources, sink, perception, goals,
 checkpoints, systemd notifier), run it, and turn start-up failures into one line and an exit code
-(``edge/runtime/errors.py``)."""
+(``edge/runtime/errors.py``).
+
+``--source sim`` is driven by the simulator harness, which edge never imports: an installed package
+names its driver as the entry point ``sim`` of the group ``anygoal_edge.sources`` (this project's
+pyproject.toml: ``sim_harness.edge_run:run_sim``); without one, ``edge run --source sim`` is one line
+and exit 2."""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
 import contextlib
-import json
+import importlib.metadata
 import logging
 import os
 import sys
 import threading
-from functools import partial
 from pathlib import Path
 
 from edge.config.loader import load
@@ -20,6 +24,7 @@ from edge.config.schema import EdgeConfig
 from edge.runtime.checkpoint import Checkpointer
 from edge.runtime.clock import WallClock
 from edge.runtime.errors import (
+    EXIT_CONFIG,
     EXIT_OK,
     CheckpointStorageError,
     MiddlewareError,
@@ -35,6 +40,7 @@ from edge.runtime.pipeline import Runtime
 log = logging.getLogger("edge.runtime")
 
 SOURCES = ("realsense", "playback", "ros", "sim")
+SOURCE_DRIVERS = "anygoal_edge.sources"  # entry point group: name -> run(cfg, args) -> exit code
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -88,11 +94,26 @@ def main_run(args: argparse.Namespace) -> int:
     cfg = _with_overrides(cfg, args)
     try:
         if args.source == "sim":
-            return _run_sim(cfg, args)
+            driver = installed_driver("sim")
+            if driver is None:
+                print(
+                    f"edge run: --source sim needs the simulator harness: no entry point 'sim' in the group "
+                    f"{SOURCE_DRIVERS} is installed (pip install -e . or make installs it)",
+                    file=sys.stderr,
+                )
+                return EXIT_CONFIG
+            return driver(cfg, args)
         return _run_robot(cfg, args)
     except StartupError as exc:
         print(f"edge run: {exc}", file=sys.stderr)
         return exc.exit_code
+
+
+def installed_driver(name: str):
+    """The ``run(cfg, args) -> exit code`` an installed package registers for ``--source NAME`` (the
+    entry point ``NAME`` of the group ``anygoal_edge.sources``), or None where none does."""
+    found = list(importlib.metadata.entry_points(group=SOURCE_DRIVERS, name=name))
+    return found[0].load() if found else None
 
 
 def _with_overrides(cfg: EdgeConfig, args) -> EdgeConfig:
@@ -113,7 +134,7 @@ def checkpoint_dir(cfg: EdgeConfig, override: str | None) -> Path:
     return Path(chosen or "~/.local/state/anygoal-edge").expanduser()
 
 
-def _events(cfg: EdgeConfig, args) -> list[RuntimeEvents]:
+def record_events(cfg: EdgeConfig, args) -> list[RuntimeEvents]:
     if not args.record:
         return []
     try:
@@ -253,7 +274,7 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
         if source is None:
             raise SourceError("no camera: the ROS node provides no camera topics")
     team = _open_team(cfg, args)
-    events = [*io.events, *_events(cfg, args)]
+    events = [*io.events, *record_events(cfg, args)]
     checkpointer = None
     if cfg.runtime.checkpoints:
         checkpointer = Checkpointer(checkpoint_dir(cfg, args.checkpoint_dir), fresh=args.fresh_map)
@@ -298,111 +319,3 @@ def _run_robot(cfg: EdgeConfig, args) -> int:
             f"the run went on to the end ({summary.frames} frames, {summary.decisions} decisions)"
         )
     return EXIT_OK
-
-
-class Terminated(Exception):
-    """SIGTERM/SIGINT during a simulated run: stop after this episode's clean shutdown."""
-
-
-def _run_sim(cfg: EdgeConfig, args) -> int:
-    from sim_harness.backend import BuiltinBackend
-    from sim_harness.episodes import load_episodes
-    from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
-    from sim_harness.runner import RunOptions
-    from sim_harness.serial import run
-
-    episodes = load_episodes(args.episodes or str(BUNDLED_EPISODES))
-    if args.limit is not None:
-        episodes = episodes[: args.limit]
-    if not episodes:
-        raise SourceError(f"no episodes in {args.episodes or BUNDLED_EPISODES}")
-    backend = BuiltinBackend(cfg, args.scenes or str(BUNDLED_SCENES))
-    opts = RunOptions(agents=1, rule=args.rule, seed=args.seed, max_steps=args.max_steps)
-    events = _events(cfg, args)
-    ck_root = (
-        checkpoint_dir(cfg, args.checkpoint_dir) if args.checkpoint_dir and cfg.runtime.checkpoints else None
-    )
-    if ck_root is not None:
-        usable_checkpoint_root(ck_root)
-    from edge.service.sdnotify import SdNotifier
-
-    runner = partial(
-        _sim_episode,
-        events=events,
-        realtime=args.realtime,
-        fps=args.fps,
-        ck_root=ck_root,
-        fresh=args.fresh_map,
-        notifier=SdNotifier.from_env(),
-    )
-    out = Path(args.out)
-    info = {  # the same run description as the harness's, so the two metrics.json files compare
-        "episodes": str(args.episodes or BUNDLED_EPISODES),
-        "scenes": str(args.scenes or BUNDLED_SCENES),
-        "profile": args.profile or "sim_goat",
-        "per_scene": None,
-        "backend": "builtin",
-    }
-    try:
-        metrics = run(episodes, backend, cfg, opts, out, episode_runner=runner, info=info)
-    except Terminated as exc:
-        log.info("%s: stopped cleanly", exc)
-        return EXIT_OK
-    finally:
-        for ev in events:
-            close = getattr(ev, "close", None)
-            if close is not None:
-                close()
-    keys = ("subtask_sr", "spl", "soft_spl", "episode_sr", "n_subtasks", "n_episodes")
-    print(json.dumps({k: metrics[k] for k in keys}))
-    print(f"results: {out / 'metrics.json'}, {out / 'subtasks.csv'}, pictures in {out / 'episodes'}")
-    return EXIT_OK
-
-
-def _sim_episode(
-    episode,
-    backend,
-    cfg,
-    opts,
-    recorder=None,
-    perception=None,
-    *,
-    observer=None,
-    on_subtask=None,
-    record_errors=False,
-    events,
-    realtime,
-    fps,
-    ck_root,
-    fresh,
-    notifier,
-):
-    from edge.runtime.sim import run_episode
-
-    checkpointer = None
-    if ck_root is not None:  # one folder per episode: a restart resumes this episode's own map
-        checkpointer = Checkpointer(
-            ck_root / f"{Path(episode.scene_id).name.split('.')[0]}_ep{episode.episode_id}", fresh=fresh
-        )
-    stopped = []
-    log_ = run_episode(
-        episode,
-        backend,
-        cfg,
-        opts,
-        recorder,
-        perception,
-        observer=observer,
-        on_subtask=on_subtask,
-        record_errors=record_errors,
-        events=events,
-        realtime=realtime,
-        fps=fps,
-        checkpointer=checkpointer,
-        notifier=notifier,
-        signals=True,
-        on_end=stopped.append,
-    )
-    if stopped and stopped[0].startswith("SIG"):
-        raise Terminated(stopped[0])
-    return log_

@@ -1,6 +1,7 @@
 """The built-in simulator as the runtime's frame source and action sink: ``edge run --source sim``
-closes the loop through the very pipeline the robot runs, on sim_harness's ``EpisodeSim`` (the
-harness's own bookkeeping of goals, success, steps and paths, and its perception).
+(``edge_run.py``) closes the loop through the very pipeline the robot runs, on ``runner.EpisodeSim``
+(the harness's own bookkeeping of goals, success, steps and paths, and its perception). It lives in
+the harness: edge never imports the simulator.
 
 Lockstep (default): the simulator's clock is the runtime's clock; a frame is rendered, carried
 through perception, mapping, decision and the sink, and only then is the next one rendered. The
@@ -236,7 +237,7 @@ def run_episode(
     record_errors: bool = False,
     team=None,
 ) -> EpisodeLog:
-    """``sim_harness.runner.run_episode`` through the runtime (the harness's ``run`` takes it, with
+    """``sim_harness.runner.run_episode`` through the runtime (``serial.run`` takes it, with
     the same ``on_subtask`` and ``record_errors``). ``on_end`` gets why the runtime stopped ("end
     of stream", "SIGTERM", ...). ``team``: this robot's ``edge.team.member.TeamMember``
     (``sim_harness run --distributed``: one process per robot)."""
