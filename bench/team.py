@@ -35,8 +35,8 @@ from edge.team.link import TeamLink
 from edge.team.protocol import decode, encode
 from edge.team.transport import MemoryBus
 from sim_harness.backend import BuiltinBackend
-from sim_harness.cli import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.episodes import load_episodes
+from sim_harness.paths import BUNDLED_EPISODES, BUNDLED_SCENES
 from sim_harness.runner import EpisodeSim, RunOptions
 from sim_harness.team import Team
 
@@ -99,7 +99,7 @@ def bandwidth(cfg, episodes, agents: int, max_steps: int):
 
 def propagation(cfg, deltas: list[bytes], limit: int) -> list[float]:
     """ms from robot A's publication to the tiles being in robot B's map, over DDS on loopback."""
-    from edge.team.ros_transport import RosTransport
+    from edge.ros.team_transport import RosTransport
 
     t = cfg.team
     pre = f"/bench_team_{os.getpid()}"
