@@ -32,7 +32,7 @@ PACKAGES = ("edge", "sim_harness", "calibration", "models")
 PYTHON = re.compile(r"(\S*/)?python3?")
 # Entry points the harness starts itself (not user commands, no --help of their own): only their
 # existence is checked.
-INTERNAL = {"sim_harness.distributed": "the harness's robot process of --distributed"}
+INTERNAL = {"sim_harness.robot_process": "the harness's robot process of --distributed"}
 # More distinct --help runs than this is a slow test: show fewer variants of the same command.
 MAX_HELP_RUNS = 25
 
