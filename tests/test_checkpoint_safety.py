@@ -159,8 +159,17 @@ def _world_folder():
     return d
 
 
+# Root without CAP_DAC_OVERRIDE / CAP_DAC_READ_SEARCH: file permissions then stop it as they stop any
+# user (chmod 000 does not stop root). Used where no other user can run this checkout (a private
+# checkout folder, as CI's clone may be).
+NO_CAPS = "root without capabilities"
+SETPRIV = ["setpriv", "--bounding-set", "-all", "--inh-caps", "-all", "--"]
+
+
 def _as(user: str | None) -> dict:
-    return {} if user is None else {"user": user, "group": pwd.getpwnam(user).pw_gid}
+    if user is None or user == NO_CAPS:
+        return {}
+    return {"user": user, "group": pwd.getpwnam(user).pw_gid}
 
 
 def _start(folder: Path, ck: Path, *extra, mode="with_pose", user=None) -> subprocess.Popen:
@@ -184,6 +193,15 @@ def _interpreter(user: str | None) -> list[str]:
     packages on its path."""
     if user is None:
         return [sys.executable]
+    if user == NO_CAPS:
+        return [*SETPRIV, sys.executable]
+    exe = _python_for(user)
+    if exe is None:
+        pytest.skip(f"user {user!r} can run no Python {sys.version_info[:2]} with this checkout's packages")
+    return [exe]
+
+
+def _python_for(user: str) -> str | None:
     minor = f"python{sys.version_info[0]}.{sys.version_info[1]}"
     paths = os.pathsep.join([str(ROOT), *site.getsitepackages()])
     for exe in (sys.executable, shutil.which(minor), f"/usr/bin/{minor}"):
@@ -201,19 +219,24 @@ def _interpreter(user: str | None) -> list[str]:
         except OSError:
             continue
         if probe.returncode == 0:
-            return [exe]
-    pytest.skip(f"user {user!r} can run no Python {sys.version_info[:2]} with this checkout's packages")
+            return exe
+    return None
 
 
 def _non_root_user() -> str | None:
-    """Ourselves when not root, else 'nobody' (chmod 000 does not stop root)."""
+    """Ourselves when not root, else 'nobody' (chmod 000 does not stop root), else root without
+    the capabilities that let it ignore file permissions."""
     if os.geteuid() != 0:
         return None
     try:
         pwd.getpwnam("nobody")
+        if _python_for("nobody") is not None:
+            return "nobody"
     except KeyError:
-        pytest.skip("running as root and there is no 'nobody' user to run as")
-    return "nobody"
+        pass
+    if shutil.which("setpriv") is None:
+        pytest.skip("running as root, 'nobody' cannot run this checkout, and there is no setpriv")
+    return NO_CAPS
 
 
 def _restore_and_stop(folder: Path, ck: Path, user=None) -> str:
@@ -252,7 +275,7 @@ def test_edge_run_refuses_an_unreadable_checkpoint_and_a_later_start_restores_th
     ck.mkdir()
     cells = good_folder(ck)
     user = _non_root_user() if case == "unreadable_non_root" else None
-    if user is not None:
+    if user not in (None, NO_CAPS):
         uid, gid = pwd.getpwnam(user).pw_uid, pwd.getpwnam(user).pw_gid
         for p in [ck, *ck.iterdir()]:
             os.chown(p, uid, gid)
