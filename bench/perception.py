@@ -36,7 +36,6 @@ import os
 import resource
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -45,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 from _baseline import Baseline, skfmm_240_ms
+from _test_graphs import TEST_GRAPHS, say_missing, test_graph_models
 
 from edge.config.loader import apply_overrides, load_profile
 from edge.decision.goals import Goal
@@ -68,34 +68,15 @@ def _median_ms(fn, reps: int, warm: int = 2) -> float:
     return statistics.median(times)
 
 
-TEST_GRAPHS = (
-    "TEST GRAPHS (tests/perception_graphs.py: the real models' signatures with trivial compute; NOT "
-    "full-size models: the timings are the chain's plumbing, not the networks)"
-)
-
-
 def _models(args) -> tuple[str, dict, str]:
     """(manifest, config overrides the models need, what to call them in the output)."""
     path = Path(args.manifest)
     if not args.test_graphs and path.is_file():
         return str(path), {}, "RANDOM INIT" if "random" in args.manifest else args.manifest
     if not args.test_graphs:
-        print(
-            f"bench/perception.py: no manifest at {path}: full-size models come from `python -m "
-            "models.export` in the export venv (torch, ultralytics), not installed here; running the "
-            "tests' small graphs instead (NOT full-size)",
-            file=sys.stderr,
-        )
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from perception_fixtures import build_model_set, overrides
-
-    manifest = build_model_set(Path(tempfile.mkdtemp(prefix="bench-perception-graphs-")))
-    need = {
-        k.split(".")[1]: v
-        for k, v in overrides().items()
-        if k in ("perception.text_prompt", "perception.vocabulary")
-    }
-    return str(manifest), {"perception": need}, TEST_GRAPHS
+        say_missing("bench/perception.py", path)
+    manifest, need = test_graph_models("bench-perception-graphs-")
+    return manifest, {"perception": need}, TEST_GRAPHS
 
 
 def _loadavg() -> list[float]:

@@ -35,8 +35,6 @@ import json
 import os
 import resource
 import statistics
-import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -45,6 +43,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 from _baseline import skfmm_240_ms
+from _test_graphs import TEST_GRAPHS, say_missing, test_graph_models
 
 from edge.config.loader import apply_overrides, load_profile
 from edge.runtime.clock import WallClock
@@ -84,28 +83,13 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-TEST_GRAPHS = "TEST GRAPHS (tests/perception_graphs.py: the real signatures, trivial compute; NOT full-size)"
-
-
 def models_config(cfg, manifest: str):
     """``cfg`` with its models: ``manifest`` when it exists, else the tests' graphs (said on stderr)."""
     if Path(manifest).is_file():
         return apply_overrides(cfg, {"perception": {"manifest": manifest}}), manifest
-    print(
-        f"bench/runtime.py: no manifest at {manifest}: full-size models come from `python -m models.export` "
-        "in the export venv (torch, ultralytics); running the tests' small graphs (NOT full-size)",
-        file=sys.stderr,
-    )
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from perception_fixtures import build_model_set, overrides
-
-    path = build_model_set(Path(tempfile.mkdtemp(prefix="bench-runtime-graphs-")))
-    need = {
-        k.split(".")[1]: v
-        for k, v in overrides().items()
-        if k in ("perception.text_prompt", "perception.vocabulary")
-    }
-    return apply_overrides(cfg, {"perception": {**need, "manifest": str(path)}}), TEST_GRAPHS
+    say_missing("bench/runtime.py", Path(manifest))
+    path, need = test_graph_models("bench-runtime-graphs-")
+    return apply_overrides(cfg, {"perception": {**need, "manifest": path}}), TEST_GRAPHS
 
 
 def run(
