@@ -18,6 +18,7 @@ from edge.decision.actions import Action
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import CameraMount, Pose2D
 from edge.mapping.frame import intrinsics_from_config
+from sim_harness import sight
 from sim_harness.episodes import Episode, GoalInstance, ImageGoalParams
 from sim_harness.frames import hab_pose, hab_to_map_xy
 from sim_harness.renderer import Frame, Renderer
@@ -45,6 +46,7 @@ class Backend(Protocol):
     def pose(self, agent: int) -> Pose2D: ...
     def image_goal(self, params: ImageGoalParams) -> np.ndarray: ...
     def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float: ...
+    def sees_instance(self, agent: int, inst: GoalInstance) -> bool: ...
     def view_point_field(self, instances: tuple[GoalInstance, ...]): ...
     def geodesic(self, field, x: float, y: float) -> float: ...
     def objects_near(self, x: float, y: float, radius_m: float) -> list[tuple[int, str]]: ...
@@ -161,6 +163,18 @@ class BuiltinBackend:
     def distance_to_instance(self, x: float, y: float, inst: GoalInstance) -> float:
         """Euclidean distance to the object's footprint (its box in the bundle), else its position."""
         return float(self._footprint_distance(np.array([x]), np.array([y]), inst)[0])
+
+    def sees_instance(self, agent: int, inst: GoalInstance) -> bool:
+        """Whether some point of the instance's box is in plain sight from agent's camera (any
+        heading): the line-of-sight half of the ``paper`` success rule. An instance the scene does
+        not know is tested as a point at its position, 0.5 m up."""
+        pose, m = self._poses[agent], self.mount
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        eye = (pose.x + m.x_offset_m * c, pose.y + m.x_offset_m * s, m.height_m)
+        if inst.object_id in self.scene.by_id:
+            return sight.visible(self.scene, eye, inst.object_id)
+        gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])
+        return sight.point_visible(self.scene, eye, (gx, gy, 0.5))
 
     def view_point_field(self, instances: tuple[GoalInstance, ...]):
         """Geodesic field to the instances' view points, as GOAT-Bench measures distance to goal

@@ -202,6 +202,34 @@ class HabitatBackend:  # pragma: no cover - needs habitat-sim and HM3D
             return math.hypot(x - gx, y - gy)
         return float(footprint_distance(np.array([x]), np.array([y]), *box)[0])
 
+    def sees_instance(self, agent: int, inst: GoalInstance) -> bool:
+        """Line of sight from the agent's RGB sensor to the semantic box (centre and 8 corners pulled
+        5 % inwards) by habitat-sim's ray cast, which needs the simulator built with physics; a
+        ray counts as clear when its first hit is the object or lies beyond the point. Not run on
+        the build machines (no habitat-sim there)."""
+        if not hasattr(self.sim, "cast_ray"):
+            raise RuntimeError(
+                "the paper rule's line of sight needs habitat-sim's cast_ray; use --rule goat_code"
+            )
+        obj = next((o for o in self.sim.semantic_scene.objects if _object_id(o) == inst.object_id), None)
+        state = self.sim.get_agent(agent).get_state()
+        eye = np.asarray(state.sensor_states["rgb"].position, float)
+        if obj is None:
+            points = [np.asarray(inst.position, float)]
+        else:
+            c, half = np.asarray(obj.aabb.center, float), np.asarray(obj.aabb.sizes, float) / 2 * 0.95
+            points = [c] + [c + half * (np.array(k) * 2 - 1) for k in np.ndindex(2, 2, 2)]
+        for q in points:
+            d = q - eye
+            dist = float(np.linalg.norm(d))
+            if dist < 1e-6:
+                return True
+            hits = self.sim.cast_ray(habitat_sim.geo.Ray(eye, d / dist), dist).hits
+            first = min(hits, key=lambda h: h.ray_distance, default=None)
+            if first is None or first.ray_distance >= dist - 0.05:
+                return True
+        return False
+
     def _boxes(self) -> dict[int, tuple[float, float, float, float, float]]:
         if self._box_cache is None:
             self._box_cache = semantic_footprints(self.sim.semantic_scene.objects)

@@ -7,7 +7,9 @@ Definitions (GOAT-Bench ``goat_bench/measurements/nav.py`` at 74c41d1, habitat-l
   the previous one ended. DTG_k: the same distance where subtask k ended. Both rules measure
   distance this way; they differ only in success.
 - Success S_k: a STOP was called and (``paper``) the stopping agent is within 1 m (Euclidean)
-  of a valid instance's footprint, or (``goat_code``) DTG_k < 0.25 m.
+  of a valid instance's footprint with that instance in plain sight from its camera (an
+  unoccluded segment to a point of its box: no success through a wall), or (``goat_code``)
+  DTG_k < 0.25 m. Both are recorded for every subtask; the run's ``--rule`` picks the headline.
 - SPL_k = S_k d_k / max(d_k, p_k), p_k the Euclidean length of the steps driven in subtask k.
 - SoftSPL_k = max(0, 1 - DTG_k / d_k) d_k / max(d_k, p_k) for a subtask that ended with a STOP,
   0 otherwise (GOAT-Bench adds SoftSPL only when ``subtask_stop`` is called).
@@ -17,10 +19,11 @@ Definitions (GOAT-Bench ``goat_bench/measurements/nav.py`` at 74c41d1, habitat-l
   0 when the budget ran out (habitat measures ``get_agent_state()``, agent 0). d_k, p_k and DTG_k
   are that agent's own; ``team_path_m`` (every agent's path summed) is reported beside them.
 
-One denominator: every average is over the measured subtasks, those with finite d_k and DTG_k.
-Subtasks with an unreachable start or end (infinite geodesic) are counted in ``n_unreachable``,
-those that could not be measured at all (an error before the world loaded) in ``n_unmeasured``;
-neither is dropped silently. Errored subtasks count as failures.
+One denominator, as GOAT-Bench's: every rate divides by all subtasks. A subtask whose start or
+goal is unreachable (an infinite geodesic) is a failure with outcome ``unreachable`` (counted
+again in ``n_unreachable``), one that could not be measured at all (an error before the world
+loaded) a failure with outcome ``error`` (and in ``n_unmeasured``); SPL and SoftSPL count 0 for
+both. Distances (DTG) are averaged over the subtasks where they are finite.
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-OUTCOMES = ("success", "false_stop", "budget_exhausted", "error")
-FALSE_STOP_KINDS = ("wrong_instance", "near_miss", "other_object", "no_object")
+OUTCOMES = ("success", "false_stop", "budget_exhausted", "unreachable", "error")
+FALSE_STOP_KINDS = ("wrong_instance", "through_wall", "near_miss", "other_object", "no_object")
 
 
 @dataclass(frozen=True)
@@ -53,12 +56,18 @@ class SubtaskOutcome:
     agent: int  # the designated agent: the one that stopped, else agent 0
     team_path_m: float = 0.0  # every agent's path in this subtask, summed
     peer_at_goal: bool = False  # a failed STOP while another agent met the success rule
-    false_stop_kind: str = ""  # wrong_instance | near_miss | other_object | no_object (false stops only)
+    false_stop_kind: str = ""  # one of FALSE_STOP_KINDS (false stops only)
     error: str = ""  # one line: the exception that ended the episode
+    success_paper: bool = False  # the paper rule with line of sight, whichever rule the run uses
+    success_goat_code: bool = False  # GOAT-Bench's code: DTG < 0.25 m
 
     @property
     def measured(self) -> bool:
         return math.isfinite(self.start_distance_m) and math.isfinite(self.end_distance_m)
+
+    @property
+    def unreachable(self) -> bool:
+        return math.isinf(self.start_distance_m) or math.isinf(self.end_distance_m)
 
 
 class Success:
@@ -66,7 +75,17 @@ class Success:
 
     @staticmethod
     def value(o: SubtaskOutcome) -> float:
-        return 1.0 if o.success else 0.0
+        return 1.0 if o.success and not o.unreachable else 0.0
+
+
+class RuleSuccess:
+    """Success by a named rule (``paper`` or ``goat_code``), whichever the run's headline is."""
+
+    def __init__(self, rule: str):
+        self.rule, self.name = rule, f"success_{rule}"
+
+    def value(self, o: SubtaskOutcome) -> float:
+        return 1.0 if getattr(o, self.name) and not o.unreachable else 0.0
 
 
 def _efficiency(d: float, p: float) -> float:
@@ -80,10 +99,10 @@ class SPL:
     name = "spl"
 
     @staticmethod
-    def value(o: SubtaskOutcome) -> float:
+    def value(o: SubtaskOutcome, success=Success) -> float:
         if not o.measured:
             return math.nan
-        return Success.value(o) * _efficiency(o.start_distance_m, o.path_length_m)
+        return success.value(o) * _efficiency(o.start_distance_m, o.path_length_m)
 
 
 class SoftSPL:
@@ -115,6 +134,8 @@ MEASURES = (Success, SPL, SoftSPL, DistanceToGoal)
 def outcome_kind(o: SubtaskOutcome) -> str:
     if o.error:
         return "error"
+    if o.unreachable:
+        return "unreachable"
     if o.success:
         return "success"
     return "false_stop" if o.stopped else "budget_exhausted"
@@ -164,6 +185,10 @@ def _mean(xs) -> float:
     return float(np.mean(xs)) if xs else math.nan
 
 
+def _zero_nan(v: float) -> float:
+    return 0.0 if math.isnan(v) else v
+
+
 def aggregate(outcomes: list[SubtaskOutcome]) -> dict:
     n = len(outcomes)
     if n == 0:
@@ -172,31 +197,39 @@ def aggregate(outcomes: list[SubtaskOutcome]) -> dict:
     for o in outcomes:
         episodes.setdefault((o.scene_id, o.episode_id), []).append(o)
     measured = [o for o in outcomes if o.measured]
-    kinds = Counter(outcome_kind(o) for o in measured)
-    failures = len(measured) - kinds["success"]
-    false_stops = [o for o in measured if outcome_kind(o) == "false_stop"]
+    kinds = Counter(outcome_kind(o) for o in outcomes)
+    failures = n - kinds["success"]
+    false_stops = [o for o in outcomes if outcome_kind(o) == "false_stop"]
     stopped = [o for o in measured if o.stopped and not o.error]
     exhausted = [o for o in measured if outcome_kind(o) == "budget_exhausted"]
-    steps = np.array([o.steps for o in measured]) if measured else np.zeros(1)
+    steps = np.array([o.steps for o in outcomes])
     per_modality = {}
     for m in ("object", "image", "description"):
-        sub = [o for o in measured if o.modality == m]
+        sub = [o for o in outcomes if o.modality == m]
         per_modality[m] = None if not sub else _mean(Success.value(o) for o in sub)
+    finite = [o.end_distance_m for o in outcomes if math.isfinite(o.end_distance_m)]
 
     def share(k: int) -> float:
         return k / failures if failures else 0.0
 
+    by_rule = {}
+    for rule in ("paper", "goat_code"):
+        ok = RuleSuccess(rule)
+        by_rule[f"subtask_sr_{rule}"] = _mean(ok.value(o) for o in outcomes)
+        by_rule[f"spl_{rule}"] = _mean(_zero_nan(SPL.value(o, ok)) for o in outcomes)
     return {
-        "subtask_sr": _mean(Success.value(o) for o in measured),
-        "spl": _mean(SPL.value(o) for o in measured),
-        "soft_spl": _mean(SoftSPL.value(o) for o in measured),
-        "dtg": _mean(o.end_distance_m for o in measured),
+        "subtask_sr": _mean(Success.value(o) for o in outcomes),
+        "spl": _mean(_zero_nan(SPL.value(o)) for o in outcomes),
+        "soft_spl": _mean(_zero_nan(SoftSPL.value(o)) for o in outcomes),
+        **by_rule,
+        "dtg": _mean(finite),
         "dtg_at_stop": _mean(o.end_distance_m for o in stopped),
         "dtg_at_end": _mean(o.end_distance_m for o in exhausted),
-        "episode_sr": _mean(1.0 if all(o.success for o in eps) else 0.0 for eps in episodes.values()),
+        "episode_sr": _mean(float(all(Success.value(o) for o in eps)) for eps in episodes.values()),
         "per_modality": per_modality,
         "false_stop_share": share(kinds["false_stop"]),
         "budget_exhausted_share": share(kinds["budget_exhausted"]),
+        "unreachable_share": share(kinds["unreachable"]),
         "error_share": share(kinds["error"]),
         "false_stops": {
             **{k: sum(o.false_stop_kind == k for o in false_stops) for k in FALSE_STOP_KINDS},

@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-RELEVANCE_MODES = ("none", "semantic", "oracle")
+RELEVANCE_MODES = ("none", "clip_like", "room_oracle", "oracle")
 
 
 def _check(owner: str, name: str, value: float, lo: float, hi: float) -> None:
@@ -134,32 +134,70 @@ class MatcherModel:
 
 @dataclass(frozen=True)
 class RelevanceModel:
-    """mu_obs for the value map: a noisy semantic prior, not a goal detector.
+    """mu_obs for the value map: what a whole-view CLIP cosine gives, not a goal detector.
 
-    ``semantic``: the room types in view (from in-range pixels; each room recognised right with
-    probability ``room_accuracy``) and the labels the detector last gave, through the commonsense
-    tables of ``sim_harness.semantics``: s = (1 - object_weight) room term + object_weight object
-    term, relevance = low + (high - low) s + N(0, noise_sigma), clipped to [0, 1]. Every frame
-    (a scene classifier is cheap), None when nothing is within depth range. ``none``: no signal.
-    ``oracle``: the old ground-truth relevance (high when a goal instance is anywhere in the frame),
-    an ablation only, named as such in every report."""
+    ``clip_like`` (the default): a score from what is in view, through the goal-to-category
+    affinity table of ``sim_harness.affinity`` (written independently of the generator). Each
+    object in view with valid depth has a salience min(1, share / share_full) / (1 + (d /
+    dist_half_m)^2) (share: its part of the in-range pixels, d: its median depth) and an affinity
+    a + b_inst (b_inst ~ N(0, instance_sigma), fixed per object instance and goal category: CLIP
+    errs the same way every time it sees that object); s = 1 - prod(1 - affinity * salience) over
+    the objects (walls and floor add nothing but dilute the shares). relevance = low + (high - low)
+    s + b_place + N(0, frame_sigma), b_place ~ N(0, place_sigma) fixed per place_cell_m cell of the
+    view's centroid and goal category, clipped to [0, 1]. No room label is read. Every frame (CLIP
+    is cheap), None when nothing is within depth range.
 
-    mode: str = "semantic"
+    ``room_oracle``: the earlier model, an ABLATION that reads the scene's room labels: the room
+    types in view (each recognised right with probability ``room_accuracy``, redrawn every frame)
+    and the labels the detector last gave, through ``sim_harness.semantics``: s = (1 -
+    object_weight) room term + object_weight object term, relevance = low + (high - low) s +
+    N(0, noise_sigma). ``oracle``: ground truth (high when a goal instance is anywhere in the
+    frame), an ablation. ``none``: no signal. Ablations are named as such in every report."""
+
+    mode: str = "clip_like"
+    share_full: float = 0.10
+    dist_half_m: float = 4.0
+    instance_sigma: float = 0.15
+    place_sigma: float = 0.08
+    place_cell_m: float = 1.0
+    frame_sigma: float = 0.03
     room_accuracy: float = 0.85
     object_weight: float = 0.4
     low: float = 0.2
     high: float = 0.9
     noise_sigma: float = 0.08
-    pixel_stride: int = 8  # in-range pixels sampled on this stride to find the rooms in view
+    pixel_stride: int = 8  # in-range pixels sampled on this stride
 
     def __post_init__(self) -> None:
         if self.mode not in RELEVANCE_MODES:
-            raise ValueError(f"relevance.mode must be one of {', '.join(RELEVANCE_MODES)}, got {self.mode!r}")
-        for name in ("room_accuracy", "object_weight", "low", "high", "noise_sigma"):
+            renamed = " (renamed: clip_like, or room_oracle for the room-label model)"
+            hint = renamed if self.mode == "semantic" else ""
+            raise ValueError(
+                f"relevance.mode must be one of {', '.join(RELEVANCE_MODES)}, got {self.mode!r}{hint}"
+            )
+        for name in (
+            "share_full",
+            "instance_sigma",
+            "place_sigma",
+            "frame_sigma",
+            "room_accuracy",
+            "object_weight",
+            "low",
+            "high",
+            "noise_sigma",
+        ):
             _check("relevance", name, getattr(self, name), 0.0, 1.0)
+        if self.share_full <= 0:
+            raise ValueError(f"relevance.share_full must be > 0, got {self.share_full}")
+        _check("relevance", "dist_half_m", self.dist_half_m, 0.1, 100.0)
+        _check("relevance", "place_cell_m", self.place_cell_m, 0.1, 100.0)
         if self.low > self.high:
             raise ValueError(f"relevance.low ({self.low}) must not exceed relevance.high ({self.high})")
         _check("relevance", "pixel_stride", self.pixel_stride, 1, 64)
+
+    @property
+    def is_ablation(self) -> bool:
+        return self.mode in ("room_oracle", "oracle")
 
 
 @dataclass(frozen=True)
@@ -235,6 +273,9 @@ class Preset:
             if r.mode == "oracle":
                 summary += " + ORACLE relevance"
                 short += " + ORACLE relevance"
+            elif r.mode == "room_oracle":
+                summary += " + ROOM-LABEL relevance (ablation)"
+                short += " + ROOM-LABEL relevance"
             name = self.name
         if self.noise.enabled:
             summary += " + sensor/odometry/actuation noise"

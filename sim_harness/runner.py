@@ -186,33 +186,40 @@ class EpisodeSim:
         p = self.backend.pose(i)
         return self.backend.geodesic(self._field, p.x, p.y)
 
-    def _succeeds(self, i: int) -> bool:
-        """Whether agent ``i`` stopping where it stands meets the success rule."""
+    def _succeeds(self, i: int, rule: str | None = None) -> bool:
+        """Whether agent ``i`` stopping where it stands meets the success rule (default: the run's).
+
+        ``paper``: within ``nav.success_distance_m`` of a valid instance's footprint and with that
+        instance in plain sight from the camera (not through a wall). ``goat_code``: DTG < 0.25 m."""
         b, p = self.backend, self.backend.pose(i)
-        if self.opts.rule == "paper":
-            return (
-                min(b.distance_to_instance(p.x, p.y, g) for g in self._subtask.instances)
-                <= self.cfg.nav.success_distance_m
-            )
+        if (rule or self.opts.rule) == "paper":
+            r = self.cfg.nav.success_distance_m
+            near = [g for g in self._subtask.instances if b.distance_to_instance(p.x, p.y, g) <= r]
+            return any(b.sees_instance(i, g) for g in near)
         return self._dtg(i) < GOAT_CODE_SUCCESS_M
 
     def _false_stop_kind(self, i: int) -> str:
-        """What a failed STOP stood by: a look-alike of the goal's category, the goal itself but too
-        far (within twice the success radius), another object, or nothing."""
+        """What a failed STOP stood by: a look-alike of the goal's category, the goal within the
+        radius but out of sight (through a wall), the goal itself but too far (within twice the
+        success radius), another object, or nothing."""
         b, p, r = self.backend, self.backend.pose(i), self.cfg.nav.success_distance_m
         near = b.objects_near(p.x, p.y, r)
         valid = {g.object_id for g in self._subtask.instances}
         category = self._subtask.category.strip().lower()
         if any(oid not in valid and cat.strip().lower() == category for oid, cat in near):
             return "wrong_instance"
-        if min(b.distance_to_instance(p.x, p.y, g) for g in self._subtask.instances) <= 2 * r:
+        within = [g for g in self._subtask.instances if b.distance_to_instance(p.x, p.y, g) <= r]
+        if within and not any(b.sees_instance(i, g) for g in within):
+            return "through_wall"
+        if within or min(b.distance_to_instance(p.x, p.y, g) for g in self._subtask.instances) <= 2 * r:
             return "near_miss"
         return "other_object" if any(oid not in valid for oid, _ in near) else "no_object"
 
     def end(self) -> SubtaskOutcome:
         subtask, stopper = self._subtask, self._stopper
         who = 0 if stopper is None else stopper
-        success = stopper is not None and self._succeeds(stopper)
+        by_rule = {rule: stopper is not None and self._succeeds(stopper, rule) for rule in RULES}
+        success = by_rule[self.opts.rule]
         failed_stop = stopper is not None and not success
         outcome = SubtaskOutcome(
             episode_id=self.episode.episode_id,
@@ -230,6 +237,8 @@ class EpisodeSim:
             team_path_m=sum(self._path),
             peer_at_goal=failed_stop and any(self._succeeds(j) for j in range(self.opts.agents) if j != who),
             false_stop_kind=self._false_stop_kind(who) if failed_stop else "",
+            success_paper=by_rule["paper"],
+            success_goat_code=by_rule["goat_code"],
         )
         self.log.outcomes.append(outcome)
         if stopper is not None:

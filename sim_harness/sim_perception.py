@@ -6,9 +6,11 @@ object exists for the detector only through its pixels with valid depth within t
 only on detector steps, and always through the same miss / confusion / false-positive process
 (``DetectorModel``), whose outputs feed goal masks, object-memory labels and the relevance
 signal alike. Image and description goals go through a matcher that can prefer a look-alike
-(``MatcherModel``). Relevance is a noisy room / context prior (``RelevanceModel``), never a
-detection of the goal. The true pose (``SimFrame.pose``) is used only to decide what the image
-shows: which rooms the in-range pixels lie in, and how much of an object's silhouette is hidden.
+(``MatcherModel``). Relevance is a whole-view CLIP-like score of what is in view
+(``view_relevance``), with errors fixed per instance and place; it reads no room label (the old
+room-label model survives only as the ``room_oracle`` ablation). The true pose (``SimFrame.pose``)
+is used only to decide what the image shows: where the view's pixels lie, and how much of an
+object's silhouette is hidden.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from sim_harness.episodes import Subtask
 from sim_harness.perception_models import Preset, SimPerceptionConfig
 from sim_harness.scene import Prism, Scene
 from sim_harness.seeding import stable_rng, stable_seed
+from sim_harness.view_relevance import ViewRelevance
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,7 @@ class SimulatedPerception:
         self._offset: dict[int, float] = {}
         self._labels: frozenset[str] = frozenset()
         self._kernels: dict[int, np.ndarray] = {}
+        self._view: ViewRelevance | None = None
 
     # --- the Perception interface ------------------------------------------------------------
 
@@ -131,6 +135,8 @@ class SimulatedPerception:
     def begin_subtask(self, subtask: Subtask, scene: Scene) -> None:
         if self._geo is None or self._geo.scene is not scene:
             self._geo = _SceneGeometry(scene)
+            geo = self._geo
+            self._view = ViewRelevance(self.model.relevance, self.seed, geo.category, self.intr, self.mount)
         self._subtask = subtask
         self._offset = {}
         self._labels = frozenset()
@@ -313,6 +319,13 @@ class SimulatedPerception:
             ids = [] if self._subtask is None else [g.object_id for g in self._subtask.instances]
             seen = int(np.isin(frame.instance, ids).sum()) >= self.model.detector.min_area_px
             return r.high if seen else r.low
+        if r.mode == "clip_like":
+            return self._view.score(frame.depth, frame.instance, hit, pose, goal)
+        return self._room_oracle(frame, hit, pose, goal)
+
+    def _room_oracle(self, frame: PerceptionInput, hit: np.ndarray, pose: Pose2D, goal: Goal) -> float | None:
+        """The ablation that reads the scene's room labels (the model before the CLIP-like one)."""
+        r = self.model.relevance
         s = r.pixel_stride
         rows, cols = np.nonzero(hit[::s, ::s])
         if rows.size == 0:

@@ -66,11 +66,12 @@ def test_step_statistics_and_histogram_edges_by_hand():
     assert st["histogram_100"] == [2, 1, 1, 1, 1, 1]
 
 
-def test_nothing_measured_still_reports_step_statistics():
+def test_nothing_measured_still_counts_in_every_rate_and_the_step_statistics():
     m = aggregate([_o(False, False, math.nan, 0.0, math.nan, error="RuntimeError: boom", steps=7)])
     assert (m["n_measured"], m["n_unmeasured"]) == (0, 1)
-    zero = {"mean": 0.0, "p10": 0.0, "p50": 0.0, "p90": 0.0}
-    assert m["steps"] == {**zero, "histogram_100": [1, 0, 0, 0, 0, 0]}
+    assert m["subtask_sr"] == 0.0 and m["spl"] == 0.0 and m["error_share"] == 1.0
+    seven = {"mean": 7.0, "p10": 7.0, "p50": 7.0, "p90": 7.0}
+    assert m["steps"] == {**seven, "histogram_100": [1, 0, 0, 0, 0, 0]}
 
 
 def test_unmeasured_when_either_end_is_unknown():

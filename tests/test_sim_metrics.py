@@ -116,23 +116,50 @@ def test_aggregate_one_denominator_by_hand():
     ]
     m = aggregate(outs)
     assert (m["n_subtasks"], m["n_measured"], m["n_unreachable"], m["n_unmeasured"]) == (6, 4, 1, 1)
-    assert m["subtask_sr"] == pytest.approx(1 / 4)
-    assert m["spl"] == pytest.approx(0.8 / 4)
-    assert m["soft_spl"] == pytest.approx((0.7 + 0.75) / 4)
-    assert m["dtg"] == pytest.approx((0.5 + 1 + 2 + 2) / 4)
+    # every rate over all six: the unreachable success and both errors are failures, SPL 0
+    assert m["subtask_sr"] == pytest.approx(1 / 6)
+    assert m["spl"] == pytest.approx(0.8 / 6)
+    assert m["soft_spl"] == pytest.approx((0.7 + 0.75) / 6)
+    assert m["dtg"] == pytest.approx((0.5 + 1 + 2 + 0.3 + 2) / 5)  # the five finite distances
     assert m["dtg_at_stop"] == pytest.approx((0.5 + 1.0) / 2) and m["n_stopped"] == 2
     assert m["dtg_at_end"] == pytest.approx(2.0) and m["n_budget_exhausted"] == 1
-    assert m["false_stop_share"] == m["budget_exhausted_share"] == m["error_share"] == pytest.approx(1 / 3)
+    assert m["false_stop_share"] == m["budget_exhausted_share"] == pytest.approx(1 / 5)
+    assert m["unreachable_share"] == pytest.approx(1 / 5)
+    assert m["error_share"] == pytest.approx(2 / 5)
+    assert [outcome_kind(o) for o in outs] == [
+        "success",
+        "false_stop",
+        "budget_exhausted",
+        "unreachable",
+        "error",
+        "error",
+    ]
     assert m["false_stops"] == {
         "wrong_instance": 1,
+        "through_wall": 0,
         "near_miss": 0,
         "other_object": 0,
         "no_object": 0,
         "with_peer_at_goal": 1,
     }
-    assert m["per_modality"] == {"object": pytest.approx(1 / 3), "image": 0.0, "description": None}
+    assert m["per_modality"] == {"object": pytest.approx(1 / 4), "image": 0.0, "description": 0.0}
     assert (m["n_episodes"], m["n_errored_episodes"], m["episode_sr"]) == (3, 1, 0.0)
-    assert m["steps"]["histogram_100"] == [3, 0, 0, 0, 0, 1]
+    assert m["steps"]["histogram_100"] == [5, 0, 0, 0, 0, 1]
+
+
+def test_both_rules_are_reported_with_their_spl():
+    outs = [
+        _o(True, True, 4.0, 5.0, 0.1, success_paper=True, success_goat_code=True),
+        _o(True, True, 2.0, 2.0, 0.6, success_paper=True, success_goat_code=False, index=1),
+        # through a wall: on a view point by the code, out of sight by the paper rule
+        _o(False, True, 3.0, 6.0, 0.2, success_paper=False, success_goat_code=True, index=2),
+        _o(False, True, math.inf, 6.0, 0.2, success_paper=True, success_goat_code=True, index=3),
+    ]
+    m = aggregate(outs)
+    assert m["subtask_sr_paper"] == pytest.approx(2 / 4) and m["subtask_sr_goat_code"] == pytest.approx(2 / 4)
+    assert m["spl_paper"] == pytest.approx((0.8 + 1.0) / 4)
+    assert m["spl_goat_code"] == pytest.approx((0.8 + 0.5) / 4)
+    assert m["subtask_sr"] == pytest.approx(2 / 4)  # the run's own rule (here: what `success` says)
 
 
 def test_csv_rows_read_back_exactly():
@@ -178,6 +205,9 @@ class LineWorld:
 
     def distance_to_instance(self, x, y, inst):
         return abs(x - 10.5)
+
+    def sees_instance(self, i, inst):
+        return True  # an open line: nothing hides anything
 
     def view_point_field(self, instances):
         return "view points"
@@ -263,8 +293,8 @@ def test_habitat_footprints_from_semantic_boxes():
 
 
 def test_an_unreachable_goal_is_counted_not_dropped(tmp_path):
-    """The goal sits in a room without a door: d_k is infinite, the subtask is counted in
-    n_unreachable and left out of every average (not averaged in as a silent zero)."""
+    """The goal sits in a room without a door: d_k is infinite; the subtask is a failure with
+    outcome ``unreachable`` in every rate's denominator (as GOAT-Bench counts), and in n_unreachable."""
     doc = room_scene(
         [("kitchen", (-1.0, -2.0, 3.0, 2.0)), ("bedroom", (3.0, -2.0, 7.0, 2.0))],
         [box(1, "bed", 5.5, 0.0, 2.0, 1.6, 0.55)],
@@ -283,4 +313,5 @@ def test_an_unreachable_goal_is_counted_not_dropped(tmp_path):
     ok = _o(True, True, 2.0, 2.0, 0.1, episode_id="1")
     m = aggregate([o, ok])
     assert (m["n_subtasks"], m["n_measured"], m["n_unreachable"]) == (2, 1, 1)
-    assert m["subtask_sr"] == 1.0 and m["dtg"] == pytest.approx(0.1)
+    assert outcome_kind(o) == "unreachable" and m["unreachable_share"] == 1.0
+    assert m["subtask_sr"] == 0.5 and m["spl"] == pytest.approx(0.5) and m["dtg"] == pytest.approx(0.1)

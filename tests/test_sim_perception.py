@@ -107,11 +107,11 @@ def _relevance(preset, cfg, scene, pose, goal, instances, seed=0):
     return p.perceive(frame, goal, detect=False).relevance
 
 
-def test_semantic_relevance_reads_no_ground_truth():
-    """Same view with and without the goal object in it: identical relevance under ``semantic``
-    (noise and room errors off), different under the named ``oracle`` ablation."""
+def test_room_oracle_relevance_ignores_the_goal_object_itself():
+    """Same view with and without the goal object in it: identical relevance under the
+    ``room_oracle`` ablation (noise and room errors off), different under ``oracle``."""
     cfg = small_cfg()
-    quiet = ["relevance.noise_sigma=0", "relevance.room_accuracy=1"]
+    quiet = ["relevance.mode=room_oracle", "relevance.noise_sigma=0", "relevance.room_accuracy=1"]
     with_stove = scene_from_dict(LONG_ROOM)
     doc = json.loads(json.dumps(LONG_ROOM))
     doc["objects"] = [o for o in doc["objects"] if o["id"] != 1]
@@ -127,9 +127,11 @@ def test_semantic_relevance_reads_no_ground_truth():
     assert _relevance(orc, cfg, without, pose, goal, inst) == 0.2
 
 
-def test_semantic_relevance_follows_the_room_and_is_none_out_of_range():
+def test_room_oracle_relevance_follows_the_room_and_is_none_out_of_range():
     cfg = small_cfg()
-    quiet = perfect_preset("relevance.noise_sigma=0", "relevance.room_accuracy=1")
+    quiet = perfect_preset(
+        "relevance.mode=room_oracle", "relevance.noise_sigma=0", "relevance.room_accuracy=1"
+    )
     doc = room_scene([("kitchen", (-1.0, -2.0, 3.0, 2.0)), ("bedroom", (3.0, -2.0, 7.0, 2.0))], [])
     scene = scene_from_dict(doc)
     goal = Goal("object", "stove")
@@ -258,7 +260,7 @@ def test_presets_name_themselves_and_validate():
     assert PRESETS["ideal"].describe()["name"] == "ORACLE"
     assert PRESETS["ideal"].describe()["summary"].startswith("ORACLE")
     sam = PRESETS["sam3_like"].describe()
-    assert sam["name"] == "sam3_like" and "relevance semantic" in sam["summary"]
+    assert sam["name"] == "sam3_like" and "relevance clip_like" in sam["summary"]
     assert sam["params"]["matcher"]["margin"] == PRESETS["sam3_like"].perception.matcher.margin
     assert PRESETS["robot_like"].noise.enabled and not PRESETS["sam3_like"].noise.enabled
     p = make_preset(

@@ -54,7 +54,7 @@ def test_run_writes_metrics_csv_and_pictures(recorded_run):
     assert set(m) >= KEYS
     assert set(m["per_modality"]) == {"object", "image", "description"}
     assert m["run"]["perception"]["name"] == "sam3_like"  # honest by default
-    assert m["run"]["perception"]["params"]["relevance"]["mode"] == "semantic"
+    assert m["run"]["perception"]["params"]["relevance"]["mode"] == "clip_like"
     rows = list(csv.DictReader((recorded_run / "subtasks.csv").open()))
     assert len(rows) == m["n_subtasks"] >= 5
     assert {r["outcome"] for r in rows} <= {"success", "false_stop", "budget_exhausted"}
