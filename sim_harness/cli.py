@@ -1,4 +1,5 @@
-"""``python -m sim_harness``: run GOAT-Bench episodes on the runtime, replay a recording, generate scenes."""
+"""``python -m sim_harness``: run GOAT-Bench episodes on the runtime, replay a recording, explain a run's
+failures, generate scenes."""
 
 from __future__ import annotations
 
@@ -295,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("recording")
     rp.set_defaults(func=_cmd_replay)
+    from sim_harness.explain_cli import add_parser as add_explain
+
+    add_explain(sub)
     m = sub.add_parser("merge", help="merge the result directories of --shard 0/N ... N-1/N into one run")
     m.add_argument("dirs", nargs="+", metavar="DIR", help="one result directory per shard")
     m.add_argument("--out", required=True, help="the merged results directory (must not hold results)")

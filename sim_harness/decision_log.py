@@ -15,7 +15,9 @@ Per run directory:
 - ``detections.jsonl``: one line per goal detection on detector steps: confidence, label, the
   projector's verdict, where its projection landed (projected even below the confidence
   threshold, so a threshold can be tuned from the log), and ``truth``: its distance to the
-  nearest goal instance.
+  nearest goal instance, and how many of its mask's pixels lie on a goal instance (``goal_px``).
+- ``funnel.jsonl``: one line per subtask, the steps the goal was in view (truth) and the runtime's
+  stop proposals, holds and end (``funnel_log``), what ``python -m sim_harness explain`` reads.
 
 The same object tells the simulated VLM the current subtask's ground truth (``begin_subtask``),
 and sums up how many decisions got an answer (``summary``).
@@ -37,10 +39,11 @@ from calibration.labels import landed_on_goal
 from edge.config.schema import EdgeConfig
 from edge.mapping.goal_projector import check_detection
 from edge.vlm.markers import judged_frontier
+from sim_harness.funnel_log import SubtaskTrack, mask_goal_pixels
 from sim_harness.sim_vlm import SubtaskTruth
 
 ANSWERED = ("vlm", "vlm_gate_closed", "vlm_judged_vetoed")
-LOGS = ("decisions", "detections", "confirms")  # NAME.jsonl in the run directory, in episode order
+LOGS = ("decisions", "detections", "confirms", "funnel")  # NAME.jsonl in the run directory, in episode order
 LOG_FILES = (*(f"{n}.jsonl" for n in LOGS), "sim_vlm_counts.jsonl")  # what resume and merge reorder
 
 
@@ -125,6 +128,7 @@ class RunLog:
         self._position = -1
         self._truth: SubtaskTruth | None = None
         self._subtask = None
+        self._track: SubtaskTrack | None = None
 
     # --- runner hooks --------------------------------------------------------------------------
 
@@ -145,6 +149,14 @@ class RunLog:
         )
         if self.vlm is not None:
             self.vlm.begin_subtask(self._truth)
+        base = {"episode": sim.episode.episode_id, "scene": sim.episode.scene_id, "subtask": self._position}
+        self._track = SubtaskTrack(base, subtask, b, self.cfg, sim.n_agents)
+
+    def end_subtask(self, sim, outcome) -> None:
+        """The subtask's funnel line (``funnel.jsonl``), with how it ended."""
+        if self._track is not None:
+            self._write(self.files["funnel"], self._track.record(outcome))
+        self._track = None
 
     def step(self, sim, team, observations, results) -> None:
         base = {
@@ -152,8 +164,12 @@ class RunLog:
             "scene": sim.episode.scene_id,
             "subtask": self._position,
         }
+        frames = getattr(sim, "truth_frames", None) or [None] * len(results)
         for i, (agent, obs, res) in enumerate(zip(team.agents, observations, results, strict=True)):
             trace = res.trace or {}
+            if self._track is not None:
+                step = trace.get("step", sim.ticks)
+                self._track.step(i, step, trace, frames[i] if i < len(frames) else None, agent.grid)
             if "late_vlm" in trace:
                 self.counts[f"late:{trace['late_vlm']['outcome']}"] += 1
             if "confirm" in trace:
@@ -167,7 +183,8 @@ class RunLog:
                 judged = frontier_recs[-1] if frontier_recs else None
                 self._write(self.files["decisions"], self._decision(base, i, agent, obs, trace, ev, judged))
             if obs.goal_detections:
-                for rec in self._detections_of(base, i, agent, obs, trace):
+                frame = frames[i] if i < len(frames) else None
+                for rec in self._detections_of(base, i, agent, obs, trace, frame):
                     self._write(self.files["detections"], rec)
 
     def close(self) -> None:
@@ -236,13 +253,16 @@ class RunLog:
             },
         }
 
-    def _detections_of(self, base, i, agent, obs, trace):
+    def _detections_of(self, base, i, agent, obs, trace, truth_frame=None):
         mapper, frame = agent.mapper, agent.mapper.last_frame
         if frame is None:
             return
         threshold = self.cfg.projector.confidence_threshold
         instances = () if self._subtask is None else self._subtask.instances
         to_goal = instance_distance(self._sim.backend, instances)
+        goal_ids = sorted({g.object_id for g in instances})
+        robot = self._sim.backend.pose(i)
+        d_robot = _finite(to_goal(robot.x, robot.y))
         # The frame's view on the tiled map, as the mapper checked the detection against it.
         rect = frame.view[0] if frame.view is not None else (0, 0, 0, 0)
         explored = mapper.occupancy.window(rect).explored
@@ -273,7 +293,11 @@ class RunLog:
                 "reason": "low_confidence" if det.confidence < threshold else proj.reason,
                 "projection": proj.reason,
                 "xy": xy,
-                "truth": {"d_goal_m": None if d_goal is None else _finite(d_goal)},
+                "truth": {
+                    "d_goal_m": None if d_goal is None else _finite(d_goal),
+                    "d_goal_robot": d_robot,
+                    "goal_px": mask_goal_pixels(det.mask, truth_frame, goal_ids),
+                },
             }
 
     def _count(self, asked: bool, status, scoring, wait=None) -> None:

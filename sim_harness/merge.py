@@ -6,7 +6,8 @@ which shard it is, how many episodes the whole selection holds and a digest of t
 (``shard``), and its own episodes with their subtask counts (``shard_episodes``).
 
 ``merge`` takes one result directory per shard and writes one directory whose ``subtasks.csv``,
-decision logs (``decisions.jsonl``, ``detections.jsonl``, ``confirms.jsonl``) and ``metrics.json``
+decision logs (``decisions.jsonl``, ``detections.jsonl``, ``confirms.jsonl``, ``funnel.jsonl``) and
+``metrics.json``
 are those of a single run over the whole selection: the episodes put back in the selection's order
 and every aggregate recomputed from the merged subtask rows with ``metrics.aggregate``. It refuses,
 with one line, shards of different runs (naming the option that differs), a shard given twice or

@@ -109,10 +109,17 @@ class EpisodeSim:
         self._subtask: Subtask | None = None
         self._goal: Goal | None = None
         self._field = None
+        # The last frames rendered, one per agent: ground truth (instance ids) for the run log only.
+        self.truth_frames: list = []
 
     @property
     def n_agents(self) -> int:
         return self.opts.agents
+
+    @property
+    def ticks(self) -> int:
+        """Decisions taken in this subtask so far (the simulator's clock, in steps)."""
+        return self._t
 
     def begin(self, subtask: Subtask) -> Goal:
         """Start a subtask: the goal the agents get (prepared by perception) and its budget."""
@@ -136,8 +143,10 @@ class EpisodeSim:
         """Render every agent's frame and run perception on it (the detector every k-th step)."""
         detect = self._t % self.cfg.nav.detector_interval_steps == 0
         obs = []
+        self.truth_frames = []
         for i in range(self.opts.agents):
             fr = self.backend.render(i)
+            self.truth_frames.append(fr)
             true_pose = self.backend.pose(i)
             depth = fr.depth if self.noise is None else self.noise.depth(fr.depth)
             out = self.perception.perceive(
@@ -332,7 +341,10 @@ def run_episode(
                     observer.step(sim, team, obs, results)
                 if sim.apply(results):
                     break
-            emit(sim.end())
+            outcome = sim.end()
+            if observer and hasattr(observer, "end_subtask"):
+                observer.end_subtask(sim, outcome)
+            emit(outcome)
     except Exception as exc:
         if not record_errors:
             raise

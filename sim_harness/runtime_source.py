@@ -138,6 +138,8 @@ class SimEpisodeIO(RuntimeEvents):
                     await self.clock.sleep_until(next_t)
                 seq += 1
             outcome = sim.end()
+            if self.observer is not None and hasattr(self.observer, "end_subtask"):
+                self.observer.end_subtask(sim, outcome)
             if self.on_subtask is not None:
                 self.on_subtask(outcome)
 
@@ -160,6 +162,7 @@ class SimEpisodeIO(RuntimeEvents):
         if self._cache is None or self._cache[0] != pose:
             self._cache = (pose, b.render(0))
         fr = self._cache[1]
+        self.sim.truth_frames = [fr]  # ground truth for the run log (funnel.jsonl), never the runtime
         self.poses[stamp] = pose
         while len(self.poses) > 64:
             del self.poses[next(iter(self.poses))]

@@ -34,7 +34,33 @@ def episode_picture(
         ex0, ey0 = g.lattice_to_world(r0, c0)
         ex1, ey1 = g.lattice_to_world(r1 - 1, c1 - 1)
         x0, y0, x1, y1 = min(x0, float(ex0)), min(y0, float(ey0)), max(x1, float(ex1)), max(y1, float(ey1))
+    img, px = scene_panel(scene, (x0, y0, x1, y1), px_per_m, max_side_px)
+    h, w = img.shape[:2]
     pad = 0.5
+    goal_ids = {g.object_id for st in log.episode.subtasks for g in st.instances}
+    for oid in goal_ids:
+        obj = scene.by_id.get(oid)
+        if obj is not None:
+            cv2.circle(img, px(*obj.xy), 4, (0, 170, 0), -1)
+    panels = [img]
+    if shared is not None and shared.bounds is not None:
+        panels.append(_map_panel(shared, (x0 - pad, y0 - pad, x1 + pad, y1 + pad), (w, h)))
+    for panel in panels:
+        _draw_runs(panel, log, px)
+    sr = sum(o.success for o in log.outcomes)
+    title = f"{scene.name} episode {log.episode.episode_id}: {sr}/{len(log.outcomes)} subtasks | {perception}"
+    if len(panels) > 1:
+        title += "  (below: the team's map of everything explored)"
+    bar = title_bar(title, w)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), np.vstack([bar, *panels])):
+        raise OSError(f"could not write {path}")
+
+
+def scene_panel(scene, bounds, px_per_m: float = 40.0, max_side_px: int = 3000, pad: float = 0.5):
+    """The scene's rooms, walls and objects over the world rectangle ``bounds`` (x0, y0, x1, y1)
+    padded by ``pad``, north up; returns the image and the world -> pixel function."""
+    x0, y0, x1, y1 = bounds
     px_per_m = min(px_per_m, max_side_px / max(x1 - x0 + 2 * pad, y1 - y0 + 2 * pad))
     w = int((x1 - x0 + 2 * pad) * px_per_m)
     h = int((y1 - y0 + 2 * pad) * px_per_m)
@@ -58,26 +84,15 @@ def episode_picture(
         ]
         colour = (40, 40, 40) if prism.id == 0 else tuple(int(v) for v in prism.color[::-1])
         cv2.fillPoly(img, [np.array([px(*p) for p in corners], np.int32)], colour)
-    goal_ids = {g.object_id for st in log.episode.subtasks for g in st.instances}
-    for oid in goal_ids:
-        obj = scene.by_id.get(oid)
-        if obj is not None:
-            cv2.circle(img, px(*obj.xy), 4, (0, 170, 0), -1)
-    panels = [img]
-    if shared is not None and shared.bounds is not None:
-        panels.append(_map_panel(shared, (x0 - pad, y0 - pad, x1 + pad, y1 + pad), (w, h)))
-    for panel in panels:
-        _draw_runs(panel, log, px)
-    sr = sum(o.success for o in log.outcomes)
-    title = f"{scene.name} episode {log.episode.episode_id}: {sr}/{len(log.outcomes)} subtasks | {perception}"
-    if len(panels) > 1:
-        title += "  (below: the team's map of everything explored)"
+    return img, px
+
+
+def title_bar(title: str, w: int) -> np.ndarray:
+    """A white bar with ``title``, shrunk to fit ``w`` pixels."""
     bar = np.full((26, w, 3), 255, np.uint8)
     scale = min(0.5, 0.5 * (w - 12) / cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)[0][0])
     cv2.putText(bar, title, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.vstack([bar, *panels])):
-        raise OSError(f"could not write {path}")
+    return bar
 
 
 def _map_panel(shared: SharedMap, extent: tuple[float, float, float, float], size: tuple[int, int]):

@@ -59,6 +59,7 @@ TIERS = {
         "sim_harness.cli": 2,
         "sim_harness.robot_process": 2,
         "sim_harness.edge_run": 2,
+        "sim_harness.explain_cli": 2,
         # orchestration: the serial run, the workers, shards and merge, the distributed team
         "sim_harness.serial": 1,
         "sim_harness.parallel": 1,

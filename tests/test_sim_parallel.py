@@ -27,6 +27,7 @@ FILES = (
     "decisions.jsonl",
     "detections.jsonl",
     "confirms.jsonl",
+    "funnel.jsonl",
     "sim_vlm_counts.jsonl",
 )
 ROOT = Path(__file__).resolve().parents[1]
