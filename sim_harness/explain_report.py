@@ -48,8 +48,10 @@ def _in_view(f: Failure) -> str:
     agent, first = seen[0]
     steps = sum(r[1] - r[0] + 1 for _, r in seen)
     closest = min((r[3] for _, r in seen if r[3] is not None), default=None)
+    which = f" ({f.outcome.category}#{first[5]})" if len(first) > 5 and first[5] is not None else ""
+    ranges = f"{len(seen)} range{'s' * (len(seen) != 1)}"
     return (
-        f"step {first[0]} (agent {agent}) at {_m(first[2])}; {steps} steps in {len(seen)} ranges, "
+        f"step {first[0]} (agent {agent}) at {_m(first[2])}{which}; {steps} steps in {ranges}, "
         f"closest {_m(closest)}, up to {max(r[4] for _, r in seen)} goal px"
     )
 

@@ -45,9 +45,11 @@ def failure_picture(scene, f: Failure, path: Path, px_per_m: float = 40.0) -> No
             cv2.circle(img, tuple(int(v) for v in pts[0, 0]), 5, AGENT_BGR[i % len(AGENT_BGR)], -1)
     seen = first_seen_xy(f)
     if seen is not None:
-        nearest = _nearest_goal(scene, goal_ids, seen)
-        if nearest is not None:
-            cv2.line(img, px(*seen), px(*nearest), GREEN, 1, cv2.LINE_AA)
+        first = f.in_view()[0][1]
+        oid = first[5] if len(first) > 5 else None  # the instance seen (older logs: the nearest)
+        target = scene.by_id[oid].xy if oid in scene.by_id else _nearest_goal(scene, goal_ids, seen)
+        if target is not None:
+            cv2.line(img, px(*seen), px(*target), GREEN, 1, cv2.LINE_AA)
         cv2.drawMarker(img, px(*seen), GREEN, cv2.MARKER_STAR, 16, 2)
     for _, s in f.stops():
         if s.get("xy") is not None:

@@ -3,11 +3,12 @@
 The simulator's ground truth is logged beside the runtime's events, for analysis only; none of it
 reaches the runtime. Per agent:
 
-- ``in_view``: run-length ranges ``[first_step, last_step, d_first_m, d_min_m, px_max]`` of the
-  steps at which at least one pixel of a goal instance was in the rendered frame with valid depth
-  (``camera.min_depth_m`` to ``max_depth_m``, at the runtime's depth stride), with the Euclidean
-  distance from the robot to the nearest goal instance's footprint at the range's first step, the
-  least over the range, and the most goal pixels in one frame.
+- ``in_view``: run-length ranges ``[first_step, last_step, d_first_m, d_min_m, px_max, seen_id]``
+  of the steps at which at least one pixel of a goal instance was in the rendered frame with valid
+  depth (``camera.min_depth_m`` to ``max_depth_m``, at the runtime's depth stride), with the
+  Euclidean distance from the robot to the nearest goal instance's footprint at the range's first
+  step, the least over the range, the most goal pixels in one frame, and the goal instance with
+  the most pixels at the range's first step.
 - ``path``: ``[step, x, y]`` where the robot's true position changed (and at the first step).
 - ``stops``: every STOP proposal (DistGate's verdict, the candidate's distance, where the
   candidate is, and ``truth``: the robot's and the candidate's distances to the goal and the
@@ -34,15 +35,20 @@ def _r(x: float | None, nd: int = 3) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
 
-def visible_goal_pixels(frame, goal_ids: list[int], cfg: EdgeConfig) -> int:
-    """Goal-instance pixels with valid depth in a rendered frame, at the runtime's depth stride."""
+def visible_goal_pixels(frame, goal_ids: list[int], cfg: EdgeConfig) -> tuple[int, int | None]:
+    """Goal-instance pixels with valid depth in a rendered frame, at the runtime's depth stride, and
+    the goal instance with the most of them (None without any)."""
     inst = getattr(frame, "instance", None)
     if inst is None or not goal_ids:
-        return 0
+        return 0, None
     s = cfg.camera.depth_downsample
     inst, depth = np.asarray(inst)[::s, ::s], np.asarray(frame.depth)[::s, ::s]
     valid = np.isfinite(depth) & (depth >= cfg.camera.min_depth_m) & (depth <= cfg.camera.max_depth_m)
-    return int((np.isin(inst, goal_ids) & valid).sum())
+    seen = inst[np.isin(inst, goal_ids) & valid]
+    if seen.size == 0:
+        return 0, None
+    ids, counts = np.unique(seen, return_counts=True)
+    return int(seen.size), int(ids[np.argmax(counts)])
 
 
 def mask_goal_pixels(mask, frame, goal_ids: list[int]) -> int | None:
@@ -71,9 +77,9 @@ class StepRanges:
 
 
 class InView(StepRanges):
-    def see(self, step: int, d_m: float, px: int) -> None:
+    def see(self, step: int, d_m: float, px: int, seen_id: int | None = None) -> None:
         if self.add(step):
-            self.ranges[-1] += [_r(d_m), _r(d_m), px]
+            self.ranges[-1] += [_r(d_m), _r(d_m), px, seen_id]
             return
         last = self.ranges[-1]
         if last[3] is None or (math.isfinite(d_m) and d_m < last[3]):
@@ -140,9 +146,9 @@ class SubtaskTrack:
         if not a.path or (a.path[-1][1], a.path[-1][2]) != (_r(p.x), _r(p.y)):
             a.path.append([step, _r(p.x), _r(p.y)])
         if frame is not None:
-            px = visible_goal_pixels(frame, self.goal_ids, self.cfg)
+            px, seen_id = visible_goal_pixels(frame, self.goal_ids, self.cfg)
             if px > 0:
-                a.in_view.see(step, self.distance(p.x, p.y), px)
+                a.in_view.see(step, self.distance(p.x, p.y), px, seen_id)
         if trace.get("goal_held"):
             a.held.add(step)
         if trace.get("goal_unreachable"):

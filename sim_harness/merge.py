@@ -7,11 +7,10 @@ which shard it is, how many episodes the whole selection holds and a digest of t
 
 ``merge`` takes one result directory per shard and writes one directory whose ``subtasks.csv``,
 decision logs (``decisions.jsonl``, ``detections.jsonl``, ``confirms.jsonl``, ``funnel.jsonl``) and
-``metrics.json``
-are those of a single run over the whole selection: the episodes put back in the selection's order
-and every aggregate recomputed from the merged subtask rows with ``metrics.aggregate``. It refuses,
-with one line, shards of different runs (naming the option that differs), a shard given twice or
-missing, and an episode missing, cut short or present twice.
+``metrics.json`` are those of a single run over the whole selection: the episodes put back in the
+selection's order and every aggregate recomputed from the merged subtask rows with
+``metrics.aggregate``. It refuses, with one line, shards of different runs (naming the option that
+differs), a shard given twice or missing, and an episode missing, cut short or present twice.
 """
 
 from __future__ import annotations

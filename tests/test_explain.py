@@ -103,8 +103,8 @@ def test_in_view_but_never_detected(world):
     (agent, first), *_ = f.in_view()
     assert agent == 0 and first[0] == 0  # in view from the first frame
     assert first[2] == pytest.approx(3.0, abs=1e-3)  # the sofa's near face, 3.0 m ahead
-    assert first[4] > 100  # goal pixels with valid depth in the 90x160 frame
-    assert "in view:   step 0 (agent 0) at 3.00 m" in "\n".join(funnel_lines(f))
+    assert first[4] > 100 and first[5] == SOFA  # goal pixels with valid depth in the 90x160 frame
+    assert "in view:   step 0 (agent 0) at 3.00 m (sofa#1); 9 steps in 1 range," in "\n".join(funnel_lines(f))
     assert rx.counts()["in_view_not_detected"]["all"] == 1
 
 
@@ -167,7 +167,10 @@ def test_step_ranges_are_run_length_encoded():
     v = InView()
     for step, d, px in ((3, 2.5, 10), (4, 2.0, 40), (5, 2.2, 5), (8, 1.0, 7)):
         v.see(step, d, px)
-    assert v.ranges == [[3, 5, 2.5, 2.0, 40], [8, 8, 1.0, 1.0, 7]]
+    v.see(9, 3.0, 2, 4)
+    assert v.ranges == [[3, 5, 2.5, 2.0, 40, None], [8, 9, 1.0, 1.0, 7, None]]
+    v.see(20, 3.0, 2, 4)
+    assert v.ranges[-1] == [20, 20, 3.0, 3.0, 2, 4]
 
 
 class _Frame:
@@ -183,8 +186,10 @@ def test_goal_pixels_count_only_valid_depth_at_the_depth_stride():
     depth[0, :3] = 6.0  # beyond max_depth_m: no valid depth
     depth[1, 0] = np.nan
     depth[2, 0] = 0.05  # in the blind zone
-    assert visible_goal_pixels(_Frame(inst, depth), [7], cfg) == 12 - 3 - 2
-    assert visible_goal_pixels(_Frame(inst, depth), [8], cfg) == 0
+    inst[3, 3] = 8  # one pixel of a second goal instance
+    assert visible_goal_pixels(_Frame(inst, depth), [7, 8], cfg) == (12 - 3 - 2 + 1, 7)
+    assert visible_goal_pixels(_Frame(inst, depth), [8], cfg) == (1, 8)
+    assert visible_goal_pixels(_Frame(inst, depth), [9], cfg) == (0, None)
     mask = np.zeros((4, 6), bool)
     mask[0, 1:5] = True
     assert mask_goal_pixels(mask, _Frame(inst, depth), [7]) == 2
