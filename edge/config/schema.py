@@ -245,6 +245,21 @@ class FMMConfig:
 
 
 @dataclass(frozen=True)
+class VerifyConfig:
+    """Multi-view stop verification (edge/decision/verification.py); not in the paper."""
+
+    enabled: bool = param(False, "STOP only on candidates seen from distinct views, detected when in view")
+    min_views: int = param(2, "distinct views of a candidate before a STOP", lo=1, hi=50)
+    view_baseline_m: float = param(0.25, "two views are distinct when the robot moved this far", lo=0, hi=10)
+    view_yaw_deg: float = param(25.0, "... or turned this far", lo=0.0, hi=180.0)
+    range_m: float = param(3.0, "misses count only for candidates this close", lo=0.1, hi=20.0)
+    place_radius_m: float = param(0.6, "detections within this of a candidate are its", lo=0.05, hi=5.0)
+    min_hit_share: float = param(0.5, "detected in at least this share of the looks at it", lo=0.0, hi=1.0)
+    max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
+    new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
+
+
+@dataclass(frozen=True)
 class DecisionConfig:
     policy: str = param(
         "anygoal",
@@ -494,6 +509,7 @@ class EdgeConfig:
     stop_gate: StopGateConfig = field(default_factory=StopGateConfig)
     fmm: FMMConfig = field(default_factory=FMMConfig)
     decision: DecisionConfig = field(default_factory=DecisionConfig)
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     onnx: OnnxConfig = field(default_factory=OnnxConfig)

@@ -23,6 +23,7 @@ forward guard, collision marks), ``recovery`` (stuck and shuttle detectors) and 
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from typing import Any
 
@@ -41,7 +42,7 @@ from edge.decision.recovery import Recovery
 from edge.decision.shared_map import SharedMap
 from edge.decision.state import GoalState, Observation, StepResult, bool_store, mark_seen
 from edge.decision.stop_evidence import Sighting
-from edge.decision.stopping import Stopping
+from edge.decision.stopping import Closer, Stopping
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import intrinsics_from_config
@@ -146,6 +147,7 @@ class Agent:
                     self.memory.remember(
                         det.label, float(x.mean()), float(y.mean()), det.confidence, step, det.embedding
                     )
+        hits: list[tuple[float, float]] = []
         if detections and self.state is not None:
             for det, proj in zip(detections, report.projections, strict=True):
                 if proj.accepted:
@@ -154,6 +156,11 @@ class Agent:
                     self.state.sightings.append(
                         Sighting(float(x.mean()), float(y.mean()), float(det.confidence), m)
                     )
+                    hits.append((float(x.mean()), float(y.mean())))
+        if self.cfg.verify.enabled and self.state is not None:
+            # misses only where the detections are this frame's (not an older frame's, async)
+            frame = self.mapper.last_frame if obs.detected_on is None else None
+            self.stopping.verification.observe(self.state, obs.pose, hits, detections is not None, frame)
         self._last_pose = obs.pose
         self._last_report = report
         mark_seen(self.state, self.mapper.last_frame)
@@ -196,6 +203,9 @@ class Agent:
                 if isinstance(action, Arrived):  # within the stop distance: DistGate, confirmation
                     # None: the judge refused the stop; explore (or drive to a memory) this step.
                     action = self.stopping.at_goal(st, obs, self._last_pose, action.near, trace)
+                    if isinstance(action, Closer):  # another view before the STOP
+                        bearing = math.atan2(action.near[1] - pose.y, action.near[0] - pose.x)
+                        action = self.motion.head(pose, bearing, shared, trace)
             if action is None and self.memory is not None and not held:
                 action = self.pursuit.to_memory(st, start, pose, shared, trace)
             if action is None:

@@ -19,6 +19,7 @@ from edge.decision.actions import Action
 from edge.decision.confirm import Refusal
 from edge.decision.goals import GoalSession
 from edge.decision.memory import MemoryEntry
+from edge.decision.places import Place
 from edge.decision.stop_evidence import Sighting
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection, SourceFrame
@@ -75,6 +76,7 @@ class GoalState:
     sightings: list[Sighting] = dataclasses.field(default_factory=list)  # this goal's accepted detections
     goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
     refused: list[Refusal] = dataclasses.field(default_factory=list)  # stops the judge said No to
+    places: list[Place] = dataclasses.field(default_factory=list)  # candidates and their views (verify)
 
 
 def bool_store(geometry) -> TileStore:

@@ -8,13 +8,16 @@ distance and the best match score of this goal's sightings near the agent; a ref
 the candidate is the goal: no answer stops as without the check, and so does a goal with less than
 ``vlm.confirm_min_budget_left`` of its budget left; with ``vlm.confirm_prior`` the Yes is weighed by
 what the detector saw of the candidate (``stop_evidence``); a No holds the spot off for
-``vlm.confirm_hold_steps`` (``confirm``) and re-plans.
+``vlm.confirm_hold_steps`` (``confirm``) and re-plans. With ``verify.enabled`` a STOP DistGate allows
+must first be backed by the candidate's views (``verification``): short of views the agent closes in
+for another look (``Closer``), a refuted candidate is held off until new evidence.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from edge.decision.actions import Action
@@ -23,6 +26,7 @@ from edge.decision.questions import Questions
 from edge.decision.state import GoalState, Observation
 from edge.decision.stop_evidence import features, posterior, within
 from edge.decision.stop_gate import check_stop
+from edge.decision.verification import Verification
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import nearest_cell
 
@@ -30,6 +34,13 @@ if TYPE_CHECKING:  # the config only as a type: at run time, geometry, mapping a
     from edge.config.schema import EdgeConfig
 
 Near = tuple[float, float, float]  # a candidate's (x, y) and its distance from the agent
+
+
+@dataclass(frozen=True)
+class Closer:
+    """The candidate needs another view before a STOP: close in on it."""
+
+    near: Near
 
 
 class Stopping:
@@ -43,16 +54,33 @@ class Stopping:
         self.questions = questions
         self.replan = replan
         self.counts: Counter[str] = Counter()  # stop confirmations: confirmed, refused, unanswered, skipped
+        self.verification = Verification(cfg.verify, grid)
 
     def at_goal(
         self, st: GoalState, obs: Observation, seen_from: Pose2D | None, near: Near, trace
-    ) -> Action | None:
+    ) -> Action | Closer | None:
         """Within the stop distance of the nearest candidate ``near``: STOP, DistGate's rejected
-        action, or None when the judge refused the stop (explore, or drive to another candidate)."""
+        action, ``Closer`` (another view first), or None when the candidate was refuted or the judge
+        refused the stop (explore, or drive to another candidate)."""
         action = self.propose(st, seen_from, trace, trace["proj_dist"])
-        if action == Action.STOP and not self.confirmed(st, obs, near, trace):
+        if action != Action.STOP:
+            return action
+        if self.cfg.verify.enabled:
+            verdict = self.verification.verdict(st, near[0], near[1])
+            trace["verify"] = verdict.record(self.cfg.verify)
+            if verdict.reason == "more_views":
+                return Closer(near)
+            if not verdict.ok:
+                self.held_off(st, "stop refuted")
+                return None
+        if not self.confirmed(st, obs, near, trace):
             return None
         return action
+
+    def held_off(self, st: GoalState, why: str) -> None:
+        st.target = None
+        st.force_eval = why
+        self.replan()
 
     def nothing_left(self, st: GoalState, obs: Observation, seen_from: Pose2D | None, cands, trace) -> Action:
         """Nothing left to explore: STOP subject to DistGate and, near a candidate (``cands``, the
@@ -123,7 +151,5 @@ class Stopping:
         self.counts[rec["outcome"]] += 1
         if not ok:
             st.refused.append(Refusal(near[0], near[1], st.session.steps + 1 + v.confirm_hold_steps))
-            st.target = None
-            st.force_eval = "stop refused"
-            self.replan()
+            self.held_off(st, "stop refused")
         return ok

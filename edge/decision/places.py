@@ -1,0 +1,49 @@
+"""A stop candidate's evidence (``verify``): where its detections landed, and the poses that saw it.
+
+Its own module so that ``state`` (which holds the places of the current goal) and ``verification``
+(which fills and judges them) both import it, and neither the other.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from edge.decision.confirm import Refusal
+
+
+@dataclass
+class Place:
+    """One candidate: where its detections landed (their running mean) and what looked at it."""
+
+    x: float
+    y: float
+    views: list[tuple[float, float, float]] = field(default_factory=list)  # robot (x, y, yaw) per hit
+    misses: int = 0
+    tries: int = 0  # steps spent getting another view
+    refusal: Refusal | None = None  # while refuted: the hold in GoalState.refused
+    hits_at_refusal: int = 0
+
+    @property
+    def hits(self) -> int:
+        return len(self.views)
+
+    @property
+    def share(self) -> float:
+        n = self.hits + self.misses
+        return self.hits / n if n else 0.0
+
+
+def distinct_views(views: list[tuple[float, float, float]], baseline_m: float, yaw_deg: float) -> int:
+    """Greedy count of poses that differ from every counted one by the baseline or the heading (a
+    pose near a counted one in both position and heading is the same view)."""
+    kept: list[tuple[float, float, float]] = []
+    limit = math.radians(yaw_deg)
+    for x, y, yaw in views:
+        if any(
+            math.hypot(x - kx, y - ky) < baseline_m and abs(math.remainder(yaw - kyaw, 2 * math.pi)) < limit
+            for kx, ky, kyaw in kept
+        ):
+            continue
+        kept.append((x, y, yaw))
+    return len(kept)

@@ -1,0 +1,135 @@
+"""Stop verification across views (``verify``): evidence per candidate place, from more than one pose.
+
+One accepted detection is a weak reason to stop: a spurious box, a look-alike seen once at an odd
+angle. The systems that cut false stops most keep evidence per target across views (ApexNav's
+target-centric fusion) and count "in view but not detected" against it. So every accepted goal
+detection is filed under a *place* (its sightings within ``verify.place_radius_m``), with the pose it
+was seen from; on every detector step a place within ``verify.range_m`` whose cell is in view and
+that got no detection gets a *miss*. A STOP at a place needs
+
+- at least ``verify.min_views`` distinct views: robot positions ``verify.view_baseline_m`` apart or
+  headings ``verify.view_yaw_deg`` apart (a second, closer look counts), and
+- a hit share hits / (hits + misses) of at least ``verify.min_hit_share``.
+
+A place short of views is approached for another look (at most ``verify.max_tries`` steps, then it
+is judged on its share alone). A place whose share falls short is *refuted*: held off, and not
+proposed again until it has been detected ``verify.new_hits`` more times (new evidence). A place no
+own detection backs (a peer's evidence on the shared map) is not held up here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from edge.decision.confirm import Refusal
+from edge.decision.places import Place, distinct_views
+from edge.geometry.transforms import Pose2D
+
+if TYPE_CHECKING:  # the config only as a type: at run time, geometry, mapping and decision alone
+    from edge.config.schema import VerifyConfig
+    from edge.decision.state import GoalState
+
+NEVER = 2**62  # a refusal's expiry step that no budget reaches: lifted by new evidence only
+
+
+@dataclass(frozen=True)
+class Verdict:
+    ok: bool
+    reason: str  # "verified", "no_own_sighting", "tries_spent", "more_views", "refuted"
+    place: Place | None
+
+    def record(self, cfg: VerifyConfig) -> dict:
+        p = self.place
+        if p is None:
+            return {"ok": self.ok, "reason": self.reason}
+        return {
+            "ok": self.ok,
+            "reason": self.reason,
+            "xy": [round(p.x, 3), round(p.y, 3)],
+            "hits": p.hits,
+            "misses": p.misses,
+            "views": distinct_views(p.views, cfg.view_baseline_m, cfg.view_yaw_deg),
+            "tries": p.tries,
+        }
+
+
+class Verification:
+    def __init__(self, cfg: VerifyConfig, grid):
+        self.cfg = cfg
+        self.grid = grid
+
+    def observe(
+        self,
+        st: GoalState,
+        pose: Pose2D,
+        hits: list[tuple[float, float]],
+        detector_ran: bool,
+        frame=None,
+    ) -> None:
+        """File this frame's accepted goal detections (map (x, y) each) under their places, and
+        count a miss for each place in view within range that none of them landed on. ``frame``:
+        the projected frame (its visibility), None when the detections were computed on another."""
+        cfg = self.cfg
+        touched: set[int] = set()
+        for x, y in hits:
+            k = self._nearest(st.places, x, y)
+            if k is None:
+                st.places.append(Place(x, y))
+                k = len(st.places) - 1
+            p = st.places[k]
+            n = p.hits
+            p.x, p.y = (p.x * n + x) / (n + 1), (p.y * n + y) / (n + 1)
+            p.views.append((pose.x, pose.y, pose.yaw))
+            touched.add(k)
+            if p.refusal is not None and p.hits - p.hits_at_refusal >= cfg.new_hits:
+                st.refused = [r for r in st.refused if r is not p.refusal]  # new evidence: look again
+                p.refusal = None
+        if not detector_ran or frame is None or not frame.visible.size:
+            return
+        for k, p in enumerate(st.places):
+            if k in touched or math.hypot(p.x - pose.x, p.y - pose.y) > cfg.range_m:
+                continue
+            if self._in_view(frame, p.x, p.y):
+                p.misses += 1
+
+    def verdict(self, st: GoalState, x: float, y: float) -> Verdict:
+        """Whether a STOP at the candidate (x, y) is backed enough; changes the place's state."""
+        cfg = self.cfg
+        k = self._nearest(st.places, x, y)
+        if k is None:
+            return Verdict(True, "no_own_sighting", None)
+        p = st.places[k]
+        if p.hits + p.misses >= 2 and p.share < cfg.min_hit_share:
+            self.refute(st, p)
+            return Verdict(False, "refuted", p)
+        if distinct_views(p.views, cfg.view_baseline_m, cfg.view_yaw_deg) >= cfg.min_views:
+            return Verdict(True, "verified", p)
+        if p.tries >= cfg.max_tries:
+            return Verdict(True, "tries_spent", p)
+        p.tries += 1
+        return Verdict(False, "more_views", p)
+
+    def refute(self, st: GoalState, p: Place) -> None:
+        if p.refusal is None:
+            p.refusal = Refusal(p.x, p.y, NEVER)
+            p.hits_at_refusal = p.hits
+            st.refused.append(p.refusal)
+
+    def _nearest(self, places: list[Place], x: float, y: float) -> int | None:
+        best, k = self.cfg.place_radius_m, None
+        for i, p in enumerate(places):
+            d = math.hypot(p.x - x, p.y - y)
+            if d <= best:
+                best, k = d, i
+        return k
+
+    def _in_view(self, frame, x: float, y: float) -> bool:
+        r, c = (int(v) for v in self.grid.world_to_lattice(x, y))
+        r0, r1, c0, c1 = frame.window
+        rr, cc = np.arange(r - 1, r + 2), np.arange(c - 1, c + 2)
+        rr, cc = rr[(rr >= r0) & (rr < r1)] - r0, cc[(cc >= c0) & (cc < c1)] - c0
+        return bool(rr.size and cc.size and frame.visible[np.ix_(rr, cc)].any())
