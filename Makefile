@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-dev
 EXTRAS ?= dev,ros,realsense
 OUT ?= out/demo
 
-.PHONY: demo sim flat test lint bench bench-perception mutation clean testdata test-export
+.PHONY: demo sim flat test lint bench bench-perception mutation clean testdata test-export sets
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	PY=$(PY) bash scripts/bootstrap.sh $(EXTRAS)
@@ -55,6 +55,11 @@ bench: $(STAMP)
 	$(VENV)/bin/python bench/mapping.py
 	$(VENV)/bin/python bench/step.py
 	$(VENV)/bin/python bench/sim.py
+
+# The held-out episode sets into out/sets/ (bench/make_sets.sh): the earlier grid and corridor sets, checked
+# unchanged, and office_ho and offroom_ho; prints each set's subtask count.
+sets: $(STAMP)
+	PY=$(VENV)/bin/python bash bench/make_sets.sh
 
 # Perception latency on the models of a manifest (e.g. `python -m models.export --random-init --out out/models-random`).
 MANIFEST ?= out/models-random/manifest.yaml

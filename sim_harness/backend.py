@@ -22,6 +22,7 @@ from sim_harness.episodes import Episode, GoalInstance, ImageGoalParams
 from sim_harness.frames import hab_pose, hab_to_map_xy
 from sim_harness.renderer import Frame, Renderer
 from sim_harness.scene import Scene, find_scene, load_scene
+from sim_harness.view_points import dense_view_points
 
 
 @dataclass(frozen=True)
@@ -165,14 +166,17 @@ class BuiltinBackend:
     def view_point_field(self, instances: tuple[GoalInstance, ...]):
         """Geodesic field to the instances' view points, as GOAT-Bench measures distance to goal
         (``distance_to: VIEW_POINTS``) under either success rule. An episode without view points
-        gets them recomputed from the scene (the generator's construction); an instance the scene
-        does not know falls back to the navigable cells within 1 m of its position."""
+        gets them recomputed from the scene (the generator's dense construction,
+        ``sim_harness.view_points``); an instance the scene does not know falls back to the
+        navigable cells within 1 m of its position."""
         targets = []
         for inst in instances:
             if inst.view_points:
                 targets += [hab_to_map_xy(vp[0][0], vp[0][2]) for vp in inst.view_points]
             elif inst.object_id in self.scene.by_id:
-                targets += view_points_for(self.scene, inst.object_id, self.body.radius_m, self.body.height_m)
+                targets += dense_view_points(
+                    self.scene, inst.object_id, self.body.radius_m, self.body.height_m
+                )
             else:
                 targets += self._near_position(inst, 1.0)
         return self.scene.geodesic_field(targets, self.body.radius_m, self.body.height_m)
@@ -210,7 +214,8 @@ def view_points_for(
     scene: Scene, obj_id: int, radius: float, agent_height: float, within_m: float = 1.0, res: float = 0.1
 ) -> list[tuple[float, float]]:
     """Navigable positions within ``within_m`` of an object's footprint with a clear line of sight
-    to its centre (no wall in between): what the harness uses when an episode lacks view points."""
+    to its centre (no wall in between), on a grid centred on the object: the bundled set's
+    (``generate --view-points sparse``) construction, kept so it regenerates byte for byte."""
     obj = scene.by_id[obj_id]
     p = obj.prism
     reach = max(p.hx, p.hy) + within_m

@@ -169,25 +169,36 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
+    from sim_harness.episodes import load_episodes
     from sim_harness.generator import generate_episodes, generate_scene
 
+    if not 0.0 <= args.off_room <= 1.0:
+        print(f"sim_harness: --off-room must be in [0, 1], got {args.off_room}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     (out / "scenes").mkdir(parents=True, exist_ok=True)
     per_scene = {}
     for k in range(args.scenes):
         seed = args.seed + k
-        doc = generate_scene(seed, style=args.style)
+        doc = generate_scene(seed, style=args.style, off_room=args.off_room)
         (out / "scenes" / f"{doc['name']}.scene.json.gz").write_bytes(
             gzip.compress(json.dumps(doc, separators=(",", ":")).encode(), mtime=0)
         )
-        per_scene[doc["name"]] = generate_episodes(doc, seed, args.episodes_per_scene)
+        per_scene[doc["name"]] = generate_episodes(
+            doc, seed, args.episodes_per_scene, view_points=args.view_points
+        )
         print(f"generated {doc['name']}: {len(doc['objects'])} objects", file=sys.stderr)
     top = write_split(out / "episodes", args.split, per_scene)
-    print(f"wrote {out / 'scenes'} and {top}")
+    eps = load_episodes(top) if per_scene else []
+    print(
+        f"wrote {out / 'scenes'} and {top}: {len(eps)} episodes, {sum(len(e.subtasks) for e in eps)} subtasks"
+    )
     return 0
 
 
-STYLES = ("grid", "corridor")  # sim_harness.generator.STYLES, without importing the generator here
+# sim_harness.generator's STYLES and VIEW_POINTS, without importing the generator here
+STYLES = ("grid", "corridor", "office")
+VIEW_POINTS = ("dense", "sparse")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -305,7 +316,27 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--episodes-per-scene", type=int, default=3)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--split", default="bundled")
-    g.add_argument("--style", default="grid", choices=STYLES, help="grid (the bundled style) or corridor")
+    g.add_argument(
+        "--style",
+        default="grid",
+        choices=STYLES,
+        help="grid (the bundled style), corridor (a long hallway) or office (a 25 x 20 m office floor)",
+    )
+    g.add_argument(
+        "--off-room",
+        type=float,
+        default=0.15,
+        metavar="SHARE",
+        help="share of objects placed in a room atypical for them (default 0.15; 0 for the bundled set "
+        "and the earlier held-out sets)",
+    )
+    g.add_argument(
+        "--view-points",
+        default="dense",
+        choices=VIEW_POINTS,
+        help="dense (GOAT-like: every navigable cell within 1 m in sight, 0.25 m apart) or sparse (the "
+        "bundled set's ~12 per object)",
+    )
     g.set_defaults(func=_cmd_generate)
     return p
 

@@ -1,17 +1,18 @@
-"""Seeded procedural apartments (scene bundles) and GOAT-format episodes on them.
+"""Seeded procedural apartments and office floors (scene bundles) and GOAT-format episodes on them.
 
 An apartment is a grid of rectangular rooms of different types joined by 1 m doorways (a random
 spanning tree of the grid, plus one extra door when possible). Furniture follows room-type priors
-(a bed in a bedroom, a stove in the kitchen), mostly against walls, never blocking a doorway.
-Episodes have 5-10 subtasks mixing object, image and description goals, start on navigable
-floor, and carry view points and rendered image-goal cameras.
+(a bed in a bedroom, a stove in the kitchen), mostly against walls, never blocking a doorway;
+a share of it (``off_room``, ``sim_harness.furnishing``) goes to rooms where the priors would not
+put it. Episodes have 5-10 subtasks mixing object, image and description goals, start on
+navigable floor, and carry view points (dense by default, ``sim_harness.view_points``) and
+rendered image-goal cameras.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -20,19 +21,24 @@ from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import CameraMount, Pose2D
 from sim_harness.backend import view_points_for
 from sim_harness.frames import map_to_hab_xz, yaw_to_quat
+from sim_harness.furnishing import (
+    CEILING,
+    DOOR_W,
+    OFF_ROOM_DEFAULT,
+    OFF_ROOM_STREAM,
+    WALL_H,
+    WALL_T,
+    Item,
+    check_share,
+    off_room_order,
+    typical_rooms,
+)
+from sim_harness.gen_office import PRIORS_OFFICE, office_layout
 from sim_harness.renderer import Renderer
 from sim_harness.scene import FORMAT, scene_from_dict
+from sim_harness.view_points import dense_view_points
 
-WALL_T, WALL_H, CEILING, DOOR_W = 0.12, 2.6, 2.6, 1.0
 ROOM_TYPES = ["living room", "kitchen", "bedroom", "bathroom", "office", "dining room", "bedroom", "hallway"]
-
-
-@dataclass(frozen=True)
-class Item:
-    category: str
-    size: tuple[float, float, float]  # along the wall, depth from the wall, height
-    where: str  # "wall" or "centre"
-    count: tuple[int, int]
 
 
 PRIORS: dict[str, list[Item]] = {
@@ -175,27 +181,40 @@ def _rect_overlap(a, b, margin=0.0) -> bool:
     )
 
 
-STYLES = ("grid", "corridor")
+STYLES = ("grid", "corridor", "office")
+VIEW_POINTS = ("dense", "sparse")
+STYLE_PRIORS = {"grid": PRIORS, "corridor": PRIORS_CORRIDOR, "office": PRIORS_OFFICE}
 
 
-def generate_scene(seed: int, name: str | None = None, style: str = "grid") -> dict:
+def generate_scene(
+    seed: int, name: str | None = None, style: str = "grid", off_room: float = OFF_ROOM_DEFAULT
+) -> dict:
     """A scene bundle document (Habitat coordinates, as the format specifies).
 
     ``grid``: the bundled style, a 2x2 or 2x3 grid of rooms joined by a spanning tree of doors.
     ``corridor``: a different style for held-out tests, rooms on both sides of a long hallway,
     other furniture priors (``PRIORS_CORRIDOR``) and sizes varied by up to 25 %.
+    ``office``: an office-building floor of about 25 x 20 m (``sim_harness.gen_office``).
+    ``off_room``: the share of objects placed in a room atypical for them (the rule in
+    ``sim_harness.furnishing``); 0 gives the bundled set and the earlier held-out sets exactly.
     """
     if style not in STYLES:
         raise ValueError(f"scene style must be one of {', '.join(STYLES)}, got {style!r}")
+    off_room = check_share(off_room)
     rng = np.random.default_rng(seed)
+    strays = (off_room, np.random.default_rng((seed, OFF_ROOM_STREAM)))
     if style == "grid":
         name = name or f"apt_{seed:04d}"
         rooms, types, walls, door_zones = _grid_layout(rng)
-        objects = _furnish(rng, rooms, types, door_zones, PRIORS, size_jitter=0.0)
-    else:
+        objects = _furnish(rng, rooms, types, door_zones, PRIORS, 0.0, strays)
+    elif style == "corridor":
         name = name or f"cor_{seed:04d}"
         rooms, types, walls, door_zones = _corridor_layout(rng)
-        objects = _furnish(rng, rooms, types, door_zones, PRIORS_CORRIDOR, size_jitter=0.25)
+        objects = _furnish(rng, rooms, types, door_zones, PRIORS_CORRIDOR, 0.25, strays)
+    else:
+        name = name or f"ofc_{seed:04d}"
+        rooms, types, walls, door_zones = office_layout(rng)
+        objects = _furnish(rng, rooms, types, door_zones, PRIORS_OFFICE, 0.15, strays)
     _describe(objects)
     return _document(name, rooms, types, walls, objects)
 
@@ -308,10 +327,20 @@ def _corridor_layout(rng):
     return rooms, types, walls, door_zones
 
 
-def _furnish(rng, rooms, types, door_zones, priors, size_jitter: float) -> list[dict]:
+NARROW_M, NARROW_DEPTH_M = 2.6, 0.4  # strays into a room narrower than this: only this deep
+
+
+def _furnish(rng, rooms, types, door_zones, priors, size_jitter: float, strays=(0.0, None)) -> list[dict]:
+    """Objects by the room priors; ``strays`` = (share, its random stream) moves that share to
+    atypical rooms (``sim_harness.furnishing``), against a wall, and never a deep one into a
+    hallway-narrow room (it could close the passage)."""
+    share, stray_rng = strays
+    typical = typical_rooms(priors)
+    inners = [
+        (x0 + WALL_T / 2, y0 + WALL_T / 2, x1 - WALL_T / 2, y1 - WALL_T / 2) for x0, y0, x1, y1 in rooms
+    ]
     objects, placed, next_id = [], [], 1
-    for (x0, y0, x1, y1), rtype in zip(rooms, types, strict=True):
-        inner = (x0 + WALL_T / 2, y0 + WALL_T / 2, x1 - WALL_T / 2, y1 - WALL_T / 2)
+    for home, rtype in enumerate(types):
         for item in priors[rtype]:
             if size_jitter > 0:
                 f = rng.uniform(1 - size_jitter, 1 + size_jitter, 3)
@@ -319,7 +348,19 @@ def _furnish(rng, rooms, types, door_zones, priors, size_jitter: float) -> list[
                     item.category, tuple(float(v) for v in np.array(item.size) * f), item.where, item.count
                 )
             for _ in range(int(rng.integers(item.count[0], item.count[1] + 1))):
-                fp = _place(rng, item, inner, placed, door_zones)
+                tries = [home]
+                if share > 0 and stray_rng.random() < share:
+                    tries = [*off_room_order(stray_rng, item.category, home, types, typical), home]
+                for room in tries:
+                    x0, y0, x1, y1 = inners[room]
+                    stray = room != home
+                    if stray and min(x1 - x0, y1 - y0) < NARROW_M and item.size[1] > NARROW_DEPTH_M:
+                        fp = None
+                        continue
+                    what = Item(item.category, item.size, "wall", item.count) if stray else item
+                    fp = _place(rng, what, inners[room], placed, door_zones)
+                    if fp is not None:
+                        break
                 if fp is None:
                     continue
                 rect, yaw = fp
@@ -335,7 +376,7 @@ def _furnish(rng, rooms, types, door_zones, priors, size_jitter: float) -> list[
                         "height": item.size[2],
                         "colour": colour_name,
                         "color": [int(v) for v in np.clip(base, 0, 255)],
-                        "room": rtype,
+                        "room": types[room],
                     }
                 )
                 next_id += 1
@@ -447,8 +488,17 @@ def generate_episodes(
     agent_height: float = 1.41,
     camera_height: float = 1.31,
     image_size: int = 224,
+    view_points: str = "dense",
 ) -> dict:
-    """GOAT content document ({episodes, goals}) for one generated scene."""
+    """GOAT content document ({episodes, goals}) for one generated scene.
+
+    ``view_points``: ``dense`` (GOAT-Bench-like, ``sim_harness.view_points``: every navigable
+    cell within 1 m of the footprint in sight of it, thinned to 0.25 m) or ``sparse`` (the
+    bundled set's: about 12 of the 0.1 m grid points within 1 m with a wall-free line to the
+    centre; image goals are taken from the whole grid).
+    """
+    if view_points not in VIEW_POINTS:
+        raise ValueError(f"view points must be one of {', '.join(VIEW_POINTS)}, got {view_points!r}")
     rng = np.random.default_rng(10_000 + seed)
     scene = scene_from_dict(doc, doc["name"])
     renderer = Renderer(scene)
@@ -458,8 +508,13 @@ def generate_episodes(
     goals: dict[str, list[dict]] = {}
     reachable = []
     for obj in scene.objects:
-        vps = view_points_for(scene, obj.id, radius, agent_height)
-        vps = [(x, y) for x, y in vps if labels[round((y - gy0) / res), round((x - gx0) / res)] == main]
+        if view_points == "dense":
+            vps = dense_view_points(scene, obj.id, radius, agent_height, allowed=labels == main)
+            listed = vps
+        else:
+            vps = view_points_for(scene, obj.id, radius, agent_height)
+            vps = [(x, y) for x, y in vps if labels[round((y - gy0) / res), round((x - gx0) / res)] == main]
+            listed = vps[:: max(1, len(vps) // 12)]
         if not vps:
             continue
         images = _image_goals(renderer, scene, obj, vps, rng, camera_height, image_size)
@@ -479,7 +534,7 @@ def generate_episodes(
                         },
                         "iou": 1.0,
                     }
-                    for x, y in vps[:: max(1, len(vps) // 12)]
+                    for x, y in listed
                 ],
                 "lang_desc": obj.description,
                 "image_goals": images,
