@@ -37,16 +37,10 @@ PAPER_DEFAULTS = [
     ("nav.detector_interval_steps", 3),
     ("occupancy.vision_range_cells", 100),
     ("nav.frontier_spacing_m", 1.5),
-    ("perception.sam3_min_confidence", 0.30),
-    ("perception.gdino_box_threshold", 0.35),
-    ("perception.gdino_text_threshold", 0.25),
-    ("perception.yolo_coco_confidence", 0.55),
-    ("perception.yolo_text_confidence", 0.55),
     ("vlm.model", "remyxai/SpaceOm"),
     ("vlm.max_tokens_classify", 8),
     ("vlm.max_tokens_generate", 512),
     ("scoring.gate_threshold", 0.5),
-    ("vlm.blip2_itm_threshold", 0.30),
     ("projector.confidence_threshold", 0.30),
     ("projector.decay_rate", 0.6),
     ("projector.map_threshold", 0.5),
@@ -120,6 +114,11 @@ def test_sim_goat_paper_restores_the_papers_decision_rules():
         ("scoring", "p_vlm_scale"),
         ("nav", "stop_distance_m"),
         ("vlm", "confirm_stops"),
+        ("stop_gate", "require_projection"),
+        ("stop_gate", "rejected_action"),
+        ("stop_gate", "reject_low_match"),
+        ("memory", "enabled"),
+        ("decision", "revisit"),
     }
 
 
@@ -185,7 +184,21 @@ def test_every_field_documents_itself():
         ),
         (
             "perception:\n  backend: sam9\n",
-            "config error: perception.backend = 'sam9' (in {p}): expected one of 'onnx', 'oracle', 'none'",
+            "config error: perception.backend = 'sam9' (in {p}): expected one of 'onnx', 'sim', 'none'",
+        ),
+        (
+            "perception:\n  backend: oracle\n",
+            "config error: perception.backend = 'oracle' (in {p}) was renamed: write 'sim'",
+        ),
+        (
+            "perception:\n  gdino_box_threshold: 0.35\n",
+            "config error: perception.gdino_box_threshold (in {p}) was removed: no GroundingDINO runs here"
+            " (the onboard detector is YOLO-World)",
+        ),
+        (
+            "vlm:\n  blip2_itm_threshold: 0.3\n",
+            "config error: vlm.blip2_itm_threshold (in {p}) was removed: no BLIP2 fallback runs here; image"
+            " and description goals use perception.match_threshold",
         ),
         (
             "map:\n  origin_xy: [-6.0, -6.0]\n",

@@ -177,10 +177,10 @@ def test_bad_provider_name(manifest):
         build_perception(make_cfg("go1", **overrides(**{"onnx.providers": "tensorrt,gpu"})), manifest)
 
 
-def test_oracle_is_not_buildable_on_a_robot():
+def test_sim_perception_is_not_buildable_on_a_robot():
     from edge.perception import PerceptionError
 
-    with pytest.raises(PerceptionError, match="oracle"):
+    with pytest.raises(PerceptionError, match=r"^perception.backend = 'sim': the simulated perception"):
         build_perception(make_cfg("sim_goat"))
 
 

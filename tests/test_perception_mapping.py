@@ -30,6 +30,10 @@ def test_stop_gate_rejects_a_low_match():
     assert check_stop(0.8, cfg, match_score=0.7, min_match=0.5).allowed
     assert check_stop(0.8, cfg, match_score=None, min_match=0.5).allowed  # object goals: no matcher
     assert check_stop(None, cfg, match_score=0.9, min_match=0.5).reason == "no_projection"
+    paper = StopGateConfig(reject_low_match=False)  # the paper's DistGate looks at distance alone
+    assert check_stop(0.8, paper, match_score=0.3, min_match=0.5) == check_stop(0.8, paper)
+    assert check_stop(0.8, paper, match_score=0.3, min_match=0.5).reason == "ok"
+    assert check_stop(3.5, paper, match_score=0.3, min_match=0.5).reason == "too_far"
 
 
 def _run(match: float | None, steps: int = 12):

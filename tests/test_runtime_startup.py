@@ -69,9 +69,9 @@ def test_failing_models_are_4(robot, tmp_path, capsys):
     assert "perception (onnx) failed to load: " in one_line(capsys)
 
 
-def test_oracle_perception_on_a_robot_is_4(robot, tmp_path, capsys):
-    cfg = tmp_path / "oracle.yaml"
-    cfg.write_text("extends: go1\nperception:\n  backend: oracle\n")
+def test_sim_perception_on_a_robot_is_4(robot, tmp_path, capsys):
+    cfg = tmp_path / "sim.yaml"
+    cfg.write_text("extends: go1\nperception:\n  backend: sim\n")
     assert robot("--no-ros", profile=str(cfg)) == 4
     assert "exists only with --source sim" in one_line(capsys)
 

@@ -70,7 +70,28 @@ RENAMED_KEYS = {
         "cells are indexed from the map-frame origin, which never moves; the hard limit"
         " map.max_extent_m is a square centred on it"
     ),
+    # Appendix rows of models this runtime does not run (issue 25): nothing read them.
+    "perception.sam3_min_confidence": (
+        "no SAM3 runs here; the simulated SAM3 (sam3_like) keeps its threshold in its preset"
+        " (--perception-param detector.score_threshold=0.30)"
+    ),
+    "perception.gdino_box_threshold": "no GroundingDINO runs here (the onboard detector is YOLO-World)",
+    "perception.gdino_text_threshold": "no GroundingDINO runs here (the onboard detector is YOLO-World)",
+    "perception.yolo_coco_confidence": (
+        "the onboard YOLO-World has one threshold, perception.yolo_confidence; the simulated one"
+        " (yolo_world_like) keeps its own in its preset (--perception-param detector.score_threshold)"
+    ),
+    "perception.yolo_text_confidence": (
+        "the onboard YOLO-World has one threshold, perception.yolo_confidence; the simulated one"
+        " (yolo_world_like) keeps its own in its preset (--perception-param detector.score_threshold)"
+    ),
+    "vlm.blip2_itm_threshold": (
+        "no BLIP2 fallback runs here; image and description goals use perception.match_threshold"
+    ),
 }
+
+# Values that were renamed: (key, old value) -> the new value.
+RENAMED_VALUES = {("perception.backend", "oracle"): "sim"}
 
 
 def renamed_key_error(key: str, source: str | None = None) -> ConfigError | None:
@@ -79,6 +100,19 @@ def renamed_key_error(key: str, source: str | None = None) -> ConfigError | None
     if why is None:
         return None
     return ConfigError(f"config error: {key}{_where(source)} was removed: {why}")
+
+
+def renamed_value_error(key: str, value: Any, source: str | None = None) -> ConfigError | None:
+    """The error for a renamed value of ``key``, or None if ``value`` was never renamed.
+
+    An error, not an alias: ``oracle`` read as the ground-truth oracle, which in this harness is the
+    ``ideal`` preset; the backend has always meant the simulated perception, so the old word is refused
+    with its new name rather than kept alive with a warning a service log may hide.
+    """
+    new = RENAMED_VALUES.get((key, value)) if isinstance(value, str) else None
+    if new is None:
+        return None
+    return ConfigError(f"config error: {key} = {value!r}{_where(source)} was renamed: write {new!r}")
 
 
 def _describe_allowed(meta: Mapping[str, Any], kind: str) -> str:
@@ -190,6 +224,9 @@ def apply_overrides(base: EdgeConfig, overrides: Mapping[str, Any], source: str 
                 if removed is not None:
                     raise removed
                 raise ConfigError(f"config error: unknown key '{full}'{_where(source)}{_suggest(full)}")
+            renamed = renamed_value_error(full, value, source)
+            if renamed is not None:
+                raise renamed
             changes[key] = _coerce(full, value, hints[key], fields[key].metadata, source)
         new_sections[sec_name] = dataclasses.replace(getattr(base, sec_name), **changes)
     cfg = dataclasses.replace(base, **new_sections)

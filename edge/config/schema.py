@@ -204,6 +204,11 @@ class StopGateConfig:
         "what a rejected STOP becomes (the paper's code moves forward)",
         choices=("turn_left", "forward"),
     )
+    reject_low_match: bool = param(
+        True,
+        "reject a STOP whose best match score near the robot is below perception.match_threshold (image"
+        " and description goals: a look-alike instance); not in the paper",
+    )
 
 
 @dataclass(frozen=True)
@@ -277,16 +282,14 @@ class MemoryConfig:
 class PerceptionConfig:
     backend: str = param(
         "onnx",
-        "goal perception: the onboard ONNX models (YOLO-World + MobileSAM + CLIP), the simulator's"
-        " oracle, or none",
-        choices=("onnx", "oracle", "none"),
+        "goal perception: the onboard ONNX models (YOLO-World + MobileSAM + CLIP), the simulation"
+        " harness's simulated perception (its --perception-model preset), or none",
+        choices=("onnx", "sim", "none"),
     )
     manifest: str = param("models/manifest.yaml", "model manifest; model files are relative to it")
     input_size: int = param(640, "YOLO-World letterbox side, px (a multiple of 32: 640, 320)", lo=32, hi=2048)
     yolo_confidence: float = param(0.4, "YOLO-World detection confidence threshold", lo=0, hi=1)
     yolo_iou: float = param(0.5, "YOLO-World NMS IoU threshold", lo=0, hi=1)
-    yolo_coco_confidence: float = param(0.55, "YOLO-World COCO-class confidence (sim table)", lo=0, hi=1)
-    yolo_text_confidence: float = param(0.55, "YOLO-World text-class confidence (sim table)", lo=0, hi=1)
     max_detections: int = param(
         8,
         "boxes per frame (goal first, then the vocabulary) that get a SAM mask and a CLIP crop",
@@ -332,9 +335,6 @@ class PerceptionConfig:
         (0.40, 0.85), "image goals: view-goal-photo cosine mapped linearly to relevance 0 and 1", length=2
     )
     crop_padding: float = param(0.1, "CLIP crops grow each box by this fraction per side", lo=0, hi=1)
-    sam3_min_confidence: float = param(0.30, "SAM3 minimum goal-detection confidence", lo=0, hi=1)
-    gdino_box_threshold: float = param(0.35, "GroundingDINO box threshold (tuned: 0.55)", lo=0, hi=1)
-    gdino_text_threshold: float = param(0.25, "GroundingDINO text threshold (tuned: 0.40)", lo=0, hi=1)
     mask: str = param(
         "sam", "box -> mask: MobileSAM, or depth_box (no SAM: depth_mask.py)", choices=("sam", "depth_box")
     )
@@ -473,7 +473,6 @@ class VLMConfig:
     )
     max_tokens_classify: int = param(8, "max new tokens for Yes/No and letter answers", lo=1, hi=4096)
     max_tokens_generate: int = param(512, "max new tokens for free generation", lo=1, hi=32768)
-    blip2_itm_threshold: float = param(0.30, "BLIP2 ITM fallback threshold (inherited)", lo=0, hi=1)
     api_key_env: str = param("ANYGOAL_VLM_API_KEY", "environment variable holding the API key")
     api_key_file: str | None = param(None, "file holding the API key (used when the variable is unset)")
 

@@ -25,9 +25,9 @@ def check_stop(
     through when the GoalProjector has nothing at all. ``match_score``: the best match score of
     the detections backing the goal near the robot (image and description goals; None where the
     perception has no matcher); below ``min_match`` the STOP would be on a wrong instance, the
-    paper's dominant failure, and is rejected.
+    paper's dominant failure, and is rejected unless ``cfg.reject_low_match`` is off (the paper).
     """
-    if match_score is not None and match_score < min_match:
+    if cfg.reject_low_match and match_score is not None and match_score < min_match:
         return GateDecision(False, "low_match")
     if projection_distance_m is None:
         if cfg.require_projection:

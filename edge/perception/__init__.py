@@ -1,7 +1,7 @@
 """Perception: (RGB, depth, goal) -> what the mapping layer consumes. See ``interface.py``.
 
 ``build_perception(cfg)`` gives the configured backend (``onnx``: YOLO-World + MobileSAM + CLIP on
-onnxruntime; ``none``); the simulator's oracle implements the same interface in ``sim_harness``.
+onnxruntime; ``none``); ``sim``, the simulated perception, implements it in ``sim_harness``.
 """
 
 from edge.perception.errors import InputError, ModelError, PerceptionError

@@ -40,14 +40,14 @@ class NoPerception:
 def build_perception(cfg: EdgeConfig, manifest_path: str | Path | None = None) -> Perception:
     """The perception ``cfg.perception.backend`` names, with its models loaded, checked and warm.
 
-    Raises ModelError for any model problem; ``oracle`` exists only inside the simulation harness.
+    Raises ModelError for any model problem; ``sim`` exists only inside the simulation harness.
     """
     backend = cfg.perception.backend
     if backend == "none":
         return NoPerception()
-    if backend == "oracle":
+    if backend == "sim":
         raise PerceptionError(
-            "perception.backend = 'oracle': the oracle reads the simulator's ground truth and is built "
+            "perception.backend = 'sim': the simulated perception reads the simulator's scene and is built "
             "by the simulation harness; a robot needs 'onnx'"
         )
     from edge.perception.models import Clip, MobileSam, YoloWorld

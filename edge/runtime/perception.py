@@ -32,9 +32,10 @@ def build_robot_perception(cfg: EdgeConfig) -> Perception:
     backend = cfg.perception.backend
     if backend == "none":
         return NullPerception()
-    if backend == "oracle":
+    if backend == "sim":
         raise ModelLoadError(
-            "perception.backend 'oracle' reads the simulator's ground truth: it exists only with --source sim"
+            "perception.backend 'sim' is the simulated perception, built from the simulator's scene: it"
+            " exists only with --source sim"
         )
     try:
         from edge.perception import build_perception

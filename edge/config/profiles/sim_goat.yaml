@@ -36,4 +36,4 @@ nav:
   stop_distance_m: 0.6     # 1.0 (the robot's) stops at the success radius: mapping error -> near misses
   robot_radius_m: 0.17
 perception:
-  backend: oracle
+  backend: sim              # the simulated perception (sim_harness, --perception-model)
