@@ -27,8 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from edge.config.loader import apply_overrides
-from edge.config.schema import EdgeConfig
+from edge.config.loader import load_recorded
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 from edge.vlm.markers import judged_frontier
@@ -165,7 +164,7 @@ class Recording:
         self.path = path
         self.log_file = path / "events.jsonl"
         meta = json.loads((path / "meta.json").read_text())
-        self.cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(path / "meta.json"))
+        self.cfg = load_recorded(meta["config"], source=str(path / "meta.json"))
         self.n = int(meta["agents"])
         self.grid = GridSpec.lattice(self.cfg.map.resolution_m)  # proj cells are lattice cells
 

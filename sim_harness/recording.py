@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.config.loader import ConfigError, apply_overrides, to_dict
+from edge.config.loader import ConfigError, load_recorded, to_dict
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.decision.agent import Observation, StepResult
@@ -550,7 +550,7 @@ def replay(root: str | Path, max_report: int = 10) -> ReplayReport:
     root = Path(root)
     try:
         meta, _, events = verify(root)
-        cfg = apply_overrides(EdgeConfig(), meta["config"], source=str(root / "meta.json"))
+        cfg = load_recorded(meta["config"], source=str(root / "meta.json"))
     except (RecordingError, ConfigError) as exc:
         return ReplayReport(0, [], str(exc))
     n = int(meta["agents"])

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from edge.config.loader import RENAMED_KEYS, ConfigError, load_file, load_profile, to_dict
+from edge.config.loader import RENAMED_KEYS, ConfigError, load_file, load_profile, load_recorded, to_dict
 from edge.config.schema import EdgeConfig
 from edge.decision.planner import dilation_radius_cells
 from edge.decision.stop_gate import check_stop
@@ -134,3 +134,17 @@ def test_oracle_backend_is_refused_with_its_new_name(tmp_path):
     msg = f"config error: perception.backend = 'oracle' (in {path}) was renamed: write 'sim'"
     assert str(err.value) == msg
     assert load_profile("sim_goat").perception.backend == "sim"
+
+
+def test_a_recording_made_before_the_removal_still_loads():
+    """A recording carries its full config: the unread keys and the old backend name change no replayed
+    action, so they are dropped / renamed there; a removed key that did change behaviour still fails."""
+    cfg = load_profile("sim_goat")
+    old = to_dict(cfg)
+    old["perception"].update(backend="oracle", sam3_min_confidence=0.3, gdino_box_threshold=0.35)
+    old["perception"].update(gdino_text_threshold=0.25, yolo_coco_confidence=0.55, yolo_text_confidence=0.55)
+    old["vlm"]["blip2_itm_threshold"] = 0.3
+    assert load_recorded(old, "rec") == cfg
+    old["map"]["size_cells"] = 480
+    with pytest.raises(ConfigError, match=r"^config error: map.size_cells \(in rec\) was removed"):
+        load_recorded(old, "rec")

@@ -92,6 +92,18 @@ RENAMED_KEYS = {
 
 # Values that were renamed: (key, old value) -> the new value.
 RENAMED_VALUES = {("perception.backend", "oracle"): "sim"}
+# Removed keys that nothing ever read: a recording's config made before their removal replays the same
+# without them, so ``load_recorded`` drops them (a file someone writes still fails on them).
+UNREAD_REMOVED_KEYS = frozenset(
+    {
+        "perception.sam3_min_confidence",
+        "perception.gdino_box_threshold",
+        "perception.gdino_text_threshold",
+        "perception.yolo_coco_confidence",
+        "perception.yolo_text_confidence",
+        "vlm.blip2_itm_threshold",
+    }
+)
 
 
 def renamed_key_error(key: str, source: str | None = None) -> ConfigError | None:
@@ -232,6 +244,26 @@ def apply_overrides(base: EdgeConfig, overrides: Mapping[str, Any], source: str 
     cfg = dataclasses.replace(base, **new_sections)
     check_consistency(cfg, source)
     return cfg
+
+
+def load_recorded(config: Any, source: str | None = None) -> EdgeConfig:
+    """The full config a recording carries (``to_dict`` of the recording version), read by this one:
+    keys nothing ever read are dropped and renamed values take their new name, since neither changes a
+    replayed action; any other removed or unknown key still fails as in a file."""
+    if isinstance(config, Mapping):
+        config = {
+            sec: (
+                {
+                    k: RENAMED_VALUES.get((f"{sec}.{k}", v), v) if isinstance(v, str) else v
+                    for k, v in values.items()
+                    if f"{sec}.{k}" not in UNREAD_REMOVED_KEYS
+                }
+                if isinstance(values, Mapping)
+                else values
+            )
+            for sec, values in config.items()
+        }
+    return apply_overrides(EdgeConfig(), config, source)
 
 
 def parse_stages(text: str, source: str | None = None) -> list[str]:

@@ -61,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from edge.config.loader import ConfigError, apply_overrides, to_dict
+from edge.config.loader import ConfigError, load_recorded, to_dict
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.geometry.intrinsics import Intrinsics
@@ -608,7 +608,7 @@ def _recording(path: Path, head: Any) -> Recording:
             f"{path}: format {fmt!r}, this version reads {', '.join(map(repr, READABLE_FORMATS))}"
         )
     try:
-        cfg = apply_overrides(EdgeConfig(), need(head, "config", "obj"), source=f"{path}:{CONFIG_TOPIC}")
+        cfg = load_recorded(need(head, "config", "obj"), source=f"{path}:{CONFIG_TOPIC}")
     except DecodeError as exc:
         raise RecordingError(f"{where}: {exc}") from None
     except ConfigError as exc:
