@@ -72,6 +72,16 @@ def test_distgate_on_a_proposed_stop(proj, sightings, action, reason):
     assert trace["stop_gate"] == {"allowed": action == Action.STOP, "reason": reason}
 
 
+def test_the_papers_distgate_ignores_the_match():
+    """stop_gate.reject_low_match off (sim_goat_paper): the look-alike of the low_match case above stops."""
+    stopping, st, _ = _setup(**{"stop_gate.reject_low_match": False})
+    st.sightings = [Sighting(1.0, 0.0, 0.9, 0.4)]
+    trace: dict = {}
+    assert stopping.propose(st, HERE, trace, 1.0) == Action.STOP
+    assert trace["stop_gate"] == {"allowed": True, "reason": "ok"}
+    assert stopping.propose(st, HERE, {}, 3.5) == Action.TURN_LEFT  # distance still counts
+
+
 def test_match_near_and_the_rejected_action():
     stopping, st, _ = _setup()
     st.sightings = [Sighting(1.0, 0.0, 0.9, 0.4), Sighting(2.0, 0.0, 0.9, None), Sighting(5.0, 0.0, 0.9, 0.9)]
