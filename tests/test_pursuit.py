@@ -5,6 +5,7 @@ forgotten when they prove wrong)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,6 +19,7 @@ from edge.decision.memory import ObjectMemory
 from edge.decision.motion import Motion
 from edge.decision.pursuit import Arrived, Pursuit
 from edge.decision.state import GoalState, Target, bool_store
+from edge.decision.stop_evidence import Sighting
 from edge.geometry.transforms import Pose2D
 
 RES = 0.05
@@ -123,3 +125,22 @@ def test_a_memory_beyond_the_hard_limit_is_forgotten():
     assert pursuit.to_memory(st, (0, 0), _at(0, 0), shared, trace) is None
     assert trace["memory"]["dropped"] == "beyond the map's hard limit (map.max_extent_m): unreachable"
     assert memory.entries == [] and st.memory_target is None and "plan" not in trace
+
+
+def test_a_weak_sighting_becomes_the_candidate_late_in_the_budget():
+    """No candidate on the map (the goal's one detection stayed below the evidence threshold):
+    from decision.fallback_after of the budget on, the strongest sighting is driven to."""
+    pursuit, st, shared, _ = _setup(chair=False)
+    pursuit.cfg = dataclasses.replace(
+        pursuit.cfg, decision=dataclasses.replace(pursuit.cfg.decision, fallback_after=0.75)
+    )
+    st.sightings = [Sighting(2.0, 0.5, 0.4, 0.71), Sighting(3.0, -0.5, 0.5, 0.72), Sighting(1.0, 0.0, 0.2)]
+    st.session.steps = 374  # 0.748 of 500
+    assert pursuit.candidates(st, shared)[0].size == 0
+    st.session.steps = 375
+    rows, cols = pursuit.candidates(st, shared)
+    assert (rows.tolist(), cols.tolist()) == ([-10], [60])  # 0.5 x 0.72 beats 0.4 x 0.71 and 0.2 (no match: x 1)
+    st.refused = [Refusal(3.0, -0.5, 1000)]  # held off: the next best
+    assert [v.tolist() for v in pursuit.candidates(st, shared)] == [[10], [40]]
+    action = pursuit.to_goal(st, (0, 0), _at(0, 0), shared, pursuit.candidates(st, shared), {})
+    assert action is not None and st.target.kind == "goal"  # the planner reaches the fallback cell

@@ -283,6 +283,13 @@ class DecisionConfig:
     revisit: bool = param(
         True, "when nothing is unknown, tour free space unseen since the goal began (false: the paper)"
     )
+    fallback_after: float = param(
+        1.0,
+        "past this share of the budget, with no goal candidate on the map, the best accepted sighting"
+        " of the goal (too weak to make a candidate) becomes one; 1: never (the paper)",
+        lo=0.0,
+        hi=1.0,
+    )
 
 
 @dataclass(frozen=True)

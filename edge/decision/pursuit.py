@@ -50,13 +50,33 @@ class Pursuit:
         )
 
     def candidates(self, st: GoalState, shared: SharedMap) -> tuple[np.ndarray, np.ndarray]:
-        """The shared map's goal candidates without those near a spot whose stop was refused."""
+        """The shared map's goal candidates without those near a spot whose stop was refused; late
+        in the budget with none left, the best weak sighting (``decision.fallback_after``)."""
         rows, cols = shared.goal_candidate_cells()
         spots = held_spots(st.refused, st.session.steps)
-        if not spots or rows.size == 0:
-            return rows, cols
-        keep = away_from(*self.grid.lattice_to_world(rows, cols), spots, self.cfg.vlm.confirm_radius_m)
-        return rows[keep], cols[keep]
+        if spots and rows.size:
+            keep = away_from(*self.grid.lattice_to_world(rows, cols), spots, self.cfg.vlm.confirm_radius_m)
+            rows, cols = rows[keep], cols[keep]
+        if rows.size == 0 and st.session.steps >= self.cfg.decision.fallback_after * st.session.max_steps:
+            return self.fallback(st, spots)
+        return rows, cols
+
+    def fallback(self, st: GoalState, spots) -> tuple[np.ndarray, np.ndarray]:
+        """The cell of the strongest accepted sighting (confidence x match) not near a held spot: a
+        goal that was seen but never gathered the evidence of a candidate is still worth a look
+        before the budget ends, rather than never stopping."""
+        radius = self.cfg.vlm.confirm_radius_m
+        best = None
+        for s in st.sightings:
+            if spots and not away_from(s.x, s.y, spots, radius):
+                continue
+            score = s.confidence * (1.0 if s.match is None else s.match)
+            if best is None or score > best[0]:
+                best = (score, s)
+        if best is None:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        r, c = self.grid.world_to_lattice(best[1].x, best[1].y)
+        return np.array([int(r)], np.int64), np.array([int(c)], np.int64)
 
     def goal_held(self, st: GoalState, trace) -> bool:
         if st.goal_hold_until is None or st.session.steps >= st.goal_hold_until:
@@ -72,13 +92,13 @@ class Pursuit:
         """Towards the candidates ``cands`` (non-empty); None when they are unreachable."""
         rows, cols = cands
         goal_rect = grow(cells_rect(rows, cols), self.stop_cells)
-        spots = held_spots(st.refused, st.session.steps)
-        radius = self.cfg.vlm.confirm_radius_m
 
         def goal_mask(crop: MapCrop) -> np.ndarray:
-            g = crop.goal_candidates
-            if spots:
-                g = g & away_from(*crop.grid.cell_to_world(*np.indices(g.shape)), spots, radius)
+            # the cells given (the map's candidates less the held spots, or a fallback sighting)
+            g = np.zeros(crop.grid.shape, dtype=bool)
+            r, c = rows - crop.grid.row0, cols - crop.grid.col0
+            ok = (r >= 0) & (r < g.shape[0]) & (c >= 0) & (c < g.shape[1])
+            g[r[ok], c[ok]] = True
             return dilate_disk(g, self.stop_cells)
 
         key = b"goal" + np.stack([rows, cols]).tobytes()
