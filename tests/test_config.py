@@ -119,6 +119,7 @@ def test_sim_goat_paper_restores_the_papers_decision_rules():
         ("stop_gate", "reject_low_match"),
         ("memory", "enabled"),
         ("decision", "revisit"),
+        ("verify", "enabled"),
     }
 
 

@@ -68,6 +68,8 @@ PAPER = {
     "stop_gate.reject_low_match": False,  # l.1068-1070 DistGate checks the projection distance only
     "stop_gate.require_projection": False,  # l.1252-1254 accepts a STOP, no projection
     "stop_gate.rejected_action": "forward",  # l.1264, l.1272 a rejected STOP becomes action 1, forward
+    "verify.enabled": False,  # l.1068-1070 one projection within 3 m suffices: no multi-view verification
+    "decision.fallback_after": 1.0,  # l.1068-1070 only GoalProjector candidates are stopped at
 }
 
 

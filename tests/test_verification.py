@@ -20,7 +20,7 @@ from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 
 GRID = GridSpec.lattice(0.05)
-CFG = VerifyConfig(enabled=True)
+CFG = VerifyConfig(enabled=True, min_hit_share=0.5)
 
 
 def _state() -> GoalState:

@@ -259,7 +259,8 @@ class VerifyConfig:
     view_yaw_deg: float = param(25.0, "... or turned this far", lo=0.0, hi=180.0)
     range_m: float = param(3.0, "misses count only for candidates this close", lo=0.1, hi=20.0)
     place_radius_m: float = param(0.6, "detections within this of a candidate are its", lo=0.05, hi=5.0)
-    min_hit_share: float = param(0.5, "detected in at least this share of the looks at it", lo=0.0, hi=1.0)
+    # 0.35 chosen on the bundled tuning subset (--per-scene 1, UCB only): 0.5 gave SR 0.684, 0.35 0.709
+    min_hit_share: float = param(0.35, "detected in at least this share of the looks at it", lo=0.0, hi=1.0)
     max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
     new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
 

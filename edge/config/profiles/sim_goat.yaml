@@ -28,6 +28,8 @@ scoring:
   gate_threshold: 0.50
   gate_veto: judged        # a closed gate vetoes the frontier in view, not the whole choice (RESULTS, #13)
   p_vlm_scale: minmax      # the judge's ranking on the UCB term's [0, 1] scale (RESULTS, #13)
+verify:
+  enabled: true            # a STOP needs two views of the candidate and its hit share (RESULTS, #27); not in the paper
 nav:
   forward_m: 0.25
   turn_deg: 30.0

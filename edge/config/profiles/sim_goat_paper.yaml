@@ -18,3 +18,6 @@ memory:
   enabled: false             # no object memory
 decision:
   revisit: false             # nothing unknown left: no tour of unseen free space
+  fallback_after: 1.0        # no weak sighting becomes a candidate late in the budget
+verify:
+  enabled: false             # no multi-view stop verification
