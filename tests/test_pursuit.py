@@ -139,7 +139,7 @@ def test_a_weak_sighting_becomes_the_candidate_late_in_the_budget():
     assert pursuit.candidates(st, shared)[0].size == 0
     st.session.steps = 375
     rows, cols = pursuit.candidates(st, shared)
-    assert (rows.tolist(), cols.tolist()) == ([-10], [60])  # 0.5 x 0.72 beats 0.4 x 0.71 and 0.2 (no match: x 1)
+    assert (rows.tolist(), cols.tolist()) == ([-10], [60])  # 0.5 x 0.72 beats 0.4 x 0.71 and 0.2 x 1
     st.refused = [Refusal(3.0, -0.5, 1000)]  # held off: the next best
     assert [v.tolist() for v in pursuit.candidates(st, shared)] == [[10], [40]]
     action = pursuit.to_goal(st, (0, 0), _at(0, 0), shared, pursuit.candidates(st, shared), {})
