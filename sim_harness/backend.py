@@ -66,7 +66,12 @@ class BuiltinBackend:
     Frames carry what the run consumes: one ray per ``stride`` x ``stride`` block (default the
     runtime's depth stride, ``camera.depth_downsample``) for depth and instance ids, and RGB only
     when ``rgb`` (default: when the VLM judge or the ONNX models are on, the consumers of colour).
+    Where only the judge reads colour (no ONNX models, which read every frame), the RGB is lazy:
+    cast at its first read, so only decision and confirmation steps pay for it. ``eager_rgb``
+    casts it on every step as before (the reference the byte-identity test runs against).
     """
+
+    eager_rgb: bool = False
 
     def __init__(
         self,
@@ -85,6 +90,7 @@ class BuiltinBackend:
                 "must read rendered rays, not held ones"
             )
         self.rgb = (cfg.vlm.enabled or cfg.perception.backend == "onnx") if rgb is None else rgb
+        self.lazy_rgb = cfg.perception.backend != "onnx"
         self.scenes_dir = scenes_dir
         self.body = embodiment or Embodiment.from_config(cfg)
         self.intr: Intrinsics = intrinsics_from_config(cfg)
@@ -126,7 +132,8 @@ class BuiltinBackend:
         return self._poses[agent]
 
     def render(self, agent: int) -> Frame:
-        return self.renderer.render(self.intr, self.mount, self._poses[agent], self.stride, self.rgb)
+        lazy = self.lazy_rgb and not self.eager_rgb
+        return self.renderer.render(self.intr, self.mount, self._poses[agent], self.stride, self.rgb, lazy)
 
     def act(
         self, agent: int, action: Action, forward_m: float | None = None, turn_rad: float | None = None

@@ -12,15 +12,19 @@ report); rays that hit nothing within range return 0.
 Only what the run consumes is rendered: ``stride`` casts one ray per stride x stride block (the
 runtime strides depth by ``camera.depth_downsample``), and RGB only when asked for (a model or
 the VLM judge looks at it). Strided samples are the very rays of the full-resolution render.
+With ``lazy`` the colour frame is a handle (``edge.deferred``): the full-resolution cast runs at
+its first read, from the pose of the frame, so a judge that looks once in twenty steps pays once.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
+from edge.deferred import Deferred, ImageSource
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import CameraMount, Pose2D, camera_world_pose, pixel_rays
 from sim_harness.scene import Prism, Scene
@@ -36,10 +40,11 @@ class Frame:
     ``depth`` and ``instance`` hold the ray cast at the top-left pixel of each ``stride`` x ``stride``
     block over the whole block, so ``image[::stride, ::stride]`` is exactly what was rendered (and
     what a runtime striding by ``stride`` or a multiple of it reads). ``rgb`` is None when nobody
-    asked for colour.
+    asked for colour; a lazy frame's is cast at its first read (``edge.deferred.raw`` hands the
+    handle on unevaluated).
     """
 
-    rgb: np.ndarray | None  # (H, W, 3) uint8
+    rgb: ImageSource = Deferred(required=True)  # noqa: RUF009 (a descriptor); (H, W, 3) uint8
     depth: np.ndarray  # (H, W) float32, metres, 0 = no return
     instance: np.ndarray  # (H, W) int32, 0 = walls, floor, nothing
     stride: int = 1
@@ -120,6 +125,29 @@ class _Prisms:
         return self.hideable[:, None] & (t_in > block[None, :])
 
 
+class _LazyColour:
+    """The colour frame of one pose, cast at the first call and kept (thread-safe: a reader on a
+    detector thread and one on the control loop get the one array)."""
+
+    def __init__(self, renderer: Renderer, intr: Intrinsics, mount: CameraMount, pose: Pose2D):
+        self._args: tuple | None = (renderer, intr, mount, pose)
+        self._rgb: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self) -> np.ndarray:
+        with self._lock:
+            if self._args is not None:
+                renderer, intr, mount, pose = self._args
+                self._rgb = renderer.render(intr, mount, pose).rgb
+                self._args = None  # drop the renderer: a kept frame holds only its pixels
+            return self._rgb
+
+    @property
+    def cast(self) -> bool:
+        """Whether the colour has been cast."""
+        return self._args is None
+
+
 class Renderer:
     def __init__(self, scene: Scene, max_range: float = 10.0):
         self.scene = scene
@@ -134,12 +162,22 @@ class Renderer:
         return self._rays[intr]
 
     def render(
-        self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, stride: int = 1, rgb: bool = True
+        self,
+        intr: Intrinsics,
+        mount: CameraMount,
+        pose: Pose2D,
+        stride: int = 1,
+        rgb: bool = True,
+        lazy: bool = False,
     ) -> Frame:
         """A frame at ``intr``'s resolution; with ``rgb`` the colour image at full resolution
-        (depth and instance are then its rays sampled at ``stride``)."""
+        (depth and instance are then its rays sampled at ``stride``). With ``lazy`` too, depth and
+        instance are cast at ``stride`` now and the colour at its first read (same pixels)."""
         if stride < 1:
             raise ValueError(f"render: stride must be >= 1, got {stride}")
+        if rgb and lazy:
+            fr = self.render(intr, mount, pose, stride, rgb=False)
+            return Frame(_LazyColour(self, intr, mount, pose), fr.depth, fr.instance, stride)
         step = 1 if rgb else stride
         if abs(mount.pitch_deg) > 1e-9:
             depth, code, too_far = self._render_general(intr, mount, pose, step)

@@ -23,6 +23,7 @@ from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
+from edge.deferred import raw
 from sim_harness.backend import Backend
 from sim_harness.episodes import Episode, Subtask
 from sim_harness.metrics import SubtaskOutcome
@@ -140,15 +141,16 @@ class EpisodeSim:
             fr = self.backend.render(i)
             true_pose = self.backend.pose(i)
             depth = fr.depth if self.noise is None else self.noise.depth(fr.depth)
+            rgb = raw(fr, "rgb")  # a lazy frame's colour is cast only if something reads it
             out = self.perception.perceive(
-                SimFrame(fr.rgb, depth, self.stamp, fr.instance, pose=true_pose), self._goal, detect
+                SimFrame(rgb, depth, self.stamp, fr.instance, pose=true_pose), self._goal, detect
             )
             obs.append(
                 Observation(
                     depth=depth,
                     pose=true_pose if self.noise is None else self.noise.estimates[i],
                     stamp=self.stamp,
-                    rgb=fr.rgb,
+                    rgb=rgb,
                     goal_detections=out.goal_detections,
                     object_detections=out.object_detections,
                     relevance=out.relevance,

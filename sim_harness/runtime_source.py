@@ -23,6 +23,7 @@ import numpy as np
 from edge.config.schema import EdgeConfig
 from edge.decision.agent import Observation, StepResult
 from edge.decision.goals import Goal
+from edge.deferred import raw
 from edge.mapping.frame import intrinsics_from_config
 from edge.runtime.clock import Clock, ManualClock, WallClock
 from edge.runtime.errors import StartupError
@@ -165,7 +166,7 @@ class SimEpisodeIO(RuntimeEvents):
             del self.poses[next(iter(self.poses))]
         noise = self.sim.noise  # the same sensor noise as the harness loop (off unless a preset asks)
         return CameraFrame(
-            rgb=fr.rgb,
+            rgb=raw(fr, "rgb"),  # lazy colour stays lazy: cast only where the runtime reads it
             depth=fr.depth if noise is None else noise.depth(fr.depth),
             stamp=stamp,
             intrinsics=self.intrinsics,

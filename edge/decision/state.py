@@ -20,6 +20,7 @@ from edge.decision.confirm import Refusal
 from edge.decision.goals import GoalSession
 from edge.decision.memory import MemoryEntry
 from edge.decision.stop_evidence import Sighting
+from edge.deferred import Deferred, ImageSource
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection, SourceFrame
 from edge.mapping.tiles import Layer, Rect, TileStore
@@ -30,12 +31,14 @@ Cell = tuple[int, int]
 @dataclass(frozen=True)
 class Observation:
     """One synchronised sensor sample. ``goal_detections`` is None when the detector did not run.
-    ``detected_on``: where the detections were computed on an older frame, that frame (posed)."""
+    ``detected_on``: where the detections were computed on an older frame, that frame (posed).
+    ``rgb`` may be given as a callable, evaluated at its first read (``edge.deferred``): a
+    simulator's colour costs nothing on the steps where no judge looks at it."""
 
     depth: np.ndarray
     pose: Pose2D
     stamp: float
-    rgb: np.ndarray | None = None
+    rgb: ImageSource = Deferred()  # noqa: RUF009 (a descriptor, see edge.deferred)
     goal_detections: tuple[GoalDetection, ...] | None = None
     object_detections: tuple[GoalDetection, ...] = ()
     relevance: float | None = None

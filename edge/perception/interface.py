@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from edge.decision.goals import Goal
+from edge.deferred import Deferred, ImageSource
 from edge.mapping.goal_projector import GoalDetection, SourceFrame
 
 
@@ -27,7 +28,7 @@ class PerceptionInput:
     real perception ignores it.
     """
 
-    rgb: np.ndarray | None  # (H, W, 3) uint8, RGB order
+    rgb: ImageSource = Deferred(required=True)  # noqa: RUF009 (a descriptor); (H, W, 3) uint8 RGB
     depth: np.ndarray  # (H, W) float32 metres, 0 = no return
     stamp: float
     instance: np.ndarray | None = None

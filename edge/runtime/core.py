@@ -17,6 +17,7 @@ from edge.config.schema import EdgeConfig
 from edge.decision.agent import Agent, Observation, StepResult
 from edge.decision.goals import Goal
 from edge.decision.shared_map import SharedMap
+from edge.deferred import raw
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
 from edge.perception.interface import PerceptionOutput
@@ -75,7 +76,7 @@ class CoreStep:
             depth=frame.depth,
             pose=pose,
             stamp=frame.stamp,
-            rgb=frame.rgb,
+            rgb=raw(frame, "rgb"),
             goal_detections=out.goal_detections,
             object_detections=out.object_detections,
             relevance=out.relevance,

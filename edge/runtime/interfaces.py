@@ -35,6 +35,7 @@ import numpy as np
 from edge.config.schema import GoalsConfig
 from edge.decision.actions import Action
 from edge.decision.goals import MODALITIES, Goal
+from edge.deferred import Deferred, ImageSource, pending
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import Pose2D
 from edge.perception.interface import PerceptionOutput
@@ -58,10 +59,11 @@ class CameraFrame:
     ``seq`` increases strictly per source. ``pose``: a source that knows the pose at exactly this
     frame (the simulator, a replay) attaches it; the runtime adds it to its pose buffer, so such a
     source needs no separate pose source. ``instance`` exists only in simulation (ground-truth ids
-    for the simulator's perception; real perception never sees it).
+    for the simulator's perception; real perception never sees it). ``rgb`` may be deferred
+    (``edge.deferred``): its alignment is then checked by whoever reads it, not here.
     """
 
-    rgb: np.ndarray | None  # (H, W, 3) uint8, RGB order
+    rgb: ImageSource = Deferred(required=True)  # noqa: RUF009 (a descriptor); (H, W, 3) uint8 RGB
     depth: np.ndarray  # (H, W) float32 metres, 0 = no return
     stamp: float
     intrinsics: Intrinsics
@@ -78,7 +80,7 @@ class CameraFrame:
                 f"CameraFrame.depth is {d.shape[1]}x{d.shape[0]} but the intrinsics describe "
                 f"{self.intrinsics.width}x{self.intrinsics.height}"
             )
-        if self.rgb is not None and self.rgb.shape[:2] != d.shape:
+        if not pending(self, "rgb") and self.rgb is not None and self.rgb.shape[:2] != d.shape:
             raise ValueError(f"CameraFrame.rgb {self.rgb.shape} is not aligned to depth {d.shape}")
         if not math.isfinite(self.stamp):
             raise ValueError(f"CameraFrame.stamp must be finite, got {self.stamp!r}")

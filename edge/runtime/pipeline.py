@@ -42,6 +42,7 @@ from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.decision.agent import Agent, StepResult
 from edge.decision.goals import Goal
+from edge.deferred import raw as raw_field
 from edge.perception.interface import Perception, PerceptionInput, PerceptionOutput
 from edge.runtime.checkpoint import Checkpointer, CheckpointRefused
 from edge.runtime.clock import Clock, Pacer, RateGate, WallClock
@@ -457,7 +458,7 @@ class Runtime:
         else:
             detect = self._perc_count % self.cfg.nav.detector_interval_steps == 0
             self._perc_count += 1
-            inp = PerceptionInput(frame.rgb, frame.depth, frame.stamp, frame.instance)
+            inp = PerceptionInput(raw_field(frame, "rgb"), frame.depth, frame.stamp, frame.instance)
             try:
                 out = await self._in(
                     self._perc_exec, st, self.perception.perceive, inp, self._perc_goal, detect
