@@ -234,13 +234,35 @@ def view_points_for(
     return out
 
 
+_WALLS: dict[int, tuple[Scene, np.ndarray]] = {}
+
+
+def _wall_table(scene: Scene) -> np.ndarray:
+    """(7, n) per wall: cx, cy, cos, sin, hx, hy and the radius of its bounding circle (cached)."""
+    hit = _WALLS.get(id(scene))
+    if hit is None or hit[0] is not scene:
+        ws = scene.walls
+        tab = np.array(
+            [[w.cx, w.cy, math.cos(w.yaw), math.sin(w.yaw), w.hx, w.hy, math.hypot(w.hx, w.hy)] for w in ws]
+        ).reshape(-1, 7)
+        _WALLS.clear()  # one scene at a time is enough: a run loads scene after scene
+        hit = _WALLS[id(scene)] = (scene, tab.T.copy())
+    return hit[1]
+
+
 def _line_of_sight(scene: Scene, x0: float, y0: float, x1: float, y1: float) -> bool:
+    """No wall footprint holds a sample of the segment (every 5 cm). The walls are tested all at
+    once, only those whose bounding circle comes near the segment: the per-wall arithmetic is the
+    scalar one element for element, so the answer is the wall-by-wall loop's."""
     n = max(2, int(math.hypot(x1 - x0, y1 - y0) / 0.05))
     t = np.linspace(0.0, 1.0, n)
     xs, ys = x0 + t * (x1 - x0), y0 + t * (y1 - y0)
-    for w in scene.walls:
-        c, s = math.cos(w.yaw), math.sin(w.yaw)
-        lx, ly = c * (xs - w.cx) + s * (ys - w.cy), -s * (xs - w.cx) + c * (ys - w.cy)
-        if np.any((np.abs(lx) <= w.hx) & (np.abs(ly) <= w.hy)):
-            return False
-    return True
+    cx, cy, c, s, hx, hy, r = _wall_table(scene)
+    lo_x, hi_x, lo_y, hi_y = min(x0, x1), max(x0, x1), min(y0, y1), max(y0, y1)
+    g = r + 1e-6
+    near = np.flatnonzero((cx + g >= lo_x) & (cx - g <= hi_x) & (cy + g >= lo_y) & (cy - g <= hi_y))
+    if near.size == 0:
+        return True
+    cx, cy, c, s, hx, hy = (a[near, None] for a in (cx, cy, c, s, hx, hy))
+    lx, ly = c * (xs - cx) + s * (ys - cy), -s * (xs - cx) + c * (ys - cy)
+    return not np.any((np.abs(lx) <= hx) & (np.abs(ly) <= hy))

@@ -93,16 +93,43 @@ class _Prisms:
             lo, hi = math.inf, -math.inf
         self.wall_lo, self.wall_hi = lo, hi
         self.hideable = (self.z0 >= lo) & (self.z1 <= hi)
+        self.is_wall = walls
+        # Bounding circles of the footprints, a little generous: the view culling's index.
+        self.radius = np.hypot(self.hx, self.hy) * (1.0 + 1e-9) + 1e-6
 
-    def slabs(self, px: float, py: float, dx: np.ndarray, dy: np.ndarray):
-        """_slab_2d for every prism at once: (P, W) entry/exit and entry-face arrays."""
-        c, s = self.c[:, None], self.s[:, None]
-        lx = (self.c * (px - self.cx) + self.s * (py - self.cy))[:, None]
-        ly = (-self.s * (px - self.cx) + self.c * (py - self.cy))[:, None]
+    def in_view(self, px: float, py: float, yaw: float, angles: tuple[float, float], reach: float):
+        """Indices (ascending) of the prisms whose footprint some ray of the view can enter within
+        ``reach`` horizontal metres: rays at bearings ``angles`` = (lo, hi) relative to ``yaw``.
+
+        Exact culling, conservative by construction: a footprint lies in its bounding circle, the
+        directions that meet a circle at distance d > r from the camera are those within asin(r / d)
+        of its bearing, and no ray enters it nearer than d - r. A prism dropped here crosses no
+        column within range, so the caster's answer does not change (tests/test_sim_render_index.py).
+        """
+        vx, vy = self.cx - px, self.cy - py
+        d = np.hypot(vx, vy)
+        r = self.radius
+        near = d <= r
+        half = np.arcsin(np.clip(r / np.maximum(d, 1e-12), 0.0, 1.0))
+        bearing = np.arctan2(vy, vx) - yaw
+        bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
+        mid, span = (angles[0] + angles[1]) / 2, (angles[1] - angles[0]) / 2
+        off = np.abs((bearing - mid + math.pi) % (2.0 * math.pi) - math.pi)
+        seen = off <= span + half + 1e-6
+        return np.flatnonzero(near | (seen & (d - r < reach)))
+
+    def slabs(self, px: float, py: float, dx: np.ndarray, dy: np.ndarray, idx: np.ndarray | None = None):
+        """_slab_2d for the prisms ``idx`` (default all) at once: (len(idx), W) entry/exit and
+        entry-face arrays (element for element the arithmetic of the scalar version: the same bits)."""
+        idx = np.arange(self.cx.size) if idx is None else idx
+        cv, sv, cx, cy = self.c[idx], self.s[idx], self.cx[idx], self.cy[idx]
+        c, s = cv[:, None], sv[:, None]
+        lx = (cv * (px - cx) + sv * (py - cy))[:, None]
+        ly = (-sv * (px - cx) + cv * (py - cy))[:, None]
         ldx, ldy = c * dx[None, :] + s * dy[None, :], -s * dx[None, :] + c * dy[None, :]
         ldx = np.where(np.abs(ldx) < 1e-12, 1e-12, ldx)
         ldy = np.where(np.abs(ldy) < 1e-12, 1e-12, ldy)
-        hx, hy = self.hx[:, None], self.hy[:, None]
+        hx, hy = self.hx[idx][:, None], self.hy[idx][:, None]
         tx1, tx2 = (-hx - lx) / ldx, (hx - lx) / ldx
         ty1, ty2 = (-hy - ly) / ldy, (hy - ly) / ldy
         txn, tyn = np.minimum(tx1, tx2), np.minimum(ty1, ty2)
@@ -110,19 +137,24 @@ class _Prisms:
         t_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
         return t_in, t_out, txn >= tyn
 
-    def occluded(self, t_in: np.ndarray, crosses: np.ndarray, h: float) -> np.ndarray:
-        """(P, W): pairs certainly hidden by a nearer wall in the same column.
+    def occluded(
+        self, t_in: np.ndarray, crosses: np.ndarray, h: float, idx: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(len(idx), W): pairs certainly hidden by a nearer wall in the same column (every wall
+        that crosses a column is among ``idx``, default all, so the nearest one is found).
 
         A wall entered at t_w > 0 whose height range [z0, z1] contains the camera covers, at depth
         t_w, every row whose ray is within [z0, z1] at t_w. A prism entered farther away whose
         height range lies inside the wall's reaches only rows inside that set (its rows' slopes
         scale with 1/t), so none of its hits can be nearer: skipping it changes no pixel.
         """
-        if not self.walls.size or not (self.wall_lo <= h <= self.wall_hi):
+        idx = np.arange(self.cx.size) if idx is None else idx
+        walls = np.flatnonzero(self.is_wall[idx])
+        if not walls.size or not (self.wall_lo <= h <= self.wall_hi):
             return np.zeros(t_in.shape, dtype=bool)
-        tw = t_in[self.walls]
-        block = np.where(crosses[self.walls] & (tw > 0.0), tw, np.inf).min(axis=0)
-        return self.hideable[:, None] & (t_in > block[None, :])
+        tw = t_in[walls]
+        block = np.where(crosses[walls] & (tw > 0.0), tw, np.inf).min(axis=0)
+        return self.hideable[idx][:, None] & (t_in > block[None, :])
 
 
 class _LazyColour:
@@ -149,9 +181,10 @@ class _LazyColour:
 
 
 class Renderer:
-    def __init__(self, scene: Scene, max_range: float = 10.0):
+    def __init__(self, scene: Scene, max_range: float = 10.0, cull: bool = True):
         self.scene = scene
         self.max_range = max_range
+        self.cull = cull  # False: every prism is tested on every column (the reference for the tests)
         self._rays: dict[Intrinsics, np.ndarray] = {}
         self._lut: tuple[np.ndarray, np.ndarray] | None = None
         self._arrays = _Prisms(scene.prisms) if scene.prisms else None
@@ -213,15 +246,23 @@ class Renderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_yo = 1.0 / yo
         pr = self._arrays
+        idx = np.zeros(0, np.int64)
         if pr is not None:
-            T_in, T_out, X_face = pr.slabs(cam_x, cam_y, dx, dy)
+            if self.cull:
+                angles = (-math.atan(float(xo[-1])), -math.atan(float(xo[0])))
+                idx = pr.in_view(cam_x, cam_y, yaw, angles, self.max_range)
+            else:
+                idx = np.arange(len(self.scene.prisms))
+            T_in, T_out, X_face = pr.slabs(cam_x, cam_y, dx, dy, idx)
             crosses = (T_out >= np.maximum(T_in, 0.0)) & (T_in < t_max[None, :])
-            todo = crosses & ~pr.occluded(T_in, crosses, h)
-        for k, p in enumerate(self.scene.prisms):
-            cols = np.flatnonzero(todo[k])
+            todo = crosses & ~pr.occluded(T_in, crosses, h, idx)
+        prisms = self.scene.prisms
+        for j, k in enumerate(idx.tolist()):  # ascending: ties go to the same prism as without culling
+            p = prisms[k]
+            cols = np.flatnonzero(todo[j])
             if cols.size == 0:
                 continue
-            t_in, t_out = T_in[k, cols], T_out[k, cols]
+            t_in, t_out = T_in[j, cols], T_out[j, cols]
             r0, r1 = _row_window(yo, t_in, t_out, h, p)
             if r0 >= r1:
                 continue
@@ -241,7 +282,7 @@ class Renderer:
             if not closer.any():
                 continue
             depth[cols, rows] = np.where(closer, t_hit, sub)
-            face = np.where(tz_lo[None, :] >= ti, 0, np.where(X_face[k, cols][:, None], 1, 2))
+            face = np.where(tz_lo[None, :] >= ti, 0, np.where(X_face[j, cols][:, None], 1, 2))
             code[cols, rows] = np.where(closer, 3 * k + face, code[cols, rows])
 
         depth, code = np.ascontiguousarray(depth.T), np.ascontiguousarray(code.T)

@@ -98,6 +98,7 @@ class Scene:
         self._floor_res = 0.02
         self._floor = self._raster_floor(self._floor_res)
         self._nav_cache: dict[tuple[float, float], tuple[np.ndarray, float, float, float]] = {}
+        self._boxes: dict[float, tuple[list[Prism], np.ndarray]] = {}
 
     # --- floor ------------------------------------------------------------------------------
 
@@ -127,10 +128,14 @@ class Scene:
 
     def clearance(self, x, y, agent_height: float) -> np.ndarray:
         """Distance from points to the nearest blocking footprint (0 inside one)."""
+        return self._clearance(x, y, self.blocking(agent_height))
+
+    @staticmethod
+    def _clearance(x, y, prisms: list[Prism]) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         best = np.full(np.shape(x), np.inf)
-        for p in self.blocking(agent_height):
+        for p in prisms:
             c, s = math.cos(p.yaw), math.sin(p.yaw)
             lx = c * (x - p.cx) + s * (y - p.cy)
             ly = -s * (x - p.cx) + c * (y - p.cy)
@@ -140,8 +145,35 @@ class Scene:
         return best
 
     def navigable(self, x, y, radius: float, agent_height: float) -> np.ndarray:
-        """On the floor and not within ``radius`` of a wall or an object the agent cannot pass under."""
-        return self.on_floor(x, y) & (self.clearance(x, y, agent_height) >= radius)
+        """On the floor and not within ``radius`` of a wall or an object the agent cannot pass under.
+
+        Only the footprints whose bounding box comes within ``radius`` of the points' bounding
+        box are tested: any footprint nearer than ``radius`` to a point is among those, so the
+        answer is the brute-force one, at a cost that follows the neighbourhood (a motion check,
+        an object's view points), not the floor."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if x.size == 0:
+            return np.zeros(np.shape(x), dtype=bool)
+        near = self._near_boxes(x, y, radius, agent_height)
+        return self.on_floor(x, y) & (self._clearance(x, y, near) >= radius)
+
+    def _near_boxes(self, x: np.ndarray, y: np.ndarray, radius: float, agent_height: float) -> list[Prism]:
+        """The blocking prisms (in scene order) whose footprint's bounding box comes within
+        ``radius`` of the bounding box of the points (x, y)."""
+        if agent_height not in self._boxes:
+            prisms = self.blocking(agent_height)
+            box = np.zeros((len(prisms), 4))
+            for k, p in enumerate(prisms):
+                c, s = abs(math.cos(p.yaw)), abs(math.sin(p.yaw))
+                ex, ey = c * p.hx + s * p.hy, s * p.hx + c * p.hy  # half extents of the rotated box
+                box[k] = (p.cx - ex, p.cy - ey, p.cx + ex, p.cy + ey)
+            self._boxes[agent_height] = (prisms, box)
+        prisms, box = self._boxes[agent_height]
+        g = radius + 1e-6  # the margin covers the rounding of the footprint distance
+        lo_x, hi_x, lo_y, hi_y = x.min() - g, x.max() + g, y.min() - g, y.max() + g
+        hit = (box[:, 2] >= lo_x) & (box[:, 0] <= hi_x) & (box[:, 3] >= lo_y) & (box[:, 1] <= hi_y)
+        return [prisms[k] for k in np.flatnonzero(hit)]
 
     def nav_grid(self, radius: float, agent_height: float, res: float = 0.05):
         """(navigable bool grid, origin x, origin y, res): cell (r, c) centre = origin + (c, r) * res."""

@@ -253,7 +253,7 @@ def test_occlusion_shortcut_and_row_windows_change_no_pixel(monkeypatch):
     ]
     fast = [r._render_level(intr, CameraMount(1.31), p, 1) for p in poses]
     assert sum(r._arrays.occluded(*_slabs(r, intr, p)).sum() for p in poses) > 0  # it does cull
-    monkeypatch.setattr(rmod._Prisms, "occluded", lambda self, t, c, h: np.zeros(t.shape, dtype=bool))
+    monkeypatch.setattr(rmod._Prisms, "occluded", lambda self, t, *a: np.zeros(t.shape, dtype=bool))
     monkeypatch.setattr(rmod, "_row_window", lambda yo, *a: (0, yo.size))
     for p, (d, c, far) in zip(poses, fast, strict=True):
         d0, c0, far0 = r._render_level(intr, CameraMount(1.31), p, 1)
