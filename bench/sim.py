@@ -11,6 +11,14 @@ Then the first ``--pool-episodes`` bundled episodes as ``sim_harness run`` runs 
 with ``--workers 2`` (spawned processes; their start-up is in the wall time): total agent steps
 over wall time (``steps_per_s_workers_1``, ``steps_per_s_workers_2``) and per worker. On a
 machine with fewer free cores than workers, the second number measures the machine, not the pool.
+
+``--vlm sim``: the same episode with the simulated VLM judge on and off, interleaved and repeated
+(medians): ``steps_per_s_vlm`` over ``steps_per_s_vlm_off`` is what the judge costs
+(``vlm_over_off_steps_per_s``); ``steps_per_s_vlm_eager_rgb`` is the judge with colour cast on
+every step, the renderer's behaviour before lazy RGB. ``--scene-style office``: the median step
+time on a generated floor of that style (``--scene-tile N``: repeated N x N) over that on the
+bundled flat, the same object-goal episode built on each, interleaved
+(``office_over_flat_step_ms``).
 Prints one JSON line.
 """
 
@@ -29,6 +37,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2
 from _baseline import skfmm_240_ms
+from _sim_costs import floor_step_ms, judge_steps_per_s
 
 from edge.config.loader import load_profile
 from sim_harness.backend import BuiltinBackend
@@ -74,6 +83,11 @@ def main() -> None:
     parser.add_argument("--perception-model", default=DEFAULT_PRESET, choices=tuple(PRESETS))
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--pool-episodes", type=int, default=4, help="episodes for the 1- and 2-worker runs")
+    parser.add_argument("--vlm", default=None, help="e.g. sim: also measure the judge's cost per step")
+    parser.add_argument("--judge-repeats", type=int, default=3)
+    parser.add_argument("--scene-style", default=None, help="e.g. office: a generated floor against a flat")
+    parser.add_argument("--scene-seed", type=int, default=0)
+    parser.add_argument("--scene-tile", type=int, default=1, help="repeat the generated floor N x N")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     cfg = load_profile("sim_goat")
@@ -104,6 +118,13 @@ def main() -> None:
     pooled = {
         k: _harness_steps_per_s(args.pool_episodes, args.max_steps, args.perception_model, k) for k in (1, 2)
     }
+    extra = {}
+    if args.vlm:
+        extra.update(judge_steps_per_s(args.vlm, episode, cfg, preset, args.max_steps, args.judge_repeats))
+    if args.scene_style:
+        extra.update(
+            floor_step_ms(args.scene_style, args.scene_seed, args.scene_tile, cfg, preset, args.max_steps)
+        )
     print(
         json.dumps(
             {
@@ -126,6 +147,7 @@ def main() -> None:
                 **{f"wall_s_workers_{k}": v["wall_s"] for k, v in pooled.items()},
                 "pool_steps": pooled[1]["steps"],
                 "steps_per_s_per_worker_2": round(pooled[2]["steps_per_s"] / 2, 2),
+                **extra,
             }
         )
     )

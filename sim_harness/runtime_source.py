@@ -52,7 +52,7 @@ class _PosedPerception:
         return self.inner.prepare_goal(goal)
 
     def perceive(self, inp, goal: Goal, detect: bool):
-        frame = SimFrame(inp.rgb, inp.depth, inp.stamp, inp.instance, pose=self.poses.get(inp.stamp))
+        frame = SimFrame(raw(inp, "rgb"), inp.depth, inp.stamp, inp.instance, pose=self.poses.get(inp.stamp))
         return self.inner.perceive(frame, goal, detect)
 
     def __getattr__(self, name: str):

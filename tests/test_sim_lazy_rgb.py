@@ -150,3 +150,41 @@ def test_a_vlm_run_with_lazy_colour_writes_byte_for_byte_what_the_eager_run_writ
     # a question read (a confirm and a decision on one step share it), plus the image goals' photos.
     assert casts_eager >= 5 * 30
     assert casts_lazy <= len(shown_lazy) + 5 and casts_lazy < math.ceil(casts_eager / 4)
+
+
+def test_the_runtime_path_hands_colour_on_unread(monkeypatch):
+    """``edge run --source sim``: the frame's colour handle travels through CameraFrame, the
+    pipeline's PerceptionInput and the Observation unevaluated; with nothing reading colour only
+    the image goals' photos are cast, and the actions are those of the eager run."""
+    from sim_harness.runner import RunOptions
+    from sim_harness.runtime_source import run_episode
+    from tests.runtime_fakes import Recorder as Events
+
+    cfg = load_profile("sim_goat")
+    ep = load_episodes(str(BUNDLED_EPISODES))[1]  # image, description and object subtasks
+    n_image = sum(s.modality == "image" for s in ep.subtasks)
+    render = Renderer.render
+    runs = []
+    for eager in (True, False):
+        casts = []
+
+        def spy(self, intr, mount, pose, stride=1, rgb=True, lazy=False, casts=casts):
+            casts.append(rgb and not lazy)
+            return render(self, intr, mount, pose, stride, rgb, lazy)
+
+        with monkeypatch.context() as m:
+            m.setattr(BuiltinBackend, "eager_rgb", eager)
+            m.setattr(Renderer, "render", spy)
+            events = Events()
+            log = run_episode(
+                ep,
+                BuiltinBackend(cfg, str(BUNDLED_SCENES), rgb=True),
+                cfg,
+                RunOptions(max_steps=6),
+                events=[events],
+            )
+        runs.append((log.outcomes, [c.action for c in events.actions], sum(casts)))
+    (out_e, act_e, casts_e), (out_l, act_l, casts_l) = runs
+    assert out_l == out_e and act_l == act_e and len(act_e) >= 20
+    # Eager: a cast per rendered frame (the source re-renders only when the pose changed).
+    assert n_image >= 1 and casts_l == n_image and casts_e > n_image + len(act_e) // 2
