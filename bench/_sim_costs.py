@@ -117,7 +117,7 @@ class _StepTimer:
         self._t = now
 
 
-def floor_step_ms(style: str, seed: int, tile: int, cfg: EdgeConfig, preset, max_steps: int, rounds: int = 2):
+def floor_step_ms(style: str, seed: int, tile: int, cfg: EdgeConfig, preset, max_steps: int, rounds: int = 3):
     """Median step time on ``generate_scene(seed, style=style)`` (tiled ``tile`` x ``tile``) over that
     on the bundled flat apt_0000, the same kind of episode on each, ``rounds`` interleaved runs."""
     from sim_harness.generator import generate_scene
