@@ -31,38 +31,41 @@ def _steps(log) -> int:
     return sum(o.steps + 1 for o in log.outcomes)  # +1: the final STOP or budget step is rendered too
 
 
-def _judged_run(spec: str, episode: Episode, cfg: EdgeConfig, opts: RunOptions, eager: bool) -> float:
-    """Steps per second of one episode with the judge ``spec`` (its logs written, as a run does)."""
+def _logged_run(episode: Episode, cfg: EdgeConfig, opts: RunOptions, vlm=None, eager: bool = False) -> float:
+    """Steps per second of one episode as ``sim_harness run`` runs it (its decision and detection
+    logs written), with the judge ``vlm`` or without one."""
     from sim_harness.decision_log import RunLog
+
+    backend = BuiltinBackend(cfg, str(BUNDLED_SCENES))
+    backend.eager_rgb = eager
+    with tempfile.TemporaryDirectory() as out:
+        runlog = RunLog(Path(out), cfg, vlm)
+        t0 = time.perf_counter()
+        log = run_episode(episode, backend, cfg, opts, observer=runlog)
+        wall = time.perf_counter() - t0
+        runlog.close()
+    return _steps(log) / wall
+
+
+def _judged_run(spec: str, episode: Episode, cfg: EdgeConfig, opts: RunOptions, eager: bool) -> float:
     from sim_harness.sim_vlm import open_vlm
 
     vlm = open_vlm(spec)
     try:
-        vcfg = vlm.configure(cfg)
-        backend = BuiltinBackend(vcfg, str(BUNDLED_SCENES))
-        backend.eager_rgb = eager
-        with tempfile.TemporaryDirectory() as out:
-            runlog = RunLog(Path(out), vcfg, vlm)
-            t0 = time.perf_counter()
-            log = run_episode(episode, backend, vcfg, opts, observer=runlog)
-            wall = time.perf_counter() - t0
-            runlog.close()
+        return _logged_run(episode, vlm.configure(cfg), opts, vlm, eager)
     finally:
         vlm.close()
-    return _steps(log) / wall
 
 
 def judge_steps_per_s(
     spec: str, episode: Episode, cfg: EdgeConfig, preset, max_steps: int, repeats: int
 ) -> dict:
-    """Medians over ``repeats`` rounds of (judge off, judge on, judge on with eager colour)."""
+    """Medians over ``repeats`` rounds of (judge off, judge on, judge on with eager colour), each run
+    writing the run's logs as ``sim_harness run`` does with or without a judge."""
     opts = RunOptions(agents=1, max_steps=max_steps, perception=preset)
     off, lazy, eager = [], [], []
     for _ in range(repeats):
-        backend = BuiltinBackend(cfg, str(BUNDLED_SCENES))
-        t0 = time.perf_counter()
-        log = run_episode(episode, backend, cfg, opts)
-        off.append(_steps(log) / (time.perf_counter() - t0))
+        off.append(_logged_run(episode, cfg, opts))
         lazy.append(_judged_run(spec, episode, cfg, opts, eager=False))
         eager.append(_judged_run(spec, episode, cfg, opts, eager=True))
     m_off, m_lazy, m_eager = (statistics.median(v) for v in (off, lazy, eager))

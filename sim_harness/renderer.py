@@ -170,7 +170,7 @@ class _LazyColour:
         with self._lock:
             if self._args is not None:
                 renderer, intr, mount, pose = self._args
-                self._rgb = renderer.render(intr, mount, pose).rgb
+                self._rgb = renderer.colour(intr, mount, pose)
                 self._args = None  # drop the renderer: a kept frame holds only its pixels
             return self._rgb
 
@@ -184,7 +184,9 @@ class Renderer:
     def __init__(self, scene: Scene, max_range: float = 10.0, cull: bool = True):
         self.scene = scene
         self.max_range = max_range
-        self.cull = cull  # False: every prism is tested on every column (the reference for the tests)
+        # False: the plain caster, every prism tested on every column and written back by index
+        # (the reference the tests hold the culled one and its in-place writes to).
+        self.cull = cull
         self._rays: dict[Intrinsics, np.ndarray] = {}
         self._lut: tuple[np.ndarray, np.ndarray] | None = None
         self._arrays = _Prisms(scene.prisms) if scene.prisms else None
@@ -212,12 +214,8 @@ class Renderer:
             fr = self.render(intr, mount, pose, stride, rgb=False)
             return Frame(_LazyColour(self, intr, mount, pose), fr.depth, fr.instance, stride)
         step = 1 if rgb else stride
-        if abs(mount.pitch_deg) > 1e-9:
-            depth, code, too_far = self._render_general(intr, mount, pose, step)
-        else:
-            depth, code, too_far = self._render_level(intr, mount, pose, step)
+        depth, code, none = self._cast(intr, mount, pose, step)
         rgb_lut, id_lut = self._luts()
-        none = (code < 0) | too_far | ~np.isfinite(depth)
         code = np.where(none, len(rgb_lut) - 1, code)
         depth = np.where(none, 0.0, depth).astype(np.float32)
         colour = rgb_lut[code] if rgb else None
@@ -225,6 +223,21 @@ class Renderer:
             depth, code = depth[::stride, ::stride], code[::stride, ::stride]
         shape = (intr.height, intr.width)
         return Frame(colour, hold(depth, stride, shape), hold(id_lut[code], stride, shape), stride)
+
+    def colour(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D) -> np.ndarray:
+        """Only the full-resolution colour image of ``render`` (the same pixels, without the depth
+        and instance images a lazy frame already has)."""
+        _, code, none = self._cast(intr, mount, pose, 1)
+        rgb_lut, _ = self._luts()
+        return rgb_lut[np.where(none, len(rgb_lut) - 1, code)]
+
+    def _cast(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, step: int):
+        """(depth, code, none): the cast at ``step``, and where it returned nothing."""
+        if abs(mount.pitch_deg) > 1e-9:
+            depth, code, too_far = self._render_general(intr, mount, pose, step)
+        else:
+            depth, code, too_far = self._render_level(intr, mount, pose, step)
+        return depth, code, (code < 0) | too_far | ~np.isfinite(depth)
 
     # --- level camera: column-wise ----------------------------------------------------------
 
@@ -277,13 +290,21 @@ class Renderer:
             lo = np.maximum(ti, tz_lo[None, :])
             hi = np.minimum(t_out[:, None], tz_hi[None, :])
             t_hit = np.maximum(lo, 1e-6)
-            sub = depth[cols, rows]
+            # A run of adjacent columns (the usual case) is a slice: views, written in place.
+            c0 = int(cols[0])
+            run = self.cull and int(cols[-1]) - c0 + 1 == cols.size
+            span = slice(c0, c0 + cols.size) if run else cols
+            sub = depth[span, rows]
             closer = (lo <= hi) & (hi > 1e-6) & (t_hit < sub)
             if not closer.any():
                 continue
-            depth[cols, rows] = np.where(closer, t_hit, sub)
             face = np.where(tz_lo[None, :] >= ti, 0, np.where(X_face[j, cols][:, None], 1, 2))
-            code[cols, rows] = np.where(closer, 3 * k + face, code[cols, rows])
+            if isinstance(span, slice):
+                np.copyto(sub, t_hit, where=closer)
+                np.copyto(code[span, rows], 3 * k + face, where=closer)
+            else:
+                depth[cols, rows] = np.where(closer, t_hit, sub)
+                code[cols, rows] = np.where(closer, 3 * k + face, code[cols, rows])
 
         depth, code = np.ascontiguousarray(depth.T), np.ascontiguousarray(code.T)
         self._planes(depth, code, yo[:, None], cam_x, cam_y, dx[None, :], dy[None, :], h)

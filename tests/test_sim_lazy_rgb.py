@@ -77,10 +77,8 @@ def test_a_lazy_frame_casts_the_pixels_of_the_eager_one_only_when_read(scene_bac
     r: Renderer = b.renderer
     assert b.stride == 4 and b.lazy_rgb  # sim_goat strides depth by 4; the sim models read no colour
     casts = []
-    render = Renderer.render
-    monkeypatch.setattr(
-        Renderer, "render", lambda self, *a, **k: casts.append((a[3:], k)) or render(self, *a, **k)
-    )
+    cast = Renderer._cast  # every cast; full-resolution ones have step 1
+    monkeypatch.setattr(Renderer, "_cast", lambda self, *a: casts.append(a[3]) or cast(self, *a))
     colours = []
     for dx, dy, yaw in [(0.0, 0.0, 0.0), (0.7, -0.4, 1.3), (-0.5, 0.3, -2.6)]:
         p = b.pose(0)
@@ -94,9 +92,9 @@ def test_a_lazy_frame_casts_the_pixels_of_the_eager_one_only_when_read(scene_bac
         held = raw(lazy, "rgb")
         assert not held.cast and casts == []  # nothing cast colour yet
         assert lazy.rgb.dtype == np.uint8 and np.array_equal(lazy.rgb, eager.rgb)
-        assert held.cast and len(casts) == 1
+        assert held.cast and casts == [1]
         obs = Observation(depth=lazy.depth, pose=pose, stamp=0.0, rgb=held)
-        assert obs.rgb is lazy.rgb and len(casts) == 1  # a second holder reads the one cast
+        assert obs.rgb is lazy.rgb and casts == [1]  # a second holder reads the one cast
         colours.append(len(np.unique(eager.rgb.reshape(-1, 3), axis=0)))
     assert max(colours) > 5  # views of more than one wall face: a comparison that could fail
 
@@ -109,22 +107,22 @@ def _run(out: Path, eager: bool, monkeypatch) -> tuple[list, int]:
     """One ``--vlm sim`` run: (digest of each image the judge was shown, colour casts at full size)."""
     shown, casts = [], []
     request = Questions.request
-    render = Renderer.render
+    cast = Renderer._cast
 
     def spy_request(self, st, obs, *a, **k):
         req = request(self, st, obs, *a, **k)
         shown.append((req.decision_id, req.purpose, req.step, _digest(req.rgb)))
         return req
 
-    def spy_render(self, intr, mount, pose, stride=1, rgb=True, lazy=False):
-        if rgb and not lazy:
-            casts.append(stride)
-        return render(self, intr, mount, pose, stride, rgb, lazy)
+    def spy_cast(self, intr, mount, pose, step):
+        if step == 1:
+            casts.append(pose)
+        return cast(self, intr, mount, pose, step)
 
     with monkeypatch.context() as m:
         m.setattr(BuiltinBackend, "eager_rgb", eager)
         m.setattr(Questions, "request", spy_request)
-        m.setattr(Renderer, "render", spy_render)
+        m.setattr(Renderer, "_cast", spy_cast)
         args = ["run", "--limit", "1", "--max-steps", "40", "--vlm", "sim", "--out", str(out)]
         assert main(args) == 0
     return shown, len(casts)
@@ -163,18 +161,18 @@ def test_the_runtime_path_hands_colour_on_unread(monkeypatch):
     cfg = load_profile("sim_goat")
     ep = load_episodes(str(BUNDLED_EPISODES))[1]  # image, description and object subtasks
     n_image = sum(s.modality == "image" for s in ep.subtasks)
-    render = Renderer.render
+    cast = Renderer._cast
     runs = []
     for eager in (True, False):
         casts = []
 
-        def spy(self, intr, mount, pose, stride=1, rgb=True, lazy=False, casts=casts):
-            casts.append(rgb and not lazy)
-            return render(self, intr, mount, pose, stride, rgb, lazy)
+        def spy(self, intr, mount, pose, step, casts=casts):
+            casts.append(step == 1)  # a full-resolution (colour) cast
+            return cast(self, intr, mount, pose, step)
 
         with monkeypatch.context() as m:
             m.setattr(BuiltinBackend, "eager_rgb", eager)
-            m.setattr(Renderer, "render", spy)
+            m.setattr(Renderer, "_cast", spy)
             events = Events()
             log = run_episode(
                 ep,

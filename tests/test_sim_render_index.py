@@ -1,6 +1,7 @@
 """Large floors at the speed of flats (issue 26, section 3): the spatial shortcuts answer exactly
 what brute force answers. The ray caster's view culling (bounding circles against the view wedge)
-gives bit-identical depth, instance ids and colour; the motion check's box index the same
+and its in-place writes of column runs give bit-identical depth, instance ids and colour to the
+plain caster (``Renderer(cull=False)``, the pre-index code path); the motion check's box index the same
 navigability; the vectorised line of sight the wall-by-wall loop's answer. On a bundled flat and
 on a 3 x 3 tiling of a generated one (about 30 x 25 m, 400+ prisms), where culling must drop most
 prisms (or it would be no index at all)."""
