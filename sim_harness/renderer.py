@@ -188,6 +188,7 @@ class Renderer:
         # (the reference the tests hold the culled one and its in-place writes to).
         self.cull = cull
         self._rays: dict[Intrinsics, np.ndarray] = {}
+        self._ray_len: dict[tuple[Intrinsics, int], np.ndarray] = {}
         self._lut: tuple[np.ndarray, np.ndarray] | None = None
         self._arrays = _Prisms(scene.prisms) if scene.prisms else None
 
@@ -218,18 +219,18 @@ class Renderer:
         rgb_lut, id_lut = self._luts()
         code = np.where(none, len(rgb_lut) - 1, code)
         depth = np.where(none, 0.0, depth).astype(np.float32)
-        colour = rgb_lut[code] if rgb else None
+        colour = np.take(rgb_lut, code, axis=0) if rgb else None  # take: a fast gather, the same bytes
         if rgb and stride > 1:
             depth, code = depth[::stride, ::stride], code[::stride, ::stride]
         shape = (intr.height, intr.width)
-        return Frame(colour, hold(depth, stride, shape), hold(id_lut[code], stride, shape), stride)
+        return Frame(colour, hold(depth, stride, shape), hold(np.take(id_lut, code), stride, shape), stride)
 
     def colour(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D) -> np.ndarray:
         """Only the full-resolution colour image of ``render`` (the same pixels, without the depth
         and instance images a lazy frame already has)."""
         _, code, none = self._cast(intr, mount, pose, 1)
         rgb_lut, _ = self._luts()
-        return rgb_lut[np.where(none, len(rgb_lut) - 1, code)]
+        return np.take(rgb_lut, np.where(none, len(rgb_lut) - 1, code), axis=0)
 
     def _cast(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, step: int):
         """(depth, code, none): the cast at ``step``, and where it returned nothing."""
@@ -298,17 +299,21 @@ class Renderer:
             closer = (lo <= hi) & (hi > 1e-6) & (t_hit < sub)
             if not closer.any():
                 continue
-            face = np.where(tz_lo[None, :] >= ti, 0, np.where(X_face[j, cols][:, None], 1, 2))
+            side = np.where(X_face[j, cols], 3 * k + 1, 3 * k + 2)[:, None]  # the code of the face hit
+            hit = np.where(tz_lo[None, :] >= ti, 3 * k, side)
             if isinstance(span, slice):
                 np.copyto(sub, t_hit, where=closer)
-                np.copyto(code[span, rows], 3 * k + face, where=closer)
+                np.copyto(code[span, rows], hit, where=closer)
             else:
                 depth[cols, rows] = np.where(closer, t_hit, sub)
-                code[cols, rows] = np.where(closer, 3 * k + face, code[cols, rows])
+                code[cols, rows] = np.where(closer, hit, code[cols, rows])
 
         depth, code = np.ascontiguousarray(depth.T), np.ascontiguousarray(code.T)
         self._planes(depth, code, yo[:, None], cam_x, cam_y, dx[None, :], dy[None, :], h)
-        too_far = depth * np.sqrt(horiz[None, :] ** 2 + yo[:, None] ** 2) > self.max_range
+        key = (intr, stride)
+        if key not in self._ray_len:  # metres per unit of optical depth, per pixel (the same each frame)
+            self._ray_len[key] = np.sqrt(horiz[None, :] ** 2 + yo[:, None] ** 2)
+        too_far = depth * self._ray_len[key] > self.max_range
         return depth, code, too_far
 
     # --- general camera: per pixel ----------------------------------------------------------
