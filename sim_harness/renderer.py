@@ -12,15 +12,19 @@ report); rays that hit nothing within range return 0.
 Only what the run consumes is rendered: ``stride`` casts one ray per stride x stride block (the
 runtime strides depth by ``camera.depth_downsample``), and RGB only when asked for (a model or
 the VLM judge looks at it). Strided samples are the very rays of the full-resolution render.
+With ``lazy`` the colour frame is a handle (``edge.deferred``): the full-resolution cast runs at
+its first read, from the pose of the frame, so a judge that looks once in twenty steps pays once.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
+from edge.deferred import Deferred, ImageSource
 from edge.geometry.intrinsics import Intrinsics
 from edge.geometry.transforms import CameraMount, Pose2D, camera_world_pose, pixel_rays
 from sim_harness.scene import Prism, Scene
@@ -36,10 +40,11 @@ class Frame:
     ``depth`` and ``instance`` hold the ray cast at the top-left pixel of each ``stride`` x ``stride``
     block over the whole block, so ``image[::stride, ::stride]`` is exactly what was rendered (and
     what a runtime striding by ``stride`` or a multiple of it reads). ``rgb`` is None when nobody
-    asked for colour.
+    asked for colour; a lazy frame's is cast at its first read (``edge.deferred.raw`` hands the
+    handle on unevaluated).
     """
 
-    rgb: np.ndarray | None  # (H, W, 3) uint8
+    rgb: ImageSource = Deferred(required=True)  # noqa: RUF009 (a descriptor); (H, W, 3) uint8
     depth: np.ndarray  # (H, W) float32, metres, 0 = no return
     instance: np.ndarray  # (H, W) int32, 0 = walls, floor, nothing
     stride: int = 1
@@ -88,16 +93,43 @@ class _Prisms:
             lo, hi = math.inf, -math.inf
         self.wall_lo, self.wall_hi = lo, hi
         self.hideable = (self.z0 >= lo) & (self.z1 <= hi)
+        self.is_wall = walls
+        # Bounding circles of the footprints, a little generous: the view culling's index.
+        self.radius = np.hypot(self.hx, self.hy) * (1.0 + 1e-9) + 1e-6
 
-    def slabs(self, px: float, py: float, dx: np.ndarray, dy: np.ndarray):
-        """_slab_2d for every prism at once: (P, W) entry/exit and entry-face arrays."""
-        c, s = self.c[:, None], self.s[:, None]
-        lx = (self.c * (px - self.cx) + self.s * (py - self.cy))[:, None]
-        ly = (-self.s * (px - self.cx) + self.c * (py - self.cy))[:, None]
+    def in_view(self, px: float, py: float, yaw: float, angles: tuple[float, float], reach: float):
+        """Indices (ascending) of the prisms whose footprint some ray of the view can enter within
+        ``reach`` horizontal metres: rays at bearings ``angles`` = (lo, hi) relative to ``yaw``.
+
+        Exact culling, conservative by construction: a footprint lies in its bounding circle, the
+        directions that meet a circle at distance d > r from the camera are those within asin(r / d)
+        of its bearing, and no ray enters it nearer than d - r. A prism dropped here crosses no
+        column within range, so the caster's answer does not change (tests/test_sim_render_index.py).
+        """
+        vx, vy = self.cx - px, self.cy - py
+        d = np.hypot(vx, vy)
+        r = self.radius
+        near = d <= r
+        half = np.arcsin(np.clip(r / np.maximum(d, 1e-12), 0.0, 1.0))
+        bearing = np.arctan2(vy, vx) - yaw
+        bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
+        mid, span = (angles[0] + angles[1]) / 2, (angles[1] - angles[0]) / 2
+        off = np.abs((bearing - mid + math.pi) % (2.0 * math.pi) - math.pi)
+        seen = off <= span + half + 1e-6
+        return np.flatnonzero(near | (seen & (d - r < reach)))
+
+    def slabs(self, px: float, py: float, dx: np.ndarray, dy: np.ndarray, idx: np.ndarray | None = None):
+        """_slab_2d for the prisms ``idx`` (default all) at once: (len(idx), W) entry/exit and
+        entry-face arrays (element for element the arithmetic of the scalar version: the same bits)."""
+        idx = np.arange(self.cx.size) if idx is None else idx
+        cv, sv, cx, cy = self.c[idx], self.s[idx], self.cx[idx], self.cy[idx]
+        c, s = cv[:, None], sv[:, None]
+        lx = (cv * (px - cx) + sv * (py - cy))[:, None]
+        ly = (-sv * (px - cx) + cv * (py - cy))[:, None]
         ldx, ldy = c * dx[None, :] + s * dy[None, :], -s * dx[None, :] + c * dy[None, :]
         ldx = np.where(np.abs(ldx) < 1e-12, 1e-12, ldx)
         ldy = np.where(np.abs(ldy) < 1e-12, 1e-12, ldy)
-        hx, hy = self.hx[:, None], self.hy[:, None]
+        hx, hy = self.hx[idx][:, None], self.hy[idx][:, None]
         tx1, tx2 = (-hx - lx) / ldx, (hx - lx) / ldx
         ty1, ty2 = (-hy - ly) / ldy, (hy - ly) / ldy
         txn, tyn = np.minimum(tx1, tx2), np.minimum(ty1, ty2)
@@ -105,26 +137,58 @@ class _Prisms:
         t_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
         return t_in, t_out, txn >= tyn
 
-    def occluded(self, t_in: np.ndarray, crosses: np.ndarray, h: float) -> np.ndarray:
-        """(P, W): pairs certainly hidden by a nearer wall in the same column.
+    def occluded(
+        self, t_in: np.ndarray, crosses: np.ndarray, h: float, idx: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(len(idx), W): pairs certainly hidden by a nearer wall in the same column (every wall
+        that crosses a column is among ``idx``, default all, so the nearest one is found).
 
         A wall entered at t_w > 0 whose height range [z0, z1] contains the camera covers, at depth
         t_w, every row whose ray is within [z0, z1] at t_w. A prism entered farther away whose
         height range lies inside the wall's reaches only rows inside that set (its rows' slopes
         scale with 1/t), so none of its hits can be nearer: skipping it changes no pixel.
         """
-        if not self.walls.size or not (self.wall_lo <= h <= self.wall_hi):
+        idx = np.arange(self.cx.size) if idx is None else idx
+        walls = np.flatnonzero(self.is_wall[idx])
+        if not walls.size or not (self.wall_lo <= h <= self.wall_hi):
             return np.zeros(t_in.shape, dtype=bool)
-        tw = t_in[self.walls]
-        block = np.where(crosses[self.walls] & (tw > 0.0), tw, np.inf).min(axis=0)
-        return self.hideable[:, None] & (t_in > block[None, :])
+        tw = t_in[walls]
+        block = np.where(crosses[walls] & (tw > 0.0), tw, np.inf).min(axis=0)
+        return self.hideable[idx][:, None] & (t_in > block[None, :])
+
+
+class _LazyColour:
+    """The colour frame of one pose, cast at the first call and kept (thread-safe: a reader on a
+    detector thread and one on the control loop get the one array)."""
+
+    def __init__(self, renderer: Renderer, intr: Intrinsics, mount: CameraMount, pose: Pose2D):
+        self._args: tuple | None = (renderer, intr, mount, pose)
+        self._rgb: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self) -> np.ndarray:
+        with self._lock:
+            if self._args is not None:
+                renderer, intr, mount, pose = self._args
+                self._rgb = renderer.colour(intr, mount, pose)
+                self._args = None  # drop the renderer: a kept frame holds only its pixels
+            return self._rgb
+
+    @property
+    def cast(self) -> bool:
+        """Whether the colour has been cast."""
+        return self._args is None
 
 
 class Renderer:
-    def __init__(self, scene: Scene, max_range: float = 10.0):
+    def __init__(self, scene: Scene, max_range: float = 10.0, cull: bool = True):
         self.scene = scene
         self.max_range = max_range
+        # False: the plain caster, every prism tested on every column and written back by index
+        # (the reference the tests hold the culled one and its in-place writes to).
+        self.cull = cull
         self._rays: dict[Intrinsics, np.ndarray] = {}
+        self._ray_len: dict[tuple[Intrinsics, int], np.ndarray] = {}
         self._lut: tuple[np.ndarray, np.ndarray] | None = None
         self._arrays = _Prisms(scene.prisms) if scene.prisms else None
 
@@ -134,26 +198,47 @@ class Renderer:
         return self._rays[intr]
 
     def render(
-        self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, stride: int = 1, rgb: bool = True
+        self,
+        intr: Intrinsics,
+        mount: CameraMount,
+        pose: Pose2D,
+        stride: int = 1,
+        rgb: bool = True,
+        lazy: bool = False,
     ) -> Frame:
         """A frame at ``intr``'s resolution; with ``rgb`` the colour image at full resolution
-        (depth and instance are then its rays sampled at ``stride``)."""
+        (depth and instance are then its rays sampled at ``stride``). With ``lazy`` too, depth and
+        instance are cast at ``stride`` now and the colour at its first read (same pixels)."""
         if stride < 1:
             raise ValueError(f"render: stride must be >= 1, got {stride}")
+        if rgb and lazy:
+            fr = self.render(intr, mount, pose, stride, rgb=False)
+            return Frame(_LazyColour(self, intr, mount, pose), fr.depth, fr.instance, stride)
         step = 1 if rgb else stride
+        depth, code, none = self._cast(intr, mount, pose, step)
+        rgb_lut, id_lut = self._luts()
+        code = np.where(none, len(rgb_lut) - 1, code)
+        depth = np.where(none, 0.0, depth).astype(np.float32)
+        colour = np.take(rgb_lut, code, axis=0) if rgb else None  # take: a fast gather, the same bytes
+        if rgb and stride > 1:
+            depth, code = depth[::stride, ::stride], code[::stride, ::stride]
+        shape = (intr.height, intr.width)
+        return Frame(colour, hold(depth, stride, shape), hold(np.take(id_lut, code), stride, shape), stride)
+
+    def colour(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D) -> np.ndarray:
+        """Only the full-resolution colour image of ``render`` (the same pixels, without the depth
+        and instance images a lazy frame already has)."""
+        _, code, none = self._cast(intr, mount, pose, 1)
+        rgb_lut, _ = self._luts()
+        return np.take(rgb_lut, np.where(none, len(rgb_lut) - 1, code), axis=0)
+
+    def _cast(self, intr: Intrinsics, mount: CameraMount, pose: Pose2D, step: int):
+        """(depth, code, none): the cast at ``step``, and where it returned nothing."""
         if abs(mount.pitch_deg) > 1e-9:
             depth, code, too_far = self._render_general(intr, mount, pose, step)
         else:
             depth, code, too_far = self._render_level(intr, mount, pose, step)
-        rgb_lut, id_lut = self._luts()
-        none = (code < 0) | too_far | ~np.isfinite(depth)
-        code = np.where(none, len(rgb_lut) - 1, code)
-        depth = np.where(none, 0.0, depth).astype(np.float32)
-        colour = rgb_lut[code] if rgb else None
-        if rgb and stride > 1:
-            depth, code = depth[::stride, ::stride], code[::stride, ::stride]
-        shape = (intr.height, intr.width)
-        return Frame(colour, hold(depth, stride, shape), hold(id_lut[code], stride, shape), stride)
+        return depth, code, (code < 0) | too_far | ~np.isfinite(depth)
 
     # --- level camera: column-wise ----------------------------------------------------------
 
@@ -175,15 +260,23 @@ class Renderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_yo = 1.0 / yo
         pr = self._arrays
+        idx = np.zeros(0, np.int64)
         if pr is not None:
-            T_in, T_out, X_face = pr.slabs(cam_x, cam_y, dx, dy)
+            if self.cull:
+                angles = (-math.atan(float(xo[-1])), -math.atan(float(xo[0])))
+                idx = pr.in_view(cam_x, cam_y, yaw, angles, self.max_range)
+            else:
+                idx = np.arange(len(self.scene.prisms))
+            T_in, T_out, X_face = pr.slabs(cam_x, cam_y, dx, dy, idx)
             crosses = (T_out >= np.maximum(T_in, 0.0)) & (T_in < t_max[None, :])
-            todo = crosses & ~pr.occluded(T_in, crosses, h)
-        for k, p in enumerate(self.scene.prisms):
-            cols = np.flatnonzero(todo[k])
+            todo = crosses & ~pr.occluded(T_in, crosses, h, idx)
+        prisms = self.scene.prisms
+        for j, k in enumerate(idx.tolist()):  # ascending: ties go to the same prism as without culling
+            p = prisms[k]
+            cols = np.flatnonzero(todo[j])
             if cols.size == 0:
                 continue
-            t_in, t_out = T_in[k, cols], T_out[k, cols]
+            t_in, t_out = T_in[j, cols], T_out[j, cols]
             r0, r1 = _row_window(yo, t_in, t_out, h, p)
             if r0 >= r1:
                 continue
@@ -198,17 +291,29 @@ class Renderer:
             lo = np.maximum(ti, tz_lo[None, :])
             hi = np.minimum(t_out[:, None], tz_hi[None, :])
             t_hit = np.maximum(lo, 1e-6)
-            sub = depth[cols, rows]
+            # A run of adjacent columns (the usual case) is a slice: views, written in place.
+            c0 = int(cols[0])
+            run = self.cull and int(cols[-1]) - c0 + 1 == cols.size
+            span = slice(c0, c0 + cols.size) if run else cols
+            sub = depth[span, rows]
             closer = (lo <= hi) & (hi > 1e-6) & (t_hit < sub)
             if not closer.any():
                 continue
-            depth[cols, rows] = np.where(closer, t_hit, sub)
-            face = np.where(tz_lo[None, :] >= ti, 0, np.where(X_face[k, cols][:, None], 1, 2))
-            code[cols, rows] = np.where(closer, 3 * k + face, code[cols, rows])
+            side = np.where(X_face[j, cols], 3 * k + 1, 3 * k + 2)[:, None]  # the code of the face hit
+            hit = np.where(tz_lo[None, :] >= ti, 3 * k, side)
+            if isinstance(span, slice):
+                np.copyto(sub, t_hit, where=closer)
+                np.copyto(code[span, rows], hit, where=closer)
+            else:
+                depth[cols, rows] = np.where(closer, t_hit, sub)
+                code[cols, rows] = np.where(closer, hit, code[cols, rows])
 
         depth, code = np.ascontiguousarray(depth.T), np.ascontiguousarray(code.T)
         self._planes(depth, code, yo[:, None], cam_x, cam_y, dx[None, :], dy[None, :], h)
-        too_far = depth * np.sqrt(horiz[None, :] ** 2 + yo[:, None] ** 2) > self.max_range
+        key = (intr, stride)
+        if key not in self._ray_len:  # metres per unit of optical depth, per pixel (the same each frame)
+            self._ray_len[key] = np.sqrt(horiz[None, :] ** 2 + yo[:, None] ** 2)
+        too_far = depth * self._ray_len[key] > self.max_range
         return depth, code, too_far
 
     # --- general camera: per pixel ----------------------------------------------------------
