@@ -13,7 +13,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DECISION = ROOT / "edge" / "decision"
 POLICIES = ("state", "marks", "motion", "questions", "late", "pursuit", "exploration", "stopping", "recovery")
-ALLOWED = ("edge.geometry", "edge.mapping", "edge.decision")
+# edge.deferred: the lazily read frame field (a numpy-only leaf) the observation carries
+ALLOWED = ("edge.geometry", "edge.mapping", "edge.decision", "edge.deferred")
 
 
 def _runtime_imports(path: Path) -> set[str]:
@@ -79,9 +80,9 @@ def test_no_mutable_state_at_class_level(name):
 
 
 def _per_instance(value) -> bool:
-    """``dataclasses.field(default_factory=...)``: a fresh value for every instance."""
-    return (
-        isinstance(value, ast.Call)
-        and getattr(value.func, "attr", getattr(value.func, "id", None)) == "field"
-        and any(k.arg == "default_factory" for k in value.keywords)
-    )
+    """``dataclasses.field(default_factory=...)``: a fresh value for every instance; an
+    ``edge.deferred.Deferred()`` descriptor keeps its value in the instance's own ``__dict__``."""
+    if not isinstance(value, ast.Call):
+        return False
+    name = getattr(value.func, "attr", getattr(value.func, "id", None))
+    return name == "Deferred" or (name == "field" and any(k.arg == "default_factory" for k in value.keywords))

@@ -30,6 +30,7 @@ RANKS = {
     "edge": 0,  # the package itself (its version); a subpackage not listed here fails the test
     "edge.config": 0,
     "edge.geometry": 0,
+    "edge.deferred": 0,  # a frame field read lazily (numpy only): the frame types of every layer use it
     "edge.mapping": 1,
     "edge.decision": 2,
     "edge.perception": 3,
