@@ -12,6 +12,11 @@ with ``--workers 2`` (spawned processes; their start-up is in the wall time): to
 over wall time (``steps_per_s_workers_1``, ``steps_per_s_workers_2``) and per worker. On a
 machine with fewer free cores than workers, the second number measures the machine, not the pool.
 Prints one JSON line.
+
+``--workers-speedup`` measures only the pool instead (``workers_speedup``): the first
+``--speedup-episodes`` bundled episodes (8 or more) serially and with 2 workers, alternately,
+``--speedup-repeats`` times each; ``workers_2_speedup`` is the median 2-worker rate over the median
+serial one, with the load averages around the measurement.
 """
 
 from __future__ import annotations
@@ -67,6 +72,40 @@ def _harness_steps_per_s(episodes: int, max_steps: int, preset: str, workers: in
     return {"steps": steps, "wall_s": round(wall, 2), "steps_per_s": round(steps / wall, 2)}
 
 
+def workers_speedup(episodes: int, max_steps: int, preset: str, repeats: int) -> dict:
+    """``workers_2_speedup``: steps/s of ``sim_harness run --workers 2`` over the serial run's, same
+    episodes, runs alternating (1, 2, 2, 1, ...) so that a load change hits both alike; medians."""
+    load_before = os.getloadavg()
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    steps = set()
+    for r in range(repeats):
+        for k in (1, 2) if r % 2 == 0 else (2, 1):
+            res = _harness_steps_per_s(episodes, max_steps, preset, k)
+            rates[k].append(res["steps_per_s"])
+            walls[k].append(res["wall_s"])
+            steps.add(res["steps"])
+    if len(steps) != 1:
+        raise RuntimeError(f"the serial and 2-worker runs took different steps: {sorted(steps)}")
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    return {
+        "workers_2_speedup": round(med[2] / med[1], 3),
+        "steps_per_s_workers_1_median": round(med[1], 2),
+        "steps_per_s_workers_2_median": round(med[2], 2),
+        "steps_per_s_workers_1": rates[1],
+        "steps_per_s_workers_2": rates[2],
+        "wall_s_workers_1": walls[1],
+        "wall_s_workers_2": walls[2],
+        "speedup_pairs": [round(b / a, 3) for a, b in zip(rates[1], rates[2], strict=True)],
+        "speedup_episodes": episodes,
+        "speedup_steps": steps.pop(),
+        "max_steps": max_steps,
+        "cpu_cores": os.cpu_count(),
+        "loadavg_before": [round(v, 2) for v in load_before],
+        "loadavg_after": [round(v, 2) for v in os.getloadavg()],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--max-steps", type=int, default=80, help="per subtask")
@@ -74,8 +113,17 @@ def main() -> None:
     parser.add_argument("--perception-model", default=DEFAULT_PRESET, choices=tuple(PRESETS))
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--pool-episodes", type=int, default=4, help="episodes for the 1- and 2-worker runs")
+    parser.add_argument("--workers-speedup", action="store_true", help="only workers_2_speedup (see above)")
+    parser.add_argument("--speedup-episodes", type=int, default=8)
+    parser.add_argument("--speedup-repeats", type=int, default=3)
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    if args.workers_speedup:
+        speedup = workers_speedup(
+            args.speedup_episodes, args.max_steps, args.perception_model, args.speedup_repeats
+        )
+        print(json.dumps(speedup))
+        return
     cfg = load_profile("sim_goat")
     preset = PRESETS[args.perception_model]
     episode = load_episodes(BUNDLED_EPISODES)[args.episode]

@@ -58,9 +58,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if vlm:
         print(f"VLM: {vlm.describe()['summary']} at {vlm.url}", file=sys.stderr)
     if args.workers > 1:
-        from sim_harness.parallel import EpisodePool
+        from sim_harness.parallel import EpisodePool, episode_costs
 
-        pool = EpisodePool(worker_args(args), args.workers)
+        costs = episode_costs(episodes, Path(args.schedule_from)) if args.schedule_from else None
+        pool = EpisodePool(worker_args(args), args.workers, costs)
         print(f"workers: {args.workers} processes", file=sys.stderr)
     shown = opts.perception if perception is None else perception
     print(f"perception: {shown.describe()['summary']}", file=sys.stderr)
@@ -238,6 +239,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="run episodes in K worker processes (results identical to a serial run, in the same order)",
+    )
+    r.add_argument(
+        "--schedule-from",
+        metavar="DIR",
+        default=None,
+        help="--workers: hand out the episodes that took most steps in this earlier run's results first "
+        "(default: those with most subtasks)",
     )
     r.add_argument(
         "--shard",

@@ -21,9 +21,10 @@ def select_episodes(args) -> list:
     return episodes if args.limit is None else episodes[: args.limit]
 
 
-def setup_run(args):
+def setup_run(args, intra_op_threads: int | None = None):
     """The config, run options, backend, perception and VLM endpoint the run's arguments describe.
-    Each ``--workers`` process builds its own with this, from the same arguments."""
+    Each ``--workers`` process builds its own with this, from the same arguments; it passes
+    ``intra_op_threads=1`` so that onnxruntime's default pool (every core) does not run in each worker."""
     from sim_harness.runner import RunOptions
 
     cfg = run_config(args)
@@ -39,6 +40,9 @@ def setup_run(args):
         from edge.perception import build_perception
 
         cfg = dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, backend="onnx"))
+        if intra_op_threads is not None and cfg.onnx.intra_op_threads == 0:
+            onnx = dataclasses.replace(cfg.onnx, intra_op_threads=intra_op_threads)
+            cfg = dataclasses.replace(cfg, onnx=onnx)
         perception = build_perception(cfg)
     backend = run_backend(args, cfg)
     opts = RunOptions(

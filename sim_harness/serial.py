@@ -186,9 +186,9 @@ def run(
     what the reports then name. ``vlm``: the endpoint ``cfg`` points at (``sim_vlm``).
     ``episode_runner`` replaces ``run_episode`` (``edge run --source sim`` passes the robot
     runtime's, with the same arguments). ``pool`` (``parallel.EpisodePool``) runs the episodes in
-    worker processes; their results are written in episode order, as a serial run writes them
-    (with ``record_first``, the recorded first episode runs here meanwhile). The pool is closed
-    on return."""
+    worker processes; their results are written as they arrive and put in episode order at the
+    end, as a serial run writes them (with ``record_first``, the recorded first episode runs here
+    meanwhile). The pool is closed on return."""
     from sim_harness.decision_log import RunLog
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -268,7 +268,7 @@ def run(
         results.close()
         runlog.close()
         _write_json(out_dir / "metrics.json", _metrics(outcomes, run_doc, errors, runlog))
-    if resume:
+    if resume or pool is not None:  # the files of a serial, straight run: in episode order
         outcomes = _in_episode_order(out_dir, episodes, outcomes, errors)
         metrics = _metrics(outcomes, run_doc, errors, runlog)
         _write_json(out_dir / "metrics.json", metrics)
@@ -276,43 +276,36 @@ def run(
 
 
 def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, runlog) -> None:
-    """The episodes in ``todo`` on the pool's workers, each written when every episode before it
-    is (a serial run's order). ``here``: the first episode runs in this process (it is recorded).
-    On Ctrl-C or any exception, the episodes finished out of order are written too (in order),
-    so nothing finished is lost."""
+    """The episodes in ``todo`` on the pool's workers (longest first), each written as it arrives, so a
+    crash or Ctrl-C loses nothing finished; ``run`` then puts the files in episode order (a serial
+    run's). ``here``: the first episode runs in this process (it is recorded). The judge's waits are
+    put back in episode order too, so their summary is a serial run's to the last bit."""
     from sim_harness.parallel import absorb, outcomes_of
 
     local = todo[:1] if here is not None and todo and todo[0][0] == 0 else []
-    remote = todo[len(local) :]
-    order = [ep for _, ep in remote]
-    ready: dict[tuple[str, str], dict] = {}
+    remote = [ep for _, ep in todo[len(local) :]]
+    waits: dict[tuple[str, str], list[float]] = {}
 
     def write(ep: Episode, rec: dict) -> None:
         new = outcomes_of(rec)
         for o in new:
             results.append(o)
-        absorb(runlog, rec)
+        absorb(runlog, {**rec, "waits": []})
+        waits[(ep.scene_id, ep.episode_id)] = [float(v) for v in rec.get("waits", [])]
         finished(ep, new, rec.get("error", ""), rec.get("trace", ""), rec.get("vlm_counts") or {})
 
-    def flush() -> None:
-        while order and (order[0].scene_id, order[0].episode_id) in ready:
-            ep = order.pop(0)
-            write(ep, ready.pop((ep.scene_id, ep.episode_id)))
-
-    pool.start(order, out_dir, short, pictures)
+    pool.start(remote, out_dir, short, pictures)
+    before = list(runlog.waits)
     try:
         for k, ep in local:
             here(k, ep)
+        before = list(runlog.waits)  # the kept episodes' (on resume) and the local one's
         for ep, rec in pool.completed():
-            ready[(ep.scene_id, ep.episode_id)] = rec
-            flush()
+            write(ep, rec)
     finally:
         for ep, rec in pool.finished_now():
-            ready[(ep.scene_id, ep.episode_id)] = rec
-        for ep in list(order):
-            rec = ready.pop((ep.scene_id, ep.episode_id), None)
-            if rec is not None:
-                write(ep, rec)
+            write(ep, rec)
+        runlog.waits = before + [w for ep in remote for w in waits.get((ep.scene_id, ep.episode_id), [])]
 
 
 def _run_description(cfg: EdgeConfig, opts: RunOptions, info: dict, perception=None, vlm=None) -> dict:
