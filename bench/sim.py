@@ -16,7 +16,8 @@ Prints one JSON line.
 ``--workers-speedup`` measures only the pool instead (``workers_speedup``): the first
 ``--speedup-episodes`` bundled episodes (8 or more) serially and with 2 workers, alternately,
 ``--speedup-repeats`` times each; ``workers_2_speedup`` is the median 2-worker rate over the median
-serial one, with the load averages around the measurement.
+serial one, with the CPU seconds each run used (the workers' included) and the load averages around
+the measurement.
 """
 
 from __future__ import annotations
@@ -75,13 +76,22 @@ def _harness_steps_per_s(episodes: int, max_steps: int, preset: str, workers: in
 def workers_speedup(episodes: int, max_steps: int, preset: str, repeats: int) -> dict:
     """``workers_2_speedup``: steps/s of ``sim_harness run --workers 2`` over the serial run's, same
     episodes, runs alternating (1, 2, 2, 1, ...) so that a load change hits both alike; medians."""
+    import resource
+
+    def cpu_s() -> float:  # this process's and its reaped children's (the workers') CPU seconds
+        own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
     load_before = os.getloadavg()
     rates: dict[int, list[float]] = {1: [], 2: []}
     walls: dict[int, list[float]] = {1: [], 2: []}
+    cpus: dict[int, list[float]] = {1: [], 2: []}
     steps = set()
     for r in range(repeats):
         for k in (1, 2) if r % 2 == 0 else (2, 1):
+            c0 = cpu_s()
             res = _harness_steps_per_s(episodes, max_steps, preset, k)
+            cpus[k].append(round(cpu_s() - c0, 2))
             rates[k].append(res["steps_per_s"])
             walls[k].append(res["wall_s"])
             steps.add(res["steps"])
@@ -97,6 +107,11 @@ def workers_speedup(episodes: int, max_steps: int, preset: str, repeats: int) ->
         "wall_s_workers_1": walls[1],
         "wall_s_workers_2": walls[2],
         "speedup_pairs": [round(b / a, 3) for a, b in zip(rates[1], rates[2], strict=True)],
+        # CPU seconds of the whole run (the workers' included): what the pool costs beyond the serial
+        # run's work, which a busy machine changes far less than the wall clock
+        "cpu_s_workers_1": cpus[1],
+        "cpu_s_workers_2": cpus[2],
+        "cpu_ratio_workers_2_to_1": round(statistics.median(cpus[2]) / statistics.median(cpus[1]), 3),
         "speedup_episodes": episodes,
         "speedup_steps": steps.pop(),
         "max_steps": max_steps,
