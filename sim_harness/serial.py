@@ -290,7 +290,7 @@ def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, r
         new = outcomes_of(rec)
         for o in new:
             results.append(o)
-        absorb(runlog, {**rec, "waits": []})
+        absorb(runlog, rec)
         waits[(ep.scene_id, ep.episode_id)] = [float(v) for v in rec.get("waits", [])]
         finished(ep, new, rec.get("error", ""), rec.get("trace", ""), rec.get("vlm_counts") or {})
 
@@ -305,6 +305,7 @@ def _run_pooled(pool, todo, here, out_dir, short, pictures, finished, results, r
     finally:
         for ep, rec in pool.finished_now():
             write(ep, rec)
+        # as they arrived until now; in episode order from here on
         runlog.waits = before + [w for ep in remote for w in waits.get((ep.scene_id, ep.episode_id), [])]
 
 

@@ -92,8 +92,8 @@ class _ReversePool:
     """A pool whose episodes come back last first; ``check(k)`` runs before the k-th answer is asked
     for, ``stop_after`` answers end in Ctrl-C."""
 
-    def __init__(self, check, stop_after: int | None = None):
-        self.check, self.stop_after, self.order = check, stop_after, []
+    def __init__(self, check, stop_after: int | None = None, waits: list[list[float]] | None = None):
+        self.check, self.stop_after, self.order, self.waits = check, stop_after, [], waits
 
     def start(self, order, out_dir, short, pictures) -> None:
         self.order = list(order)
@@ -107,7 +107,8 @@ class _ReversePool:
                 dataclasses.replace(error_outcome(ep, s, "", 1.0, 0.5), steps=3, path_length_m=0.75)
                 for s in ep.subtasks
             ]
-            yield ep, {"error": "", "outcomes": [dataclasses.asdict(o) for o in outs]}
+            waits = [] if self.waits is None else self.waits[self.order.index(ep)]
+            yield ep, {"error": "", "outcomes": [dataclasses.asdict(o) for o in outs], "waits": waits}
 
     def finished_now(self):
         return iter(())
@@ -128,11 +129,14 @@ def _pooled(episodes, out: Path, pool) -> dict:
 def test_each_record_is_written_when_it_arrives_and_the_run_ends_in_episode_order(episodes, tmp_path):
     out = tmp_path / "run"
     seen: list[list[str]] = []
-    m = _pooled(episodes, out, _ReversePool(lambda k: seen.append([e for e, _ in _rows(out)])))
+    # The judge's waits: their mean is 0 summed in episode order, 1/3 in the order they arrive.
+    waits = [[1.0], [1e16], [-1e16]]
+    m = _pooled(episodes, out, _ReversePool(lambda k: seen.append([e for e, _ in _rows(out)]), waits=waits))
     b, c = episodes[1].episode_id, episodes[2].episode_id
     assert seen == [[], [c] * 7, [c] * 7 + [b] * 6]  # on disk before the next answer is waited for
     assert _rows(out) == [(e.episode_id, str(s.index)) for e in episodes for s in e.subtasks]
     assert m["n_episodes"] == 3 and m["n_subtasks"] == 18
+    assert m["vlm_decisions"]["wait_s"]["mean"] == 0.0 and m["vlm_decisions"]["wait_s"]["n"] == 3
     assert json.loads((out / "metrics.json").read_text())["n_subtasks"] == 18
 
 
