@@ -8,8 +8,9 @@ default sam3_like perception, the profile's step budget, ``--workers 2``):
 - ``anygoal``: AnyGoal with the simulated VLM judging (``--vlm sim``);
 - ``nearest_frontier``: the nearest-frontier baseline (``--policy nearest_frontier``, no VLM).
 
-Reports each one's wall clock (process start to exit, worker start-up included), rendered agent steps
-(each subtask's steps + 1, as ``bench/sim.py`` counts them) and steps/s, subtask SR and SPL, the
+Reports each one's wall clock (process start to exit, worker start-up included), its CPU seconds (the
+workers' included: what the run needs however busy the machine), rendered agent steps (each subtask's
+steps + 1, as ``bench/sim.py`` counts them) and steps/s, subtask SR and SPL, the
 generation's wall clock, and the load averages around it: a short table on stderr, one JSON line on
 stdout. Target: each run on 100+ subtasks within 6 minutes on the 2-core machine, quiet.
 """
@@ -20,6 +21,7 @@ import argparse
 import csv
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -38,27 +40,35 @@ METHODS = {
 SPLIT = "heldout"
 
 
-def _harness(*argv: str) -> float:
-    """``python -m sim_harness ARGV``: its wall clock; its output is kept only if it fails."""
+def _children_cpu_s() -> float:
+    """CPU seconds of the finished children and theirs (a run's workers): a busy machine stretches
+    the wall clock, far less the CPU a run needs."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _harness(*argv: str) -> tuple[float, float]:
+    """``python -m sim_harness ARGV``: its wall clock and CPU seconds (its workers' included); its
+    output is kept only if it fails."""
     env = {
         **os.environ,
         "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
     }
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _children_cpu_s()
     proc = subprocess.run(
         [sys.executable, "-m", "sim_harness", *argv], cwd=ROOT, env=env, capture_output=True, text=True
     )
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
     if proc.returncode not in (0, 1):  # 1: some episode failed, which the report shows
         raise RuntimeError(
             f"sim_harness {' '.join(argv[:1])} exited {proc.returncode}:\n{proc.stderr[-2000:]}"
         )
-    return wall
+    return wall, cpu
 
 
 def generate(data: Path, seed: int, scenes: int, per_scene: int, style: str) -> tuple[Path, int, float]:
     """The held-out set under ``data``: its episode file, its subtask count and the generation's wall."""
-    wall = _harness(
+    wall, _ = _harness(
         "generate",
         *("--out", str(data), "--seed", str(seed), "--scenes", str(scenes)),
         *("--episodes-per-scene", str(per_scene), "--split", SPLIT, "--style", style),
@@ -70,7 +80,7 @@ def generate(data: Path, seed: int, scenes: int, per_scene: int, style: str) -> 
 def evaluate(name: str, episodes: Path, scenes: Path, out: Path, workers: int, extra: list[str]) -> dict:
     """One method's run over the whole set: wall clock, steps, steps/s, SR and SPL."""
     argv = ["run", "--episodes", str(episodes), "--scenes", str(scenes), "--out", str(out)]
-    wall = _harness(*argv, "--workers", str(workers), *METHODS[name], *extra)
+    wall, cpu = _harness(*argv, "--workers", str(workers), *METHODS[name], *extra)
     with (out / "subtasks.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     metrics = json.loads((out / "metrics.json").read_text())
@@ -79,6 +89,8 @@ def evaluate(name: str, episodes: Path, scenes: Path, out: Path, workers: int, e
         "wall_s": round(wall, 1),
         "steps": steps,
         "steps_per_s": round(steps / wall, 1),
+        "cpu_s": round(cpu, 1),
+        "cpu_ms_per_step": round(cpu / steps * 1e3, 2),
         "subtasks": len(rows),
         "episodes": metrics["n_episodes"],
         "errored_episodes": metrics["n_errored_episodes"],
@@ -88,11 +100,14 @@ def evaluate(name: str, episodes: Path, scenes: Path, out: Path, workers: int, e
 
 
 def table(report: dict) -> str:
-    lines = [f"{'method':<18}{'subtasks':>9}{'steps':>8}{'wall s':>8}{'steps/s':>9}{'SR':>7}{'SPL':>7}"]
+    lines = [
+        f"{'method':<18}{'subtasks':>9}{'steps':>8}{'wall s':>8}{'cpu s':>8}{'steps/s':>9}{'SR':>7}{'SPL':>7}"
+    ]
     for name, r in report["methods"].items():
         sr, spl = (f"{v:.3f}" if v is not None else "n/a" for v in (r["subtask_sr"], r["spl"]))
         lines.append(
-            f"{name:<18}{r['subtasks']:>9}{r['steps']:>8}{r['wall_s']:>8.1f}{r['steps_per_s']:>9.1f}{sr:>7}{spl:>7}"
+            f"{name:<18}{r['subtasks']:>9}{r['steps']:>8}{r['wall_s']:>8.1f}{r['cpu_s']:>8.1f}"
+            f"{r['steps_per_s']:>9.1f}{sr:>7}{spl:>7}"
         )
     return "\n".join(lines)
 
