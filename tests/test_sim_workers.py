@@ -148,3 +148,29 @@ def test_ctrl_c_keeps_the_records_that_arrived(episodes, tmp_path):
     assert [e for e, _ in _rows(out)] == [c] * 7 + [b] * 6
     m = json.loads((out / "metrics.json").read_text())
     assert m["n_episodes"] == 2 and m["n_subtasks"] == 13
+
+
+def test_schedule_from_hands_the_pool_an_earlier_runs_steps(episodes, tmp_path, monkeypatch):
+    import sim_harness.parallel as parallel
+    import sim_harness.serial as serial
+    from sim_harness.cli import main
+
+    pools: list[dict | None] = []
+
+    class Pool:
+        def __init__(self, args, workers, costs=None):
+            pools.append(costs)
+
+    def fake_run(*args, **kwargs) -> dict:
+        return {"run": {"perception": {"short": "x"}, "vlm": ""}, "errors": []}
+
+    monkeypatch.setattr(parallel, "EpisodePool", Pool)
+    monkeypatch.setattr(serial, "run", fake_run)
+    a = episodes[0]
+    with (tmp_path / "subtasks.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([["scene_id", "episode_id", "steps"], [a.scene_id, a.episode_id, 99]])
+    base = ["run", "--limit", "3", "--workers", "2", "--out", str(tmp_path / "out")]
+    assert main([*base, "--schedule-from", str(tmp_path)]) == 0
+    assert main(base) == 0
+    assert pools[0] == {_key(a): 100.0, _key(episodes[1]): 600.0, _key(episodes[2]): 700.0}
+    assert pools[1] is None  # the pool falls back on subtask counts
