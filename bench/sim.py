@@ -20,6 +20,12 @@ time on a generated floor of that style (``--scene-tile N``: repeated N x N) ove
 bundled flat, the same object-goal episode built on each, interleaved
 (``office_over_flat_step_ms``).
 Prints one JSON line.
+
+``--workers-speedup`` measures only the pool instead (``workers_speedup``): the first
+``--speedup-episodes`` bundled episodes (8 or more) serially and with 2 workers, alternately,
+``--speedup-repeats`` times each; ``workers_2_speedup`` is the median 2-worker rate over the median
+serial one, with the CPU seconds each run used (the workers' included) and the load averages around
+the measurement.
 """
 
 from __future__ import annotations
@@ -76,6 +82,54 @@ def _harness_steps_per_s(episodes: int, max_steps: int, preset: str, workers: in
     return {"steps": steps, "wall_s": round(wall, 2), "steps_per_s": round(steps / wall, 2)}
 
 
+def workers_speedup(episodes: int, max_steps: int, preset: str, repeats: int) -> dict:
+    """``workers_2_speedup``: steps/s of ``sim_harness run --workers 2`` over the serial run's, same
+    episodes, runs alternating (1, 2, 2, 1, ...) so that a load change hits both alike; medians."""
+    import resource
+
+    def cpu_s() -> float:  # this process's and its reaped children's (the workers') CPU seconds
+        own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+    load_before = os.getloadavg()
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    cpus: dict[int, list[float]] = {1: [], 2: []}
+    steps = set()
+    for r in range(repeats):
+        for k in (1, 2) if r % 2 == 0 else (2, 1):
+            c0 = cpu_s()
+            res = _harness_steps_per_s(episodes, max_steps, preset, k)
+            cpus[k].append(round(cpu_s() - c0, 2))
+            rates[k].append(res["steps_per_s"])
+            walls[k].append(res["wall_s"])
+            steps.add(res["steps"])
+    if len(steps) != 1:
+        raise RuntimeError(f"the serial and 2-worker runs took different steps: {sorted(steps)}")
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    return {
+        "workers_2_speedup": round(med[2] / med[1], 3),
+        "steps_per_s_workers_1_median": round(med[1], 2),
+        "steps_per_s_workers_2_median": round(med[2], 2),
+        "steps_per_s_workers_1": rates[1],
+        "steps_per_s_workers_2": rates[2],
+        "wall_s_workers_1": walls[1],
+        "wall_s_workers_2": walls[2],
+        "speedup_pairs": [round(b / a, 3) for a, b in zip(rates[1], rates[2], strict=True)],
+        # CPU seconds of the whole run (the workers' included): what the pool costs beyond the serial
+        # run's work, which a busy machine changes far less than the wall clock
+        "cpu_s_workers_1": cpus[1],
+        "cpu_s_workers_2": cpus[2],
+        "cpu_ratio_workers_2_to_1": round(statistics.median(cpus[2]) / statistics.median(cpus[1]), 3),
+        "speedup_episodes": episodes,
+        "speedup_steps": steps.pop(),
+        "max_steps": max_steps,
+        "cpu_cores": os.cpu_count(),
+        "loadavg_before": [round(v, 2) for v in load_before],
+        "loadavg_after": [round(v, 2) for v in os.getloadavg()],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--max-steps", type=int, default=80, help="per subtask")
@@ -88,8 +142,17 @@ def main() -> None:
     parser.add_argument("--scene-style", default=None, help="e.g. office: a generated floor against a flat")
     parser.add_argument("--scene-seed", type=int, default=0)
     parser.add_argument("--scene-tile", type=int, default=1, help="repeat the generated floor N x N")
+    parser.add_argument("--workers-speedup", action="store_true", help="only workers_2_speedup (see above)")
+    parser.add_argument("--speedup-episodes", type=int, default=8)
+    parser.add_argument("--speedup-repeats", type=int, default=3)
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    if args.workers_speedup:
+        speedup = workers_speedup(
+            args.speedup_episodes, args.max_steps, args.perception_model, args.speedup_repeats
+        )
+        print(json.dumps(speedup))
+        return
     cfg = load_profile("sim_goat")
     preset = PRESETS[args.perception_model]
     episode = load_episodes(BUNDLED_EPISODES)[args.episode]
