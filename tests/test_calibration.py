@@ -421,7 +421,7 @@ def test_mcap_recordings_are_read_as_robot_logs(tmp_path, capsys):
             return super().judge(request)
 
     rec = tmp_path / "robot.mcap.d"
-    record_sim(rec, judge=MarkingJudge(3), max_steps=60, confirm=True)
+    record_sim(rec, judge=MarkingJudge(3), max_steps=120, confirm=True)
     run = open_run(rec)
     assert isinstance(run, McapRun)
     decisions = list(run.decisions())
