@@ -83,7 +83,11 @@ def corridor_run(tmp_path_factory):
     )
     top = write_split(root / "episodes", "long", {"corridor": content})
     out = root / "out"
-    args = ["--episodes", str(top), "--scenes", str(root / "scenes"), "--profile", "go1"]
+    # go1 with the stop verified across views, as sim_goat has it: one spurious box on the way must not
+    # end a 64 m drive (what this test is about is the map and the planner at that scale)
+    profile = root / "go1_verified.yaml"
+    profile.write_text("extends: go1\nverify:\n  enabled: true\n")
+    args = ["--episodes", str(top), "--scenes", str(root / "scenes"), "--profile", str(profile)]
     code = main(["run", *args, "--max-steps", "420", "--out", str(out)])
     assert code == 0
     return out
