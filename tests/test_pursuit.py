@@ -144,3 +144,22 @@ def test_a_weak_sighting_becomes_the_candidate_late_in_the_budget():
     assert [v.tolist() for v in pursuit.candidates(st, shared)] == [[10], [40]]
     action = pursuit.to_goal(st, (0, 0), _at(0, 0), shared, pursuit.candidates(st, shared), {})
     assert action is not None and st.target.kind == "goal"  # the planner reaches the fallback cell
+
+
+def test_a_remembered_cell_outside_the_planning_window_marks_only_its_disk():
+    """A guided plan rasterises the goal on a local window that may not hold the remembered cell:
+    the disk is the one dilate_disk draws where the cell is inside, and stays correct outside (it
+    used to index the window with the cell: an IndexError past its end, a wrapped cell before it)."""
+    from edge.decision.pursuit import disk_mask
+    from edge.geometry.grid import GridSpec, dilate_disk
+
+    grid = GridSpec(20, 30, 0.05, row0=100, col0=200)
+    inside = np.zeros(grid.shape, bool)
+    inside[5, 7] = True
+    assert np.array_equal(disk_mask(grid, (105, 207), 4), dilate_disk(inside, 4))
+    right = disk_mask(grid, (110, 232), 4)  # local (10, 32): two columns past the window's last, 29
+    # column 28 is 4 away (one cell, row 10), column 29 is 3 away (rows 8..12: 3^2 + 2^2 <= 4^2)
+    assert right.sum() == 6 and right[10, 28:].tolist() == [True, True]
+    assert right[8:13, 29].tolist() == [True] * 5
+    before = disk_mask(grid, (95, 210), 3)  # five rows above the window: nothing in it
+    assert not before.any()

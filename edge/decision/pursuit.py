@@ -136,9 +136,7 @@ class Pursuit:
         k = self.stop_cells
 
         def goal_mask(crop: MapCrop) -> np.ndarray:
-            g = np.zeros(crop.grid.shape, dtype=bool)
-            g[crop.local(cell)] = True
-            return dilate_disk(g, k)
+            return disk_mask(crop.grid, cell, k)
 
         key = b"memory" + bytes(str(cell), "ascii")
         plan = self.motion.plan(start, grow(point(cell), k), goal_mask, key, shared, st.session.steps, trace)
@@ -151,3 +149,13 @@ class Pursuit:
         st.target = Target(cell, "memory")
         trace["mode"] = "memory"
         return self.motion.move(pose, plan, shared, trace)
+
+
+def disk_mask(grid, cell: Cell, radius_cells: float) -> np.ndarray:
+    """The cells of ``grid`` (a window of the lattice) within ``radius_cells`` of lattice ``cell``,
+    which may lie outside the window (a guided plan's local window holds only part of the goal set):
+    indexing the window with the cell would wrap round a negative index or fall off its end."""
+    h, w = grid.shape
+    dr = np.arange(h)[:, None] + (grid.row0 - cell[0])
+    dc = np.arange(w)[None, :] + (grid.col0 - cell[1])
+    return dr * dr + dc * dc <= radius_cells * radius_cells
