@@ -42,14 +42,16 @@ def _vlm(run: dict) -> str:
 
 def read_seed(path: Path) -> Seed:
     """The episodes of one run directory's ``subtasks.csv``, every row counted; an SPL that could not
-    be measured (null, NaN) is 0, as the subtask is a failure."""
+    be measured (null, NaN) is 0, as the subtask is a failure. A success is what the metrics count:
+    outcome ``success`` (a STOP by the goal whose start or end was unreachable is ``unreachable``)."""
     csv_path = path / "subtasks.csv"
     if not csv_path.is_file():
         raise ValueError(f"{path}: no subtasks.csv")
     episodes: dict[tuple[str, str], list[tuple[float, float]]] = {}
     with csv_path.open(newline="") as f:
         for r in csv.DictReader(f):
-            success = r["success"] == "True"
+            outcome = r.get("outcome")
+            success = outcome == "success" if outcome else r["success"] == "True"
             spl = float(r["spl"]) if r.get("spl") not in (None, "") else 0.0
             spl = spl if success and math.isfinite(spl) else 0.0
             episodes.setdefault((r["scene_id"], r["episode_id"]), []).append((float(success), spl))

@@ -152,3 +152,15 @@ def test_cli_mistakes_exit_2_with_one_line(argv, message, capsys):
     assert sim_table.main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_a_success_whose_start_was_unreachable_is_a_failure_as_the_metrics_count_it(tmp_path):
+    from sim_harness.metrics import aggregate
+
+    out = tmp_path / "r"
+    out.mkdir()
+    rows = [_sub("0", 0, True), _sub("0", 1, True, d=math.inf)]  # a STOP by the goal, infinite d_k
+    write_rows(out / "subtasks.csv", rows)
+    seed = sim_table.read_seed(out)
+    assert [(e.n, e.success) for e in seed] == [(2, 1.0)]
+    assert point([seed])["sr"] == aggregate(rows)["subtask_sr"] == 0.5
