@@ -16,7 +16,7 @@ import numpy as np
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.geometry.intrinsics import Intrinsics
-from edge.geometry.transforms import CameraMount, Pose2D
+from edge.geometry.transforms import CameraMount, Pose2D, camera_world_pose
 from edge.mapping.frame import intrinsics_from_config
 from sim_harness import sight
 from sim_harness.episodes import Episode, GoalInstance, ImageGoalParams
@@ -176,9 +176,8 @@ class BuiltinBackend:
         """Whether some point of the instance's box is in plain sight from agent's camera (any
         heading): the line-of-sight half of the ``paper`` success rule. An instance the scene does
         not know is tested as a point at its position, 0.5 m up."""
-        pose, m = self._poses[agent], self.mount
-        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        eye = (pose.x + m.x_offset_m * c, pose.y + m.x_offset_m * s, m.height_m)
+        cx, cy, _ = camera_world_pose(self._poses[agent], self.mount)
+        eye = (cx, cy, self.mount.height_m)
         if inst.object_id in self.scene.by_id:
             return sight.visible(self.scene, eye, inst.object_id)
         gx, gy = hab_to_map_xy(inst.position[0], inst.position[2])

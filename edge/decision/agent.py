@@ -147,20 +147,20 @@ class Agent:
                     self.memory.remember(
                         det.label, float(x.mean()), float(y.mean()), det.confidence, step, det.embedding
                     )
-        hits: list[tuple[float, float]] = []
-        if detections and self.state is not None:
-            for det, proj in zip(detections, report.projections, strict=True):
+        if self.state is not None:
+            before = len(self.state.sightings)
+            for det, proj in zip(detections, report.projections, strict=True) if detections else ():
                 if proj.accepted:
                     x, y = self.grid.cell_to_world(proj.rows, proj.cols)
                     m = None if det.match_score is None else float(det.match_score)
                     self.state.sightings.append(
                         Sighting(float(x.mean()), float(y.mean()), float(det.confidence), m)
                     )
-                    hits.append((float(x.mean()), float(y.mean())))
-        if self.cfg.verify.enabled and self.state is not None:
-            # misses only where the detections are this frame's (not an older frame's, async)
-            frame = self.mapper.last_frame if obs.detected_on is None else None
-            self.stopping.verification.observe(self.state, obs.pose, hits, detections is not None, frame)
+            if self.cfg.verify.enabled:
+                hits = [(s.x, s.y) for s in self.state.sightings[before:]]  # this frame's sightings
+                # misses only where the detections are this frame's (not an older frame's, async)
+                frame = self.mapper.last_frame if obs.detected_on is None else None
+                self.stopping.verification.observe(self.state, obs.pose, hits, detections is not None, frame)
         self._last_pose = obs.pose
         self._last_report = report
         mark_seen(self.state, self.mapper.last_frame)
