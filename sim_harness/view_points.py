@@ -47,7 +47,8 @@ def segments_cross(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarra
     t0, t1 = np.zeros(np.shape(ax)), np.ones(np.shape(ax))
     miss = np.zeros(np.shape(ax), dtype=bool)
     for step, room in ((-dx, lax + p.hx), (dx, p.hx - lax), (-dy, lay + p.hy), (dy, p.hy - lay)):
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # a near-parallel edge gives +-inf (or overflows to it), which the min/max below read rightly
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t = room / step
         t0 = np.where(step < 0, np.maximum(t0, t), t0)
         t1 = np.where(step > 0, np.minimum(t1, t), t1)

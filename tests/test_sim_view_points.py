@@ -13,7 +13,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from sim_helpers import box, room_scene
 
@@ -97,6 +97,8 @@ def test_segments_cross_matches_hand_cases():
     by=st.floats(-2.0, 2.0),
     bh=st.floats(0.3, 2.0),
 )
+# a subnormal offset makes a sight line's step overflow the Liang-Barsky divide (CI, stop 22)
+@example(cx=1.1125369292536007e-308, cy=0.0, sx=1.0, sy=1.0, bx=0.0, by=0.0, bh=1.0)
 def test_view_points_keep_their_guarantees(cx, cy, sx, sy, bx, by, bh):
     """Any box and a blocker of any height: every view point navigable, within 1 m, in sight;
     pairwise >= 0.25 m; and every candidate (navigable, within 1 m, in sight) < 0.25 m from one."""
