@@ -3,6 +3,7 @@ the verdict's states, and a refuted place that comes back only on new evidence."
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -21,6 +22,7 @@ from edge.geometry.transforms import Pose2D
 
 GRID = GridSpec.lattice(0.05)
 CFG = VerifyConfig(enabled=True, min_hit_share=0.5)
+UNBACKED = dataclasses.replace(CFG, unbacked_views=True)
 
 
 def _state() -> GoalState:
@@ -87,7 +89,41 @@ def test_verdict_wants_a_second_view_then_verifies():
         "views": 2,
         "tries": 1,
     }
-    assert v.verdict(s, 9.0, 9.0).reason == "no_own_sighting"  # a peer's candidate: not held up here
+
+
+def test_a_peers_candidate_needs_own_views_and_is_refuted_when_seen_without_a_detection():
+    """A candidate only a peer's evidence backs: no own place yet. It is neither stopped at on the
+    peer's word (the team's second robot used to) nor held up for good."""
+    assert Verification(CFG, GRID).verdict(_state(), 9.0, 9.0).reason == "no_own_sighting"  # the default
+    v, s = Verification(UNBACKED, GRID), _state()
+    verdict = v.verdict(s, 9.0, 9.0)
+    got = (verdict.ok, verdict.reason, verdict.place.hits, verdict.place.tries)
+    assert got == (False, "more_views", 0, 1)
+    assert len(s.places) == 1 and (s.places[0].x, s.places[0].y) == (9.0, 9.0)
+    assert v.verdict(s, 9.1, 9.0).place is s.places[0]  # the same place, not a second one
+    # closing in, in view twice and not detected: share 0 of 2, refuted and held off
+    pose, view = Pose2D(8.0, 9.0, 0.0), _frame(7.0, 8.0, 10.0, 10.0)
+    v.observe(s, pose, [], True, view)
+    v.observe(s, pose, [], True, view)
+    verdict = v.verdict(s, 9.0, 9.0)
+    assert (verdict.ok, verdict.reason, verdict.place.misses) == (False, "refuted", 2)
+    assert (s.refused[0].x, s.refused[0].y, s.refused[0].until_step) == (9.0, 9.0, NEVER)
+
+
+def test_a_peers_candidate_that_the_robot_detects_itself_is_verified():
+    v, s = Verification(UNBACKED, GRID), _state()
+    assert v.verdict(s, 2.0, 0.0).reason == "more_views"
+    v.observe(s, Pose2D(1.0, 0.0, 0.0), [(2.0, 0.0)], True, None)
+    assert v.verdict(s, 2.0, 0.0).reason == "more_views"  # one own view of the two
+    v.observe(s, Pose2D(1.3, 0.0, 0.0), [(2.0, 0.0)], True, None)
+    verdict = v.verdict(s, 2.0, 0.0)
+    assert (verdict.ok, verdict.reason, verdict.place.hits) == (True, "verified", 2)
+
+
+def test_a_peers_candidate_never_in_view_is_stopped_at_once_the_tries_are_spent():
+    cfg = VerifyConfig(enabled=True, max_tries=2, unbacked_views=True)
+    v, s = Verification(cfg, GRID), _state()
+    assert [v.verdict(s, 2.0, 0.0).reason for _ in range(3)] == ["more_views", "more_views", "tries_spent"]
 
 
 def test_tries_run_out_and_the_share_decides():

@@ -263,6 +263,9 @@ class VerifyConfig:
     min_hit_share: float = param(0.35, "detected in at least this share of the looks at it", lo=0.0, hi=1.0)
     max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
     new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
+    unbacked_views: bool = param(
+        False, "a candidate only a peer's (or an earlier goal's) evidence backs needs own views too"
+    )
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,12 @@ that got no detection gets a *miss*. A STOP at a place needs
 
 A place short of views is approached for another look (at most ``verify.max_tries`` steps, then it
 is judged on its share alone). A place whose share falls short is *refuted*: held off, and not
-proposed again until it has been detected ``verify.new_hits`` more times (new evidence). A place no
-own detection backs (a peer's evidence on the shared map) is not held up here.
+proposed again until it has been detected ``verify.new_hits`` more times (new evidence).
+
+A candidate no own detection of this goal backs (a peer's evidence on the shared map, or evidence on
+the map from before this goal) is stopped at unverified by default. With ``verify.unbacked_views``
+it becomes a place with no hits when first judged, and needs the same own views and hit share as
+any other: without it a team's second robot stops on its peer's single sighting.
 """
 
 from __future__ import annotations
@@ -101,7 +105,10 @@ class Verification:
         cfg = self.cfg
         k = self._nearest(st.places, x, y)
         if k is None:
-            return Verdict(True, "no_own_sighting", None)
+            if not cfg.unbacked_views:
+                return Verdict(True, "no_own_sighting", None)
+            st.places.append(Place(x, y))
+            k = len(st.places) - 1
         p = st.places[k]
         if p.hits + p.misses >= 2 and p.share < cfg.min_hit_share:
             self.refute(st, p)
