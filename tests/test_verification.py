@@ -152,3 +152,19 @@ def test_a_refuted_place_is_held_off_until_new_evidence():
     assert len(s.refused) == 1  # one new detection is not enough (verify.new_hits = 2)
     v.observe(s, Pose2D(1.5, 0.0, 0.0), [(2.0, 0.0)], True, view)
     assert s.refused == [] and s.places[0].refusal is None  # new evidence: it may be proposed again
+
+
+def test_a_share_refutes_only_after_min_looks():
+    """One hit and two misses (share 1/3 < 0.5) refutes at the default two looks; with
+    ``min_looks`` 4 the place is still approached for views, and a third miss refutes it."""
+    pose, view = Pose2D(1.0, 0.0, 0.0), _frame(0.0, -1.0, 4.0, 1.0)
+    for looks, reasons in ((2, ["refuted"]), (4, ["more_views", "refuted"])):
+        v, s = Verification(dataclasses.replace(CFG, min_looks=looks), GRID), _state()
+        v.observe(s, pose, [(2.0, 0.0)], True, None)
+        v.observe(s, pose, [], True, view)
+        v.observe(s, pose, [], True, view)
+        got = [v.verdict(s, 2.0, 0.0).reason]
+        if looks == 4:
+            v.observe(s, pose, [], True, view)
+            got.append(v.verdict(s, 2.0, 0.0).reason)
+        assert got == reasons

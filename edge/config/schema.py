@@ -261,6 +261,7 @@ class VerifyConfig:
     place_radius_m: float = param(0.6, "detections within this of a candidate are its", lo=0.05, hi=5.0)
     # 0.35 chosen on the bundled tuning subset (--per-scene 1, UCB only): 0.5 gave SR 0.684, 0.35 0.709
     min_hit_share: float = param(0.35, "detected in at least this share of the looks at it", lo=0.0, hi=1.0)
+    min_looks: int = param(2, "hits and misses at a candidate before its share can refute it", lo=1, hi=1000)
     max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
     new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
     unbacked_views: bool = param(

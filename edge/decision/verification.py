@@ -9,7 +9,8 @@ that got no detection gets a *miss*. A STOP at a place needs
 
 - at least ``verify.min_views`` distinct views: robot positions ``verify.view_baseline_m`` apart or
   headings ``verify.view_yaw_deg`` apart (a second, closer look counts), and
-- a hit share hits / (hits + misses) of at least ``verify.min_hit_share``.
+- a hit share hits / (hits + misses) of at least ``verify.min_hit_share``, judged once it has been
+  looked at ``verify.min_looks`` times (hits and misses).
 
 A place short of views is approached for another look (at most ``verify.max_tries`` steps, then it
 is judged on its share alone). A place whose share falls short is *refuted*: held off, and not
@@ -110,7 +111,7 @@ class Verification:
             st.places.append(Place(x, y))
             k = len(st.places) - 1
         p = st.places[k]
-        if p.hits + p.misses >= 2 and p.share < cfg.min_hit_share:
+        if p.hits + p.misses >= cfg.min_looks and p.share < cfg.min_hit_share:
             self.refute(st, p)
             return Verdict(False, "refuted", p)
         if distinct_views(p.views, cfg.view_baseline_m, cfg.view_yaw_deg) >= cfg.min_views:
