@@ -265,3 +265,37 @@ def test_decide_before_a_goal_is_an_error():
 )
 def test_turn_until_within_half_a_turn(yaw, bearing, expected):
     assert action_towards(yaw, bearing, math.radians(30)) == expected
+
+
+def test_look_around_turns_in_place_first_and_yields_to_a_goal_in_view():
+    """``decision.look_around_steps`` K: the first K actions of a goal are TURN_LEFT in place while
+    nothing is there to drive to; a goal that comes into view during the turn ends it early."""
+    cfg = make_cfg("sim_goat", **{"decision.look_around_steps": 11})
+    agent = Agent(cfg)
+    agent.start_goal(Goal("object", "unicorn"), 0.0)  # never detected: the whole turn
+    results, poses = closed_loop(agent, cfg, flat_scene(), START, goal_id=999, max_steps=14)
+    assert [r.trace.get("look_around") for r in results[:12]] == [*range(1, 12), None]
+    assert all(r.action == Action.TURN_LEFT for r in results[:11])
+    assert {(p.x, p.y) for p in poses[:12]} == {(START.x, START.y)}  # in place
+    assert results[11].trace["mode"] == "explore"
+
+    behind = Pose2D(1.5, -1.45, math.pi)  # the chair 1.5 m behind the camera
+    steps = {}
+    for k in (11, 0):
+        c = make_cfg("sim_goat", **{"decision.look_around_steps": k})
+        agent = Agent(c)
+        agent.start_goal(CHAIR, 0.0)
+        results, poses = closed_loop(agent, c, flat_scene(), behind, GOAL_ID, max_steps=150)
+        assert results[-1].action == Action.STOP and _chair_distance(poses[-1]) <= c.nav.stop_distance_m + 0.1
+        steps[k] = len(results)
+        if k:
+            turned = [r.trace["look_around"] for r in results if "look_around" in r.trace]
+            assert turned == list(range(1, len(turned) + 1)) and 0 < len(turned) < 11  # cut short
+            assert results[len(turned)].trace["mode"] == "goal"
+    assert steps[11] < steps[0]  # 11 against 49 steps: it turned to the chair instead of exploring away
+
+    off = make_cfg("sim_goat")
+    agent = Agent(off)
+    agent.start_goal(Goal("object", "unicorn"), 0.0)
+    results, _ = closed_loop(agent, off, flat_scene(), START, goal_id=999, max_steps=3)
+    assert not any("look_around" in r.trace for r in results)  # 0 (the default): the paper's start

@@ -70,6 +70,7 @@ PAPER = {
     "stop_gate.rejected_action": "forward",  # l.1264, l.1272 a rejected STOP becomes action 1, forward
     "verify.enabled": False,  # l.1068-1070 one projection within 3 m suffices: no multi-view verification
     "decision.fallback_after": 1.0,  # l.1068-1070 only GoalProjector candidates are stopped at
+    "decision.look_around_steps": 0,  # l.1045-1066 every step plans to a frontier: no turn in place first
 }
 
 

@@ -288,6 +288,13 @@ class DecisionConfig:
     revisit: bool = param(
         True, "when nothing is unknown, tour free space unseen since the goal began (false: the paper)"
     )
+    look_around_steps: int = param(
+        0,
+        "turns in place at the start of each goal before exploring (11 at 30 degrees: the whole circle),"
+        " unless a candidate or a memory of the goal is there to drive to; 0: none (the paper)",
+        lo=0,
+        hi=1000,
+    )
     fallback_after: float = param(
         1.0,
         "past this share of the budget, with no goal candidate on the map, the best accepted sighting"

@@ -208,6 +208,10 @@ class Agent:
                         action = self.motion.head(pose, bearing, shared, trace)
             if action is None and self.memory is not None and not held:
                 action = self.pursuit.to_memory(st, start, pose, shared, trace)
+            if action is None and st.session.steps < self.cfg.decision.look_around_steps:
+                # a goal next to the start but behind the camera is seen before the robot leaves
+                trace["look_around"] = st.session.steps + 1
+                action = Action.TURN_LEFT
             if action is None:
                 action = self.exploration.explore(
                     st,

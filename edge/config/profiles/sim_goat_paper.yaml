@@ -19,5 +19,6 @@ memory:
 decision:
   revisit: false             # nothing unknown left: no tour of unseen free space
   fallback_after: 1.0        # no weak sighting becomes a candidate late in the budget
+  look_around_steps: 0       # no turn in place at a goal's start
 verify:
   enabled: false             # no multi-view stop verification
