@@ -8,7 +8,7 @@ import asyncio
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from edge.runtime.clock import ManualClock
@@ -86,6 +86,7 @@ def test_image_goal_file_is_loaded_as_rgb_relative_to_the_goals_file(tmp_path):
         ),
         ({"image": np.zeros((8, 64, 3), np.uint8)}, "image goal is 64x8; at least 16 px a side"),
         ({"image": "/no/such.png"}, "image goal file '/no/such.png' does not exist"),
+        ({"image": "~no_such_user_x/a.png"}, "image goal path '~no_such_user_x/a.png': no home directory"),
         ({"object": "chair", "max_steps": 0}, "goal 'max_steps' must be a positive integer, got 0"),
         ({"object": "chair", "max_steps": 2.5}, "goal 'max_steps' must be a positive integer, got 2.5"),
         ({"object": "chair", "max_steps": True}, "goal 'max_steps' must be a positive integer, got True"),
@@ -121,6 +122,7 @@ def test_malformed_goals_name_the_reason(raw, reason):
         ),
     )
 )
+@example({"image": "~0"})  # a user "0" that does not exist: pathlib's RuntimeError, now a GoalError
 def test_anything_either_parses_to_a_startable_goal_or_raises_goal_error(raw):
     try:
         req = parse_goal(raw)

@@ -271,7 +271,11 @@ def _goal_image(value: Any, source: str, base_dir) -> tuple[np.ndarray, str | No
     if isinstance(value, np.ndarray):
         img, path = value, None
     elif isinstance(value, str) and value.strip():
-        p = Path(value).expanduser()
+        try:
+            p = Path(value).expanduser()
+        except RuntimeError:  # "~name" of a user this machine does not have (pathlib cannot expand it)
+            msg = f"image goal path {value!r}: no home directory to expand its '~' to"
+            raise GoalError(msg, source) from None
         if not p.is_absolute() and base_dir is not None:
             p = Path(base_dir) / p
         if not p.is_file():
