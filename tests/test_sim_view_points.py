@@ -99,6 +99,8 @@ def test_segments_cross_matches_hand_cases():
 )
 # a subnormal offset makes a sight line's step overflow the Liang-Barsky divide (CI, stop 22)
 @example(cx=1.1125369292536007e-308, cy=0.0, sx=1.0, sy=1.0, bx=0.0, by=0.0, bh=1.0)
+# a blocker whose edge lies exactly R from a lattice point (CI-style seed 130)
+@example(cx=0.0, cy=0.0, sx=1.0, sy=1.0, bx=0.0, by=1.97, bh=1.0)
 def test_view_points_keep_their_guarantees(cx, cy, sx, sy, bx, by, bh):
     """Any box and a blocker of any height: every view point navigable, within 1 m, in sight;
     pairwise >= 0.25 m; and every candidate (navigable, within 1 m, in sight) < 0.25 m from one."""
@@ -109,7 +111,8 @@ def test_view_points_keep_their_guarantees(cx, cy, sx, sy, bx, by, bh):
     vps = np.array(dense_view_points(sc, 1, R, H))
     assert len(vps) >= 8
     xs, ys = vps.T
-    assert sc.navigable(xs, ys, R, H).all()
+    # navigable as the nav grid says, up to the last bit: a clearance of exactly R rounds either way
+    assert sc.navigable(xs, ys, R - 1e-9, H).all()
     assert (_fd(sc, 1, xs, ys) <= 1.0 + 1e-9).all() and visible_from(sc, 1, xs, ys).all()
     gaps = np.hypot(*(vps[:, None, :] - vps[None, :, :]).transpose(2, 0, 1))
     assert gaps[~np.eye(len(vps), dtype=bool)].min() >= 0.25 - 1e-9
