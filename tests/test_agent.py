@@ -299,3 +299,18 @@ def test_look_around_turns_in_place_first_and_yields_to_a_goal_in_view():
     agent.start_goal(Goal("object", "unicorn"), 0.0)
     results, _ = closed_loop(agent, off, flat_scene(), START, goal_id=999, max_steps=3)
     assert not any("look_around" in r.trace for r in results)  # 0 (the default): the paper's start
+
+
+def test_a_candidate_only_a_peer_sees_is_not_the_agents_own():
+    """``_own_candidate``: what ``verify.peer_views`` keys on. The agent that saw the chair owns its
+    candidate on any shared map; a peer that saw nothing finds it on the shared map only."""
+    cfg = make_cfg("sim_goat")
+    seer, blind = Agent(cfg), Agent(cfg)
+    for a in (seer, blind):
+        a.start_goal(CHAIR, 0.0)
+    closed_loop(seer, cfg, flat_scene(), Pose2D(1.5, -1.45, 0.0), GOAL_ID, max_steps=3)
+    assert seer.mapper.candidate_cells()[0].size and not blind.mapper.candidate_cells()[0].size
+    near = SharedMap.from_mappers([seer.mapper]).nearest_candidate(1.5, -1.45)
+    assert seer._own_candidate(near, SharedMap.from_mappers([seer.mapper, blind.mapper]))
+    assert not blind._own_candidate(near, SharedMap.from_mappers([blind.mapper, seer.mapper]))
+    assert blind._own_candidate(near, SharedMap.from_mappers([blind.mapper]))  # alone: every candidate

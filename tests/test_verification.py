@@ -22,7 +22,7 @@ from edge.geometry.transforms import Pose2D
 
 GRID = GridSpec.lattice(0.05)
 CFG = VerifyConfig(enabled=True, min_hit_share=0.5)
-UNBACKED = dataclasses.replace(CFG, unbacked_views=True)
+PEER = dataclasses.replace(CFG, peer_views=True)
 
 
 def _state() -> GoalState:
@@ -94,25 +94,28 @@ def test_verdict_wants_a_second_view_then_verifies():
 def test_a_peers_candidate_needs_own_views_and_is_refuted_when_seen_without_a_detection():
     """A candidate only a peer's evidence backs: no own place yet. It is neither stopped at on the
     peer's word (the team's second robot used to) nor held up for good."""
-    assert Verification(CFG, GRID).verdict(_state(), 9.0, 9.0).reason == "no_own_sighting"  # the default
-    v, s = Verification(UNBACKED, GRID), _state()
-    verdict = v.verdict(s, 9.0, 9.0)
+    # the default: peer_views off
+    assert Verification(CFG, GRID).verdict(_state(), 9.0, 9.0, own=False).reason == "no_own_sighting"
+    # on the agent's own evidence, with no place near (a large object's far cell): not held up either
+    assert Verification(PEER, GRID).verdict(_state(), 9.0, 9.0, own=True).reason == "no_own_sighting"
+    v, s = Verification(PEER, GRID), _state()
+    verdict = v.verdict(s, 9.0, 9.0, own=False)
     got = (verdict.ok, verdict.reason, verdict.place.hits, verdict.place.tries)
     assert got == (False, "more_views", 0, 1)
     assert len(s.places) == 1 and (s.places[0].x, s.places[0].y) == (9.0, 9.0)
-    assert v.verdict(s, 9.1, 9.0).place is s.places[0]  # the same place, not a second one
+    assert v.verdict(s, 9.1, 9.0, own=False).place is s.places[0]  # the same place, not a second one
     # closing in, in view twice and not detected: share 0 of 2, refuted and held off
     pose, view = Pose2D(8.0, 9.0, 0.0), _frame(7.0, 8.0, 10.0, 10.0)
     v.observe(s, pose, [], True, view)
     v.observe(s, pose, [], True, view)
-    verdict = v.verdict(s, 9.0, 9.0)
+    verdict = v.verdict(s, 9.0, 9.0, own=False)
     assert (verdict.ok, verdict.reason, verdict.place.misses) == (False, "refuted", 2)
     assert (s.refused[0].x, s.refused[0].y, s.refused[0].until_step) == (9.0, 9.0, NEVER)
 
 
 def test_a_peers_candidate_that_the_robot_detects_itself_is_verified():
-    v, s = Verification(UNBACKED, GRID), _state()
-    assert v.verdict(s, 2.0, 0.0).reason == "more_views"
+    v, s = Verification(PEER, GRID), _state()
+    assert v.verdict(s, 2.0, 0.0, own=False).reason == "more_views"
     v.observe(s, Pose2D(1.0, 0.0, 0.0), [(2.0, 0.0)], True, None)
     assert v.verdict(s, 2.0, 0.0).reason == "more_views"  # one own view of the two
     v.observe(s, Pose2D(1.3, 0.0, 0.0), [(2.0, 0.0)], True, None)
@@ -121,9 +124,10 @@ def test_a_peers_candidate_that_the_robot_detects_itself_is_verified():
 
 
 def test_a_peers_candidate_never_in_view_is_stopped_at_once_the_tries_are_spent():
-    cfg = VerifyConfig(enabled=True, max_tries=2, unbacked_views=True)
+    cfg = VerifyConfig(enabled=True, max_tries=2, peer_views=True)
     v, s = Verification(cfg, GRID), _state()
-    assert [v.verdict(s, 2.0, 0.0).reason for _ in range(3)] == ["more_views", "more_views", "tries_spent"]
+    reasons = [v.verdict(s, 2.0, 0.0, own=False).reason for _ in range(3)]
+    assert reasons == ["more_views", "more_views", "tries_spent"]
 
 
 def test_tries_run_out_and_the_share_decides():

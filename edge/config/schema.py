@@ -264,9 +264,7 @@ class VerifyConfig:
     min_looks: int = param(2, "hits and misses at a candidate before its share can refute it", lo=1, hi=1000)
     max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
     new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
-    unbacked_views: bool = param(
-        False, "a candidate only a peer's (or an earlier goal's) evidence backs needs own views too"
-    )
+    peer_views: bool = param(False, "a candidate only a peer's evidence backs needs own views and share too")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,8 @@ import math
 from collections import Counter
 from typing import Any
 
+import numpy as np
+
 from edge.config.schema import EdgeConfig
 from edge.decision.actions import Action
 from edge.decision.exploration import Exploration
@@ -202,7 +204,8 @@ class Agent:
                 action = self.pursuit.to_goal(st, start, pose, shared, cands, trace)
                 if isinstance(action, Arrived):  # within the stop distance: DistGate, confirmation
                     # None: the judge refused the stop; explore (or drive to a memory) this step.
-                    action = self.stopping.at_goal(st, obs, self._last_pose, action.near, trace)
+                    own = self._own_candidate(action.near, shared)
+                    action = self.stopping.at_goal(st, obs, self._last_pose, action.near, trace, own)
                     if isinstance(action, Closer):  # another view before the STOP
                         bearing = math.atan2(action.near[1] - pose.y, action.near[0] - pose.x)
                         action = self.motion.head(pose, bearing, shared, trace)
@@ -230,6 +233,14 @@ class Agent:
         action = self.recovery.check(st, action, pose, trace)
         status = "stopped" if action == Action.STOP else "running"
         return self._finish(action, status, trace)
+
+    def _own_candidate(self, near: tuple[float, float, float], shared: SharedMap) -> bool:
+        """Whether the candidate cell is on this agent's own goal evidence (always, alone)."""
+        if len(shared.sources) == 1:
+            return True
+        r, c = (int(v) for v in self.grid.world_to_lattice(near[0], near[1]))
+        rows, cols = self.mapper.candidate_cells()
+        return bool(np.any((rows == r) & (cols == c)))
 
     def _finish(self, action: Action | None, status: str, trace) -> StepResult:
         st = self.state

@@ -57,16 +57,17 @@ class Stopping:
         self.verification = Verification(cfg.verify, grid)
 
     def at_goal(
-        self, st: GoalState, obs: Observation, seen_from: Pose2D | None, near: Near, trace
+        self, st: GoalState, obs: Observation, seen_from: Pose2D | None, near: Near, trace, own: bool = True
     ) -> Action | Closer | None:
         """Within the stop distance of the nearest candidate ``near``: STOP, DistGate's rejected
         action, ``Closer`` (another view first), or None when the candidate was refuted or the judge
-        refused the stop (explore, or drive to another candidate)."""
+        refused the stop (explore, or drive to another candidate). ``own``: the candidate is on the
+        agent's own goal evidence, not only a peer's."""
         action = self.propose(st, seen_from, trace, trace["proj_dist"])
         if action != Action.STOP:
             return action
         if self.cfg.verify.enabled:
-            verdict = self.verification.verdict(st, near[0], near[1])
+            verdict = self.verification.verdict(st, near[0], near[1], own)
             trace["verify"] = verdict.record(self.cfg.verify)
             if verdict.reason == "more_views":
                 return Closer(near)

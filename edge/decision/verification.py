@@ -16,10 +16,12 @@ A place short of views is approached for another look (at most ``verify.max_trie
 is judged on its share alone). A place whose share falls short is *refuted*: held off, and not
 proposed again until it has been detected ``verify.new_hits`` more times (new evidence).
 
-A candidate no own detection of this goal backs (a peer's evidence on the shared map, or evidence on
-the map from before this goal) is stopped at unverified by default. With ``verify.unbacked_views``
-it becomes a place with no hits when first judged, and needs the same own views and hit share as
-any other: without it a team's second robot stops on its peer's single sighting.
+A candidate with no place near it is stopped at unverified: on the agent's own evidence that is a
+large object whose nearest candidate cell lies beyond ``verify.place_radius_m`` of its sightings'
+mean. A candidate only a peer's evidence backs (the shared map's) is stopped at unverified too,
+unless ``verify.peer_views``: then it becomes a place with no hits when first judged, and needs the
+same own views and hit share as any other. Without it a team's second robot stops on its peer's
+single sighting (measured in bench/RESULTS.md, issue 27).
 """
 
 from __future__ import annotations
@@ -101,12 +103,13 @@ class Verification:
             if self._in_view(frame, p.x, p.y):
                 p.misses += 1
 
-    def verdict(self, st: GoalState, x: float, y: float) -> Verdict:
-        """Whether a STOP at the candidate (x, y) is backed enough; changes the place's state."""
+    def verdict(self, st: GoalState, x: float, y: float, own: bool = True) -> Verdict:
+        """Whether a STOP at the candidate (x, y) is backed enough; changes the place's state.
+        ``own``: the candidate is on the agent's own goal evidence (not only on a peer's)."""
         cfg = self.cfg
         k = self._nearest(st.places, x, y)
         if k is None:
-            if not cfg.unbacked_views:
+            if own or not cfg.peer_views:
                 return Verdict(True, "no_own_sighting", None)
             st.places.append(Place(x, y))
             k = len(st.places) - 1

@@ -30,6 +30,7 @@ scoring:
   p_vlm_scale: minmax      # the judge's ranking on the UCB term's [0, 1] scale (RESULTS, #13)
 verify:
   enabled: true            # a STOP needs two views of the candidate and its hit share (RESULTS, #27); not in the paper
+  peer_views: true         # ... a candidate only a peer saw too: its own two views (RESULTS, #27, N = 2)
 nav:
   forward_m: 0.25
   turn_deg: 30.0
