@@ -68,10 +68,12 @@ def _play(path, cfg):
 def test_playback_returns_the_recorded_frames_exactly(recording):
     path, _, rgb, stamps = recording
     cam, frames = _play(path, _cfg())
-    # librealsense playback drops the first frameset (and on a loaded machine a second one).
-    assert len(frames) >= 8
+    # librealsense playback may drop framesets while it starts (none to three of ten, measured: three
+    # on CI's 2-core machine at stop 23), never later: what comes is the recording's tail, every frame
+    # of it, in order, each once, to the last.
+    painted = [int(f.rgb[0, 0, 0]) for f in frames]
+    assert len(frames) >= 5 and painted == list(range(10 - len(frames), 10))
     assert [f.seq for f in frames] == list(range(len(frames)))
-    assert np.all(np.diff([int(f.rgb[0, 0, 0]) for f in frames]) >= 1)  # in order, none twice
     intr = cam.intrinsics
     assert (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy) == (W, H, 50.0, 51.0, 31.5, 23.25)
     for f in frames:
@@ -146,13 +148,15 @@ def test_async_source_plays_a_recording_without_drops(recording):
     async def run():
         src = RealSenseSource(_cfg(), recording=path, real_time=False)
         await src.start()
-        seqs = [f.seq async for f in src.frames()]
+        got = [(f.seq, int(f.rgb[0, 0, 0])) async for f in src.frames()]
         await src.stop()
-        return src, seqs
+        return src, got
 
-    src, seqs = asyncio.run(run())
+    src, got = asyncio.run(run())
     assert src.name == "playback:plane.db3"
-    assert seqs == list(range(len(seqs))) and len(seqs) >= 8
+    seqs, painted = [g[0] for g in got], [g[1] for g in got]
+    # only the SDK's start-up drops (see above): the recording's tail, every frame, to the last
+    assert seqs == list(range(len(seqs))) and len(seqs) >= 5 and painted == list(range(10 - len(seqs), 10))
 
 
 def test_missing_and_corrupt_recordings_are_source_errors(tmp_path):
