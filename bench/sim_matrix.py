@@ -26,6 +26,12 @@ POLICIES = {
     "vlm": ["--vlm", "sim:seed={seed}"],
     "nf": ["--policy", "nearest_frontier"],
 }
+SETS = ("bundled", "ho", "hoc", "office_ho", "offroom_ho")
+
+
+def cell_dir(out: Path, name: str, policy: str, agents: int | str, seed: int | str) -> Path:
+    """Where one cell's run lives: ``OUT/SET/POLICY_nN_sS`` (bench/sim_targets.py reads the same)."""
+    return out / name / f"{policy}_n{agents}_s{seed}"
 
 
 def set_args(name: str, sets_dir: Path) -> list[str]:
@@ -45,7 +51,7 @@ def done(out: Path) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sets", default="bundled,ho,hoc,office_ho,offroom_ho")
+    ap.add_argument("--sets", default=",".join(SETS))
     ap.add_argument("--policies", default="ucb,vlm,nf")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--agents", default="1")
@@ -65,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, policy, seed, n in cells:
         if policy not in POLICIES:
             raise SystemExit(f"sim_matrix: unknown policy {policy!r}; choose from {', '.join(POLICIES)}")
-        out = a.out / name / f"{policy}_n{n}_s{seed}"
+        out = cell_dir(a.out, name, policy, n, seed)
         if done(out):
             print(f"{name} {policy} N={n} seed {seed}: done before ({out})", flush=True)
             continue

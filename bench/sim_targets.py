@@ -16,7 +16,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-SETS = ("bundled", "ho", "hoc", "office_ho", "offroom_ho")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.sim_matrix import SETS, cell_dir
+
 NEAR_M = 3.0  # issue 27: "0 budget exhaustions among subtasks that start within 3 m of the goal"
 
 
@@ -50,7 +53,7 @@ def table(matrix: Path, agents: int, sets, policies, seeds, near_m: float = NEAR
     ]
     for name in sets:
         for policy in policies:
-            cells = [read_cell(matrix / name / f"{policy}_n{agents}_s{s}", near_m) for s in seeds]
+            cells = [read_cell(cell_dir(matrix, name, policy, agents, s), near_m) for s in seeds]
             ran = [c for c in cells if c is not None]
             if not ran:
                 continue
