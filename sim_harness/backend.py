@@ -176,7 +176,11 @@ class BuiltinBackend:
         """Whether some point of the instance's box is in plain sight from agent's camera (any
         heading): the line-of-sight half of the ``paper`` success rule. An instance the scene does
         not know is tested as a point at its position, 0.5 m up."""
-        cx, cy, _ = camera_world_pose(self._poses[agent], self.mount)
+        return self.sees_instance_from(self._poses[agent], inst)
+
+    def sees_instance_from(self, pose: Pose2D, inst: GoalInstance) -> bool:
+        """``sees_instance`` from a robot pose other than an agent's (the pose a VLM prompt names)."""
+        cx, cy, _ = camera_world_pose(pose, self.mount)
         eye = (cx, cy, self.mount.height_m)
         if inst.object_id in self.scene.by_id:
             return sight.visible(self.scene, eye, inst.object_id)

@@ -71,6 +71,21 @@ def instance_distance(backend, instances):
     return lambda x, y: min((backend.distance_to_instance(x, y, g) for g in instances), default=math.inf)
 
 
+def instance_in_sight(backend, instances):
+    """(pose, x, y) -> whether an instance within ON_GOAL_M of (x, y) is in plain sight from the
+    camera at pose: the simulated VLM's stop confirmation truth. None for a backend that cannot
+    test sight from an arbitrary pose (Habitat's ray cast starts at the agent's sensor): distance
+    alone there."""
+    if not hasattr(backend, "sees_instance_from"):
+        return None
+
+    def in_sight(pose, x: float, y: float) -> bool:
+        near = (g for g in instances if landed_on_goal(backend.distance_to_instance(x, y, g)))
+        return any(backend.sees_instance_from(pose, g) for g in near)
+
+    return in_sight
+
+
 def room_lookup(scene):
     """(x, y) -> the name of the scene room containing the point, or None."""
     if scene is None or not getattr(scene, "rooms", None):
@@ -146,6 +161,7 @@ class RunLog:
             room_lookup(getattr(b, "scene", None)),
             instance_distance(b, subtask.instances),
             f"{sim.episode.scene_id}/{sim.episode.episode_id}/{self._position}",
+            instance_in_sight(b, subtask.instances),
         )
         if self.vlm is not None:
             self.vlm.begin_subtask(self._truth)

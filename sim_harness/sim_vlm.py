@@ -21,9 +21,11 @@ takes the ground truth of the current subtask from the harness in-process (it is
   1/k + s (1 - 1/k) with k marked), unless ``choice_temperature`` fixes T.
 - **confirm** (is the candidate at marker A the goal, asked before a STOP with
   ``vlm.confirm_stops``): the truth is whether A lies within ``calibration.labels.ON_GOAL_M`` of a
-  goal instance; the same latent model as the gate at ``confirm_accuracy`` (default: the gate's),
-  except that ``confirm_persistence`` of the noise variance is drawn once per 1 m cell of the place
-  in the subtask, so asking again at the same look-alike repeats much of the mistake.
+  goal instance that is in plain sight from the camera at the prompt's pose (the success rule's
+  line of sight: a VLM looking at a wall cannot see the goal behind it); the same latent model as
+  the gate at ``confirm_accuracy`` (default: the gate's), except that ``confirm_persistence`` of
+  the noise variance is drawn once per 1 m cell of the place in the subtask, so asking again at
+  the same look-alike repeats much of the mistake.
 - **caption** and **frontier** (explore vs revisit) answer plausibly; they only reach the trace.
 - **latency** per stage: 0, a fixed number of seconds, or ``paper`` (log-normal fits to the paper's
   per-stage median and P90: caption 0.94/1.15 s, gate 0.14/0.16, frontier 0.18/0.25, select
@@ -202,6 +204,9 @@ class SubtaskTruth:
     room: Any = None  # (x, y) -> room name or None
     on_goal: Any = None  # (x, y) -> metres to the nearest goal instance (the confirm stage's truth)
     key: str = ""  # names the subtask (scene, episode, place): seeds the confirm stage's persistent error
+    # (pose, x, y) -> whether a goal instance within ON_GOAL_M of (x, y) is in plain sight from the
+    # camera at pose; None: distance alone (a harness without the scene's geometry)
+    in_sight: Any = None
 
 
 # --- the model ---------------------------------------------------------------------------------
@@ -404,6 +409,9 @@ class SimModel:
             if grounded and truth.on_goal is not None:
                 x, y = xy[0]
                 on = landed_on_goal(truth.on_goal(x, y))
+                if on and truth.in_sight is not None:
+                    on = bool(truth.in_sight(prompt.pose, x, y))
+                    self._count(f"confirm:out_of_sight_{not on}")
                 pr = confirm_probability(on, self.p, place_noise(self.p.seed, truth.key, x, y), rng)
                 self._count(f"confirm:truth_{on}", f"confirm:right_{(pr >= 0.5) == on}")
             else:

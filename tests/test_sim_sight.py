@@ -98,3 +98,19 @@ def test_a_stop_by_the_goal_behind_a_wall_is_a_false_stop(tmp_path, start, paper
     o = sim.end()
     assert (o.success, o.success_paper, o.false_stop_kind) == (paper, paper, kind)
     assert o.success_goat_code is paper  # view points need a line of sight too
+
+
+def test_the_simulated_judge_confirms_only_a_goal_in_sight(tmp_path):
+    # The stop confirmation's truth: a candidate on the bed counts only when the bed is in plain
+    # sight from the pose the prompt names, as it would be in a real VLM's image.
+    from edge.geometry.transforms import Pose2D
+    from sim_harness.decision_log import instance_in_sight
+
+    backend = BuiltinBackend(small_cfg(), str(write_scene(tmp_path, TWO_ROOMS)))
+    bed = instance(1, "bed", 4.0, -1.0)
+    backend.load(episode([("bed", "object", None, [bed])]), 1)
+    in_sight = instance_in_sight(backend, (bed,))
+    assert not in_sight(Pose2D(2.7, -1.0, 0.0), 4.0, -1.0)  # 0.5 m away, the wall between
+    assert in_sight(Pose2D(3.4, -1.0, math.pi), 4.0, -1.0)  # in the bed's room, facing away
+    assert in_sight(Pose2D(3.4, -1.0, 0.0), 4.3, -0.6)  # a candidate on the footprint's edge
+    assert not in_sight(Pose2D(3.4, -1.0, 0.0), 2.0, -1.0)  # nowhere near an instance

@@ -343,6 +343,26 @@ def test_confirm_is_one_yes_no_call_on_the_real_client():
         judge.close()
 
 
+def test_a_confirm_at_a_goal_out_of_sight_is_a_no():
+    # A candidate on the goal seen from behind a wall: the image shows the wall, so the truth is No.
+    seen = []
+
+    def in_sight(pose, x, y):
+        seen.append((pose.x, pose.y, x, y))
+        return False
+
+    truth = dataclasses.replace(_confirm_truth(), in_sight=in_sight)
+    with SimVLM(SimVLMParams(gate_accuracy=0.999)) as vlm:
+        vlm.begin_subtask(truth)
+        cfg = vlm.configure(_cfg("unused"))
+        judge = VLMJudge(cfg)
+        assert judge.judge(_confirm_request(cfg, (5.2, 0.1))).gate < 0.1
+        judge.close()
+        s = vlm.stats()["counts"]
+    assert seen == [(4.0, 0.0, 5.2, 0.1)]  # the prompt's pose and marker, as the header wrote them
+    assert s["confirm:truth_False"] == s["confirm:out_of_sight_True"] == 1
+
+
 def test_a_late_or_failed_confirm_is_no_answer():
     # The paper's gate latency (~0.14 s) does not fit a 0.1 s budget: late, never applied later.
     with SimVLM(SimVLMParams(latency="paper")) as vlm:
