@@ -28,6 +28,7 @@ from typing import Any
 
 import yaml
 
+from edge.config.paths import expand_home
 from edge.perception.errors import ModelError
 
 ROLES = ("yolo_world", "sam_encoder", "sam_decoder", "clip_image", "clip_text")
@@ -108,7 +109,10 @@ def _tensor(where: str, doc: Any) -> TensorSpec:
 
 def load_manifest(path: str | Path) -> Manifest:
     """Parse and validate the manifest's structure (not the files); raises ModelError."""
-    path = Path(path).expanduser()
+    try:
+        path = expand_home(path, "manifest")
+    except ValueError as exc:
+        raise ModelError(str(exc)) from None
     if not path.is_file():
         raise ModelError(f"{path}: manifest not found (set perception.manifest, or run models/export.py)")
     try:

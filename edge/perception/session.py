@@ -15,12 +15,12 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import onnxruntime as ort
 
+from edge.config.paths import expand_home
 from edge.config.schema import OnnxConfig
 from edge.perception.errors import ModelError
 from edge.perception.manifest import ModelSpec, check_signature
@@ -73,7 +73,10 @@ def profile_shapes(spec: ModelSpec) -> tuple[str, str, str] | None:
 def tensorrt_options(cfg: OnnxConfig, spec: ModelSpec | None) -> dict[str, Any]:
     """The TensorRT provider options of one model's session."""
     fp16 = cfg.trt_fp16 and (spec is None or spec.precision == "fp16")
-    root = Path(cfg.trt_cache_dir).expanduser()
+    try:
+        root = expand_home(cfg.trt_cache_dir, "onnx.trt_cache_dir")
+    except ValueError as exc:
+        raise ModelError(str(exc)) from None
     opts: dict[str, Any] = {"device_id": cfg.cuda_device, "trt_fp16_enable": fp16}
     cache = root
     if spec is not None:

@@ -20,6 +20,7 @@ import threading
 from pathlib import Path
 
 from edge.config.loader import load
+from edge.config.paths import expand_home
 from edge.config.schema import EdgeConfig
 from edge.runtime.checkpoint import Checkpointer
 from edge.runtime.clock import WallClock
@@ -131,7 +132,10 @@ def checkpoint_dir(cfg: EdgeConfig, override: str | None) -> Path:
     """--checkpoint-dir, else runtime.checkpoint_dir, else $STATE_DIRECTORY (systemd's
     StateDirectory=), else ~/.local/state/anygoal-edge."""
     chosen = override or cfg.runtime.checkpoint_dir or os.environ.get("STATE_DIRECTORY", "").split(":")[0]
-    return Path(chosen or "~/.local/state/anygoal-edge").expanduser()
+    try:
+        return expand_home(chosen or "~/.local/state/anygoal-edge", "checkpoint dir")
+    except ValueError as exc:
+        raise CheckpointStorageError(str(exc)) from None
 
 
 def record_events(cfg: EdgeConfig, args) -> list[RuntimeEvents]:

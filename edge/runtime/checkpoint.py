@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.config.paths import expand_home
 from edge.runtime.errors import CheckpointStorageError
 
 FORMAT = "anygoal-edge/lifelong-checkpoint"
@@ -155,7 +156,10 @@ class Checkpointer:
     the operator asked for an empty map; ``load`` moves the old files aside instead of reading."""
 
     def __init__(self, directory: str | Path, fresh: bool = False):
-        self.dir = Path(directory).expanduser()
+        try:
+            self.dir = expand_home(directory, "checkpoint dir")
+        except ValueError as exc:
+            raise CheckpointStorageError(str(exc)) from None
         self.fresh = fresh
         self.loaded_cells = 0  # explored cells of the map loaded at start: no save may hold fewer
         self._current_cells: int | None = None  # of the current file, once known

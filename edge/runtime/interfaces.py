@@ -32,6 +32,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from edge.config.paths import expand_home
 from edge.config.schema import GoalsConfig
 from edge.decision.actions import Action
 from edge.decision.goals import MODALITIES, Goal
@@ -272,10 +273,9 @@ def _goal_image(value: Any, source: str, base_dir) -> tuple[np.ndarray, str | No
         img, path = value, None
     elif isinstance(value, str) and value.strip():
         try:
-            p = Path(value).expanduser()
-        except RuntimeError:  # "~name" of a user this machine does not have (pathlib cannot expand it)
-            msg = f"image goal path {value!r}: no home directory to expand its '~' to"
-            raise GoalError(msg, source) from None
+            p = expand_home(value, "image goal path")
+        except ValueError as exc:
+            raise GoalError(str(exc), source) from None
         if not p.is_absolute() and base_dir is not None:
             p = Path(base_dir) / p
         if not p.is_file():

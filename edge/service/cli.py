@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from edge.config.loader import load
+from edge.config.paths import expand_home
 from edge.service.unit import (
     DEFAULT_CHECKPOINT_DIR,
     SYSTEM_UNIT_DIR,
@@ -40,15 +41,22 @@ def add_service_arguments(sub) -> None:
     inst.set_defaults(func=main_install)
 
 
-def _abs(path: str | None) -> str | None:
-    return None if path is None else str(Path(path).expanduser().resolve())
+def _abs(path: str | None, what: str) -> str | None:
+    return None if path is None else str(expand_home(path, what).resolve())
 
 
 def main_install(args: argparse.Namespace) -> int:
     profile = args.profile
     cfg = load(profile)  # a broken config fails here (exit 2), not at the robot's next boot
-    if profile.endswith((".yaml", ".yml")) or os.sep in profile:
-        profile = _abs(profile)
+    try:
+        if profile.endswith((".yaml", ".yml")) or os.sep in profile:
+            profile = _abs(profile, "--profile")
+        goals = _abs(args.goals, "--goals")
+        checkpoint = _abs(args.checkpoint_dir, "--checkpoint-dir")  # None: the StateDirectory
+        workdir = _abs(args.working_directory or os.getcwd(), "--working-directory")
+    except ValueError as exc:
+        print(f"edge service install: {exc}", file=sys.stderr)
+        return 2
     if args.user is not None:
         try:
             pwd.getpwnam(args.user)
@@ -57,15 +65,15 @@ def main_install(args: argparse.Namespace) -> int:
                 f"edge service install: --user {args.user!r} does not exist on this machine", file=sys.stderr
             )
             return 2
-    if args.goals and not Path(args.goals).is_file():
+    if goals and not Path(goals).is_file():
         print(f"edge service install: goals file {args.goals!r} does not exist", file=sys.stderr)
         return 7
     opts = UnitOptions(
         profile=profile,
-        goals=_abs(args.goals),
-        checkpoint_dir=_abs(args.checkpoint_dir),  # None: the StateDirectory
+        goals=goals,
+        checkpoint_dir=checkpoint,
         user=args.user,
-        working_directory=_abs(args.working_directory or os.getcwd()),
+        working_directory=workdir,
         python=args.python,
         watchdog_sec=args.watchdog_sec,
         ros_domain_id=args.ros_domain_id,
