@@ -13,3 +13,20 @@ settings.load_profile("anygoal")
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def recording(tmp_path_factory):
+    """The parity recording of tests/recording_helpers.py, written once; tests that edit it use ``copy``."""
+    from recording_helpers import record
+
+    return record(tmp_path_factory.mktemp("rec") / "recording")
+
+
+@pytest.fixture
+def copy(recording, tmp_path):
+    import shutil
+
+    dst = tmp_path / "rec"
+    shutil.copytree(recording, dst)
+    return dst
