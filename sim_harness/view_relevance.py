@@ -22,6 +22,19 @@ from sim_harness.perception_models import RelevanceModel
 from sim_harness.seeding import stable_rng
 
 
+def sampled_view(
+    depth: np.ndarray, hit: np.ndarray, stride: int, intr: Intrinsics, mount: CameraMount, pose: Pose2D
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Every ``stride``-th pixel with valid depth: (rows, cols, depth z, map-frame points), or None
+    when none has any. What both relevance models (this one and the room-label ablation) score."""
+    rows, cols = np.nonzero(hit[::stride, ::stride])
+    if rows.size == 0:
+        return None
+    rows, cols = rows * stride, cols * stride
+    z = depth[rows, cols].astype(np.float64)
+    opt = np.stack([(cols - intr.cx) / intr.fx * z, (rows - intr.cy) / intr.fy * z, z], 1)
+    return rows, cols, z, base_to_world(camera_to_base(opt, mount), pose)
+
 class ViewRelevance:
     """One episode's CLIP-like relevance; its persistent biases live as long as the episode."""
 
@@ -64,12 +77,10 @@ class ViewRelevance:
         self, depth: np.ndarray, instance: np.ndarray, hit: np.ndarray, pose: Pose2D, goal: Goal
     ) -> float | None:
         m = self.model
-        s = m.pixel_stride
-        rows, cols = np.nonzero(hit[::s, ::s])
-        if rows.size == 0:
+        view = sampled_view(depth, hit, m.pixel_stride, self.intr, self.mount, pose)
+        if view is None:
             return None
-        rows, cols = rows * s, cols * s
-        z = depth[rows, cols].astype(np.float64)
+        rows, cols, z, world = view
         ids = instance[rows, cols]
         miss = 1.0  # prod(1 - affinity * salience)
         present, counts = np.unique(ids, return_counts=True)
@@ -81,9 +92,7 @@ class ViewRelevance:
             a = min(1.0, max(0.0, a))
             if a > 0:
                 miss *= 1.0 - a * self.salience(count / rows.size, float(np.median(z[ids == oid])))
-        i = self.intr
-        opt = np.array([[((cols - i.cx) / i.fx * z).mean(), ((rows - i.cy) / i.fy * z).mean(), z.mean()]])
-        centre = base_to_world(camera_to_base(opt, self.mount), pose)[0]
+        centre = world.mean(axis=0)  # the place the view looks at (affine: the mean's projection)
         value = (
             m.low
             + (m.high - m.low) * (1.0 - miss)
