@@ -35,6 +35,7 @@ def sampled_view(
     opt = np.stack([(cols - intr.cx) / intr.fx * z, (rows - intr.cy) / intr.fy * z, z], 1)
     return rows, cols, z, base_to_world(camera_to_base(opt, mount), pose)
 
+
 class ViewRelevance:
     """One episode's CLIP-like relevance; its persistent biases live as long as the episode."""
 
