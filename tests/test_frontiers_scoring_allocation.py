@@ -348,3 +348,28 @@ def test_judge_answer_judged_must_index_a_frontier():
             ValueError, match=rf"JudgeAnswer.judged must index one of its 2 frontiers or be None, got {bad}"
         ):
             JudgeAnswer(1, (0.5, 0.5), 0.4, judged=bad)
+
+
+def test_utility_per_metre_by_hand():
+    # UCB (beta 0: the mean) 0.5 at 1 m and 0.4 at 5 m, d0 = 2 m: 1 x 2/3 against 0.8 x 2/7.
+    fr = [Frontier((0, 0), 10, 0.5, 0.0, 20.0), Frontier((0, 50), 10, 0.4, 0.0, 100.0)]
+    cfg = ScoringConfig(per_metre_m=2.0)
+    sc = score_frontiers(fr, None, BVMConfig(beta=0.0), cfg, resolution_m=0.05)
+    np.testing.assert_allclose(sc.ucb_norm, [1.0, 0.8])
+    np.testing.assert_allclose(sc.s, [2 / 3, 0.8 * 2 / 7])
+    # With a judge: the blend on UCB / max, then the same per-metre factor.
+    sc = score_frontiers(fr, JudgeAnswer(1, (0.2, 0.8), None), BVMConfig(beta=0.0), cfg, resolution_m=0.05)
+    np.testing.assert_allclose(sc.s, [(0.5 * 0.2 + 0.5 * 1.0) * 2 / 3, (0.5 * 0.8 + 0.5 * 0.8) * 2 / 7])
+
+
+def test_per_metre_keeps_a_near_tie_a_tie_where_min_max_sends_the_robot_far():
+    near, far = Frontier((0, 0), 10, 0.49, 0.0, 20.0), Frontier((0, 50), 10, 0.50, 0.0, 120.0)
+    paper = score_frontiers([near, far], None, BVMConfig(beta=0.0), ScoringConfig())
+    assert int(np.argmax(paper.s)) == 1 and paper.s[0] == 0.0  # 0.01 of UCB decides: 6 m for nothing
+    per = score_frontiers([near, far], None, BVMConfig(beta=0.0), ScoringConfig(per_metre_m=2.0))
+    assert int(np.argmax(per.s)) == 0  # 0.98 x 2/3 against 1 x 2/8
+    # A frontier worth twice as much is still worth the walk when it is near enough.
+    rich = Frontier((0, 50), 10, 1.0, 0.0, 40.0)  # 2 m
+    per = score_frontiers([near, rich], None, BVMConfig(beta=0.0), ScoringConfig(per_metre_m=2.0))
+    np.testing.assert_allclose(per.s, [0.49 * 2 / 3, 0.5])
+    assert int(np.argmax(per.s)) == 1

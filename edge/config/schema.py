@@ -133,6 +133,13 @@ class ScoringConfig:
         lo=0.0,
         hi=1.0,
     )
+    per_metre_m: float = param(
+        0.0,
+        "d0: utility per metre, s = (blend on UCB / max UCB) x d0 / (d0 + path metres); UCB keeps its"
+        " ratios (no min-max spread of near-ties over [0, 1]); 0: the paper's blend",
+        lo=0.0,
+        hi=1000.0,
+    )
 
 
 @dataclass(frozen=True)

@@ -55,16 +55,28 @@ def rank_scale(p: np.ndarray) -> np.ndarray:
     return out
 
 
+def per_metre(u: np.ndarray, path_m: np.ndarray, d0_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(UCB over its maximum, d0 / (d0 + path)): a frontier's worth per metre walked. Min-max would
+    give the least of two near-tied frontiers 0 and so send the robot past it to a far one."""
+    top = float(u.max()) if u.size else 0.0
+    un = u / top if top > 1e-12 else np.ones_like(u)
+    return un, d0_m / (d0_m + np.maximum(path_m, 0.0))
+
+
 def score_frontiers(
     frontiers: list[Frontier],
     answer: JudgeAnswer | None,
     bvm: BVMConfig,
     cfg: ScoringConfig,
     why_no_answer: str = "no_judge",
+    resolution_m: float = 0.05,
 ) -> Scores:
     u = ucb([f.mu for f in frontiers], [f.var for f in frontiers], bvm.beta)  # float64, whatever the stats
     un = minmax(u)
-    if cfg.distance_weight == 0.0:
+    if cfg.per_metre_m > 0.0:
+        path_m = np.array([f.distance_cells for f in frontiers], dtype=np.float64) * resolution_m
+        un, near = per_metre(u, path_m, cfg.per_metre_m)
+    elif cfg.distance_weight == 0.0:
         near = np.ones_like(u)  # exactly the paper's scores (minmax of ties is all ones)
     else:
         d = minmax(np.array([f.distance_cells for f in frontiers], dtype=np.float64))
