@@ -101,7 +101,8 @@ def label_detections(
                 continue
             d = math.hypot(rec["xy"][0] - g[0], rec["xy"][1] - g[1])
             positive = landed_on_goal(d, ON_GOAL_POINT_M if on_goal_m is None else on_goal_m)
-        out.append(Labelled(float(rec["confidence"]), positive, rec["where"]))
+        # the projector's threshold is on the evidence (older logs: the confidence, the same for objects)
+        out.append(Labelled(float(rec.get("evidence", rec["confidence"])), positive, rec["where"]))
     return out, counts
 
 

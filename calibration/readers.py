@@ -30,6 +30,7 @@ import numpy as np
 from edge.config.loader import load_recorded
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
+from edge.mapping.goal_projector import evidence_confidence
 from edge.vlm.markers import judged_frontier
 
 
@@ -81,15 +82,19 @@ def trace_decision(ev: dict, pose: Pose2D, grid: GridSpec, gate_threshold: float
 
 
 def detection_record(det, proj, grid: GridSpec, threshold: float) -> dict[str, Any]:
-    """A detection record from a detection and its fresh projection (below-threshold ones too)."""
+    """A detection record from a detection and its fresh projection (below-threshold ones too).
+    ``evidence`` is what the projector's threshold is compared with (the confidence times the
+    match score for image and description goals), so ``reason`` is the runtime's verdict."""
     xy = None
     if proj.accepted:
         wx, wy = grid.cell_to_world(proj.rows, proj.cols)
         xy = [float(np.median(wx)), float(np.median(wy))]
+    evidence = evidence_confidence(det)
     return {
         "confidence": det.confidence,
+        "evidence": evidence,
         "label": det.label,
-        "reason": "low_confidence" if det.confidence < threshold else proj.reason,
+        "reason": "low_confidence" if evidence < threshold else proj.reason,
         "projection": proj.reason,
         "xy": xy,
         "truth": None,

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from calibration.labels import landed_on_goal
+from calibration.readers import detection_record
 from edge.config.schema import EdgeConfig
 from edge.mapping.goal_projector import check_detection
 from edge.vlm.markers import judged_frontier
@@ -292,23 +293,16 @@ class RunLog:
                 explored,
                 window,
             )
-            xy = d_goal = None
-            if proj.accepted:
-                wx, wy = agent.grid.cell_to_world(proj.rows, proj.cols)
-                xy = [float(np.median(wx)), float(np.median(wy))]
-                d_goal = to_goal(*xy)
+            rec = detection_record(det, proj, agent.grid, threshold)
+            d_goal = None if rec["xy"] is None else to_goal(*rec["xy"])
             self.counts["detections"] += 1
             yield {
                 **base,
                 "goal": trace.get("goal"),
                 "agent": i,
                 "step": trace.get("step"),
-                "confidence": det.confidence,
-                "label": det.label,
+                **rec,
                 "match_score": det.match_score,
-                "reason": "low_confidence" if det.confidence < threshold else proj.reason,
-                "projection": proj.reason,
-                "xy": xy,
                 "truth": {
                     "d_goal_m": None if d_goal is None else _finite(d_goal),
                     "d_goal_robot": d_robot,

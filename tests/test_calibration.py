@@ -578,3 +578,29 @@ def test_the_detectors_prior_is_fitted_and_sharpens_the_confirmation(tmp_path, c
     assert calibrate([*args[:3], str(tmp_path / "o2"), *args[4:]]) == 0
     c2 = json.loads((tmp_path / "o2" / "gate_report.json").read_text())["confirm"]
     assert c2["recommended"] == 0.89 and "1 / (1 + R)" in c2["criterion"]
+
+
+def test_a_detection_record_gives_the_projectors_own_verdict():
+    # An image-goal detection of confidence 0.386 matched at 0.709: the projector compares
+    # 0.386 x 0.709 = 0.274 with its 0.30 threshold and refuses it. The log said "accepted" (it
+    # compared the bare confidence), so the explainer called a refused sighting accepted.
+    from calibration.analysis import label_detections
+    from calibration.readers import detection_record
+    from edge.geometry.grid import GridSpec
+    from edge.mapping.goal_projector import GoalDetection, Projection
+
+    grid = GridSpec.lattice(0.05)
+    image = GoalDetection(np.ones((2, 2), bool), 0.386, "coffee table", match_score=0.709)
+    rows, cols = np.array([10, 12]), np.array([20, 20])
+    rec = detection_record(image, Projection("accepted", 0.386, 1.0, rows, cols), grid, 0.30)
+    assert rec["evidence"] == pytest.approx(0.386 * 0.709) and rec["confidence"] == 0.386
+    assert rec["reason"] == "low_confidence" and rec["projection"] == "accepted"
+    assert rec["xy"] == [pytest.approx(1.025), pytest.approx(0.575)]  # the median cell centre, metres
+    obj = GoalDetection(np.ones((2, 2), bool), 0.386, "coffee table")  # no matcher: the confidence
+    plain = detection_record(obj, Projection("accepted", 0.386, 1.0, rows, cols), grid, 0.30)
+    assert plain["evidence"] == 0.386 and plain["reason"] == "accepted"
+    # The threshold is tuned on the projector's scale (older logs without "evidence": the confidence).
+    recs = [{**r, "where": "w", "truth": {"d_goal_m": 0.1}} for r in (rec, plain)]
+    older = {k: v for k, v in recs[1].items() if k != "evidence"}
+    labelled, _ = label_detections([*recs, older], None, None, None)
+    assert [round(x.score, 4) for x in labelled] == [0.2737, 0.386, 0.386]
