@@ -338,7 +338,7 @@ class RunLog:
         outcome = rec["outcome"]
         self.counts[f"confirm:{outcome}"] += 1
         d = (rec.get("truth") or {}).get("d_goal_m")
-        if outcome in ("confirmed", "refused") and "truth" in rec:
+        if outcome in ("confirmed", "refused", "asked_again") and "truth" in rec:
             self.counts[f"confirm:{outcome}:on_goal_{landed_on_goal(d)}"] += 1
 
     @staticmethod
@@ -363,14 +363,18 @@ class RunLog:
             "wait_s": _wait_summary(self.waits),
             "detections_logged": c["detections"],
         }
-        asked = sum(c[f"confirm:{k}"] for k in ("confirmed", "refused", "unanswered"))
+        asked = sum(c[f"confirm:{k}"] for k in ("confirmed", "refused", "asked_again", "unanswered"))
         if asked or c["confirm:skipped"]:
-            right = c["confirm:confirmed:on_goal_True"] + c["confirm:refused:on_goal_False"]
-            judged = right + c["confirm:confirmed:on_goal_False"] + c["confirm:refused:on_goal_True"]
+            # a No that only asked again is judged like a refusal
+            no_on = c["confirm:refused:on_goal_True"] + c["confirm:asked_again:on_goal_True"]
+            no_off = c["confirm:refused:on_goal_False"] + c["confirm:asked_again:on_goal_False"]
+            right = c["confirm:confirmed:on_goal_True"] + no_off
+            judged = right + c["confirm:confirmed:on_goal_False"] + no_on
             out["confirm"] = {
                 "asked": asked,
                 "confirmed": c["confirm:confirmed"],
                 "refused": c["confirm:refused"],
+                "asked_again": c["confirm:asked_again"],
                 "unanswered": c["confirm:unanswered"],
                 "skipped_few_steps_left": c["confirm:skipped"],
                 "refused_on_goal": c["confirm:refused:on_goal_True"],

@@ -225,7 +225,9 @@ def test_the_detectors_evidence_weighs_the_yes(prior, outcomes):
     agent.state.sightings = [Sighting(1.0, 0.0, 0.8)] * 6 + [Sighting(3.0, 0.0, 0.8)]
     for (x, y), expected in zip([(1.0, 0.0), (3.0, 0.0)], outcomes, strict=True):
         trace = {}
-        assert agent.stopping.confirmed(agent.state, obs, (x, y, 0.5), trace) == (expected == "confirmed")
+        assert (agent.stopping.confirm(agent.state, obs, (x, y, 0.5), trace) == "yes") == (
+            expected == "confirmed"
+        )
         rec = trace["confirm"]
         n = 6 if x == 1.0 else 1
         assert rec["outcome"] == expected

@@ -99,7 +99,7 @@ def test_a_no_holds_the_spot_off_and_replans():
     st.session.steps, st.target = 12, Target((20, 0), "goal")
     st.sightings = [Sighting(1.0, 0.0, 0.7, None)] * 2
     trace: dict = {}
-    assert stopping.confirmed(st, OBS, (1.0, 0.0, 0.97), trace) is False
+    assert stopping.confirm(st, OBS, (1.0, 0.0, 0.97), trace) == "no"
     assert trace["confirm"] == {
         "decision": 1,
         "xy": [1.0, 0.0],
@@ -118,7 +118,7 @@ def test_a_no_holds_the_spot_off_and_replans():
 def test_a_yes_no_judge_no_answer_and_a_short_budget_all_stop():
     stopping, st, replans = _setup(Judge(p=0.8))
     trace: dict = {}
-    assert stopping.confirmed(st, OBS, (1.0, 0.0, 0.97), trace) is True
+    assert stopping.confirm(st, OBS, (1.0, 0.0, 0.97), trace) == "yes"
     assert trace["confirm"]["outcome"] == "confirmed" and st.refused == [] and replans == []
     for judge, status in ((Judge(p=None), "late"), (Judge(stale=True), "stale"), (Judge(p=0.8), None)):
         stopping, st, _ = _setup(judge)
@@ -127,19 +127,19 @@ def test_a_yes_no_judge_no_answer_and_a_short_budget_all_stop():
             judge.judge = lambda r: JudgeAnswer(r.decision_id, (), None)
             status = "no_gate"
         t: dict = {}
-        assert stopping.confirmed(st, OBS, (1.0, 0.0, 0.97), t) is True
+        assert stopping.confirm(st, OBS, (1.0, 0.0, 0.97), t) == "yes"
         assert t["confirm"] == {"decision": 1, "xy": [1.0, 0.0], "status": status, "outcome": "unanswered"}
     stopping, st, _ = _setup(Judge(p=0.1))
     st.session.steps = 400  # 100 of 500 left: less than 30 %
     t = {}
-    assert stopping.confirmed(st, OBS, (1.0, 0.0, 0.97), t) is True
+    assert stopping.confirm(st, OBS, (1.0, 0.0, 0.97), t) == "yes"
     assert t["confirm"] == {"xy": [1.0, 0.0], "outcome": "skipped", "steps_left": 100}
     assert dict(stopping.counts) == {"skipped": 1} and stopping.questions.decisions == 0
     none, st, _ = _setup()  # no judge: nothing asked, nothing traced
     t = {}
-    assert none.confirmed(st, OBS, (1.0, 0.0, 0.97), t) is True and t == {}
+    assert none.confirm(st, OBS, (1.0, 0.0, 0.97), t) == "yes" and t == {}
     off, st, _ = _setup(Judge(p=0.1), **{"vlm.confirm_stops": False})
-    assert off.confirmed(st, OBS, (1.0, 0.0, 0.97), t) is True and t == {}
+    assert off.confirm(st, OBS, (1.0, 0.0, 0.97), t) == "yes" and t == {}
 
 
 def test_at_goal_a_refused_stop_is_no_action():
@@ -154,6 +154,35 @@ def test_at_goal_a_refused_stop_is_no_action():
     trace = {"proj_dist": 0.97}
     assert stopping.at_goal(st, OBS, HERE, (1.0, 0.0, 0.97), trace) == Action.TURN_LEFT
     assert "confirm" not in trace and stopping.questions.decisions == 0
+
+
+def test_a_second_look_after_the_first_no():
+    """vlm.confirm_second_look: the first No at a spot closes in and asks again (nothing held off);
+    the second No there, or within confirm_radius_m (1 m) of it, holds it off as before."""
+    from edge.decision.stopping import Closer
+
+    judge = Judge(p=0.2)
+    stopping, st, replans = _setup(judge, **{"vlm.confirm_second_look": True})
+    trace: dict = {"proj_dist": 0.97}
+    assert stopping.at_goal(st, OBS, HERE, (1.0, 0.0, 0.97), trace) == Closer((1.0, 0.0, 0.97))
+    assert trace["confirm"]["outcome"] == "asked_again" and st.asked_again == [(1.0, 0.0)]
+    assert st.refused == [] and replans == []
+    trace = {"proj_dist": 0.6}
+    assert stopping.at_goal(st, OBS, HERE, (1.5, 0.4, 0.6), trace) is None  # 0.64 m away: the same spot
+    assert trace["confirm"]["outcome"] == "refused" and st.refused == [Refusal(1.5, 0.4, 51)]
+    assert replans == [1] and dict(stopping.counts) == {"asked_again": 1, "refused": 1}
+    # Another spot gets its own second look; a Yes on the second question stops.
+    judge.p = 0.9
+    assert stopping.confirm(st, OBS, (3.0, 0.0, 0.5), {}) == "yes"
+    judge.p = 0.2
+    assert stopping.confirm(st, OBS, (3.0, 0.0, 0.5), {}) == "again"
+    judge.p = 0.9
+    assert stopping.confirm(st, OBS, (3.0, 0.2, 0.5), {}) == "yes"
+    # Where nothing is left to explore, the first No is a rejected stop (turn, then ask again).
+    stopping, st, _ = _setup(Judge(p=0.2), **{"vlm.confirm_second_look": True})
+    cands = (np.array([0]), np.array([20]))
+    assert stopping.nothing_left(st, OBS, HERE, cands, {}) == Action.TURN_LEFT and st.refused == []
+    assert stopping.nothing_left(st, OBS, HERE, cands, {}) == Action.TURN_LEFT and len(st.refused) == 1
 
 
 def test_nothing_left_without_candidates_is_a_rejected_stop():

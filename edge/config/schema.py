@@ -461,6 +461,11 @@ class VLMConfig:
     confirm_radius_m: float = param(
         1.0, "confirm_stops: goal candidates this close to a refused spot are held off with it", lo=0, hi=10
     )
+    confirm_second_look: bool = param(
+        False,
+        "confirm_stops: the first No at a spot closes in for another view and asks once more; only a"
+        " second No holds it off (a wrong No at the goal is then one of two)",
+    )
     confirm_prior: tuple[float, float, float, float, float] = param(
         (0.0, 0.0, 0.0, 0.0, 0.0),
         "confirm_stops: weights of the detector's evidence on the candidate (bias, has_match, best match,"

@@ -80,6 +80,9 @@ class GoalState:
     goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
     refused: list[Refusal] = dataclasses.field(default_factory=list)  # stops the judge said No to
     places: list[Place] = dataclasses.field(default_factory=list)  # candidates and their views (verify)
+    asked_again: list[tuple[float, float]] = dataclasses.field(
+        default_factory=list
+    )  # spots given a second look
 
 
 def bool_store(geometry) -> TileStore:

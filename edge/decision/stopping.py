@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from edge.decision.actions import Action
-from edge.decision.confirm import Refusal
+from edge.decision.confirm import Refusal, away_from
 from edge.decision.questions import Questions
 from edge.decision.state import GoalState, Observation
 from edge.decision.stop_evidence import features, posterior, within
@@ -74,9 +74,10 @@ class Stopping:
             if not verdict.ok:
                 self.held_off(st, "stop refuted")
                 return None
-        if not self.confirmed(st, obs, near, trace):
-            return None
-        return action
+        answer = self.confirm(st, obs, near, trace)
+        if answer == "again":
+            return Closer(near)
+        return action if answer == "yes" else None
 
     def held_off(self, st: GoalState, why: str) -> None:
         st.target = None
@@ -93,7 +94,7 @@ class Stopping:
         action = self.propose(st, seen_from, trace, trace["proj_dist"])
         if action != Action.STOP or near is None:
             return action
-        if "confirm" in trace or not self.confirmed(st, obs, near, trace):
+        if "confirm" in trace or self.confirm(st, obs, near, trace) != "yes":
             return self.rejected_action()
         return action
 
@@ -118,16 +119,18 @@ class Stopping:
         matches = [s.match for s in within(st.sightings, p.x, p.y, limit) if s.match is not None]
         return max(matches) if matches else None
 
-    def confirmed(self, st: GoalState, obs: Observation, near: Near, trace) -> bool:
-        """Ask the judge whether the candidate about to be stopped at is the goal (see above)."""
+    def confirm(self, st: GoalState, obs: Observation, near: Near, trace) -> str:
+        """Ask the judge whether the candidate about to be stopped at is the goal (see above): "yes"
+        (stop; also without an answer), "no" (held off), or "again" (``vlm.confirm_second_look``:
+        the first No at this spot, so close in and ask once more)."""
         v = self.cfg.vlm
         if not v.confirm_stops or self.questions.none:
-            return True
+            return "yes"
         steps_left = st.session.max_steps - st.session.steps
         if steps_left < v.confirm_min_budget_left * st.session.max_steps:
             trace["confirm"] = {"xy": [near[0], near[1]], "outcome": "skipped", "steps_left": steps_left}
             self.counts["skipped"] += 1
-            return True
+            return "yes"
         request = self.questions.request(st, obs, (), [(near[0], near[1])], purpose="confirm")
         answer = self.questions.ask(request)
         rec: dict[str, Any] = {"decision": self.questions.decisions, "xy": [near[0], near[1]]}
@@ -139,7 +142,7 @@ class Stopping:
                 rec["status"] = "stale" if answer.decision_id != request.decision_id else "no_gate"
             rec["outcome"] = "unanswered"
             self.counts["unanswered"] += 1
-            return True
+            return "yes"
         rec["p_yes"] = answer.gate
         f = features(st.sightings, near[0], near[1], v.confirm_radius_m)
         rec["evidence"] = list(f)  # logged either way: what calibration.gate fits the prior from
@@ -148,9 +151,18 @@ class Stopping:
             ok = rec["posterior"] >= v.confirm_threshold
         else:
             ok = answer.gate >= v.confirm_threshold
+        if (
+            not ok
+            and v.confirm_second_look
+            and bool(away_from(near[0], near[1], st.asked_again, v.confirm_radius_m))
+        ):
+            st.asked_again.append((near[0], near[1]))
+            rec["outcome"] = "asked_again"
+            self.counts["asked_again"] += 1
+            return "again"
         rec["outcome"] = "confirmed" if ok else "refused"
         self.counts[rec["outcome"]] += 1
         if not ok:
             st.refused.append(Refusal(near[0], near[1], st.session.steps + 1 + v.confirm_hold_steps))
             self.held_off(st, "stop refused")
-        return ok
+        return "yes" if ok else "no"
