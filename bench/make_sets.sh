@@ -6,6 +6,8 @@
 #               (the script checks the JSON against the digest recorded before either flag existed);
 #   office_ho   office floors (--style office), off-room 0.15, dense view points;
 #   offroom_ho  grid apartments with off-room 0.15, dense view points.
+#   tune_cor    a TUNING set (stop 24): corridors, off-room 0.15, dense view points, seed 11000; decision
+#               experiments are chosen on it and on bundled, never on the held-out sets above.
 # The new sets' seeds (8000, 9000) were used by no test, calibration or tuning before they were written.
 # Run a set with: python -m sim_harness run --episodes out/sets/NAME/episodes/bundled/bundled.json.gz
 #                 --scenes out/sets/NAME/scenes ...
@@ -53,3 +55,4 @@ gen hoc --scenes 8 --episodes-per-scene 2 --seed 4000 --style corridor --off-roo
 check hoc 323ba8246c4cca0e67eed1be74987a055d6622237fe0fc626c2cb22db72ad523
 gen office_ho --scenes 7 --episodes-per-scene 2 --seed 8000 --style office --off-room 0.15 --view-points dense
 gen offroom_ho --scenes 8 --episodes-per-scene 2 --seed 9000 --style grid --off-room 0.15 --view-points dense
+gen tune_cor --scenes 8 --episodes-per-scene 2 --seed 11000 --style corridor --off-room 0.15 --view-points dense
