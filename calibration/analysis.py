@@ -121,6 +121,7 @@ def label_confirms(records: Iterable[dict], operator, on_goal_m: float | None) -
         truth = rec.get("truth")
         if truth is not None:
             positive = landed_on_goal(truth.get("d_goal_m"), ON_GOAL_M if on_goal_m is None else on_goal_m)
+            positive = positive and truth.get("in_sight", True)  # the goal behind a wall: No is right
         else:
             g = goal_position(rec, {}, operator)
             if g is None:

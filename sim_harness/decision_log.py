@@ -10,8 +10,9 @@ Per run directory:
   the answer status; and ``truth``: the geodesic distance to the goal from each frontier and
   from the robot.
 - ``confirms.jsonl`` (``vlm.confirm_stops``): one line per stop confirmation: where, P(Yes),
-  the threshold, the outcome (confirmed, refused, unanswered), and ``truth``: the candidate's
-  distance to the nearest goal instance.
+  the threshold, the outcome (confirmed, refused, asked_again, unanswered), and ``truth``: the
+  candidate's distance to the nearest goal instance and, when on one, whether it was in plain
+  sight from the robot (``in_sight``, the simulated judge's truth).
 - ``detections.jsonl``: one line per goal detection on detector steps: confidence, label, the
   projector's verdict, where its projection landed (projected even below the confidence
   threshold, so a threshold can be tuned from the log), and ``truth``: its distance to the
@@ -85,6 +86,11 @@ def instance_in_sight(backend, instances):
         return any(backend.sees_instance_from(pose, g) for g in near)
 
     return in_sight
+
+
+def confirm_truth(truth: dict) -> bool:
+    """Whether a confirmation asked about the goal: on it, and (where logged) in plain sight."""
+    return landed_on_goal(truth.get("d_goal_m")) and truth.get("in_sight", True)
 
 
 def room_lookup(scene):
@@ -190,7 +196,7 @@ class RunLog:
             if "late_vlm" in trace:
                 self.counts[f"late:{trace['late_vlm']['outcome']}"] += 1
             if "confirm" in trace:
-                rec = self._confirm(base, i, trace)
+                rec = self._confirm(base, i, trace, obs.pose)
                 self._count_confirm(rec)
                 self._write(self.files["confirms"], rec)
             ev = trace.get("eval")
@@ -320,10 +326,14 @@ class RunLog:
             if scoring in ANSWERED:
                 self.counts["answered"] += 1
 
-    def _confirm(self, base, i, trace) -> dict[str, Any]:
-        """A stop confirmation, with its candidate's distance to the goal (ground truth)."""
+    def _confirm(self, base, i, trace, pose) -> dict[str, Any]:
+        """A stop confirmation, with its candidate's distance to the goal and whether that goal was
+        in plain sight from the pose asked at (ground truth: the simulated judge's own truth)."""
         c, t = trace["confirm"], self._truth
         d = None if t is None or t.on_goal is None else _finite(t.on_goal(*c["xy"]))
+        truth: dict[str, Any] = {"d_goal_m": d}
+        if t is not None and t.in_sight is not None and landed_on_goal(d):
+            truth["in_sight"] = bool(t.in_sight(pose, *c["xy"]))
         return {
             **base,
             "goal": trace.get("goal"),
@@ -331,15 +341,14 @@ class RunLog:
             "step": trace.get("step"),
             **c,
             "threshold": self.cfg.vlm.confirm_threshold,
-            "truth": {"d_goal_m": d},
+            "truth": truth,
         }
 
     def _count_confirm(self, rec: dict) -> None:
         outcome = rec["outcome"]
         self.counts[f"confirm:{outcome}"] += 1
-        d = (rec.get("truth") or {}).get("d_goal_m")
         if outcome in ("confirmed", "refused", "asked_again") and "truth" in rec:
-            self.counts[f"confirm:{outcome}:on_goal_{landed_on_goal(d)}"] += 1
+            self.counts[f"confirm:{outcome}:on_goal_{confirm_truth(rec['truth'])}"] += 1
 
     @staticmethod
     def _write(f, rec: dict) -> None:
@@ -374,10 +383,10 @@ class RunLog:
                 "asked": asked,
                 "confirmed": c["confirm:confirmed"],
                 "refused": c["confirm:refused"],
-                "asked_again": c["confirm:asked_again"],
+                **({"asked_again": c["confirm:asked_again"]} if c["confirm:asked_again"] else {}),
                 "unanswered": c["confirm:unanswered"],
                 "skipped_few_steps_left": c["confirm:skipped"],
-                "refused_on_goal": c["confirm:refused:on_goal_True"],
+                "refused_on_goal": c["confirm:refused:on_goal_True"],  # held off (not a first No asked again)
                 "confirmed_off_goal": c["confirm:confirmed:on_goal_False"],
                 "right_share": right / judged if judged else None,
             }

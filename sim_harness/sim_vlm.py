@@ -22,10 +22,10 @@ takes the ground truth of the current subtask from the harness in-process (it is
 - **confirm** (is the candidate at marker A the goal, asked before a STOP with
   ``vlm.confirm_stops``): the truth is whether A lies within ``calibration.labels.ON_GOAL_M`` of a
   goal instance that is in plain sight from the camera at the prompt's pose (the success rule's
-  line of sight: a VLM looking at a wall cannot see the goal behind it); the same latent model as
-  the gate at ``confirm_accuracy`` (default: the gate's), except that ``confirm_persistence`` of
-  the noise variance is drawn once per 1 m cell of the place in the subtask, so asking again at
-  the same look-alike repeats much of the mistake.
+  line-of-sight test, at any heading: a VLM looking at a wall cannot see the goal behind it); the
+  same latent model as the gate at ``confirm_accuracy`` (default: the gate's), except that
+  ``confirm_persistence`` of the noise variance is drawn once per 1 m cell of the place in the
+  subtask, so asking again at the same look-alike repeats much of the mistake.
 - **caption** and **frontier** (explore vs revisit) answer plausibly; they only reach the trace.
 - **latency** per stage: 0, a fixed number of seconds, or ``paper`` (log-normal fits to the paper's
   per-stage median and P90: caption 0.94/1.15 s, gate 0.14/0.16, frontier 0.18/0.25, select

@@ -16,17 +16,18 @@ def rng() -> np.random.Generator:
 
 
 @pytest.fixture(scope="session")
-def recording(tmp_path_factory):
-    """The parity recording of tests/recording_helpers.py, written once; tests that edit it use ``copy``."""
+def parity_recording(tmp_path_factory):
+    """The parity recording of tests/recording_helpers.py, written once; a test that edits one
+    takes ``recording_copy``."""
     from recording_helpers import record
 
     return record(tmp_path_factory.mktemp("rec") / "recording")
 
 
 @pytest.fixture
-def copy(recording, tmp_path):
+def recording_copy(parity_recording, tmp_path):
     import shutil
 
     dst = tmp_path / "rec"
-    shutil.copytree(recording, dst)
+    shutil.copytree(parity_recording, dst)
     return dst

@@ -392,6 +392,11 @@ CROSS_KEY = [
         "stop_gate.max_stop_distance_m = 3.0 (in {p}): expected a number >= nav.stop_distance_m (3.5)",
     ),
     (
+        "scoring:\n  per_metre_m: 3\n  distance_weight: 0.5\n",
+        "scoring.per_metre_m = 3.0 (in {p}): expected 0 while scoring.distance_weight is set (0.5):"
+        " use one of the two",
+    ),
+    (
         "fmm:\n  dilation_kernel_cells: 4\n",
         "fmm.dilation_kernel_cells = 4 (in {p}): expected an odd integer or null",
     ),

@@ -81,7 +81,7 @@ def test_ucb_blend_by_hand():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04), (0.2, 0.49)])
     # UCB = mu + 1.7 sqrt(var): 1.35, 1.24, 1.39 -> min-max: (1.35-1.24)/0.15, 0, 1.
     ans = JudgeAnswer(7, (0.1, 0.7, 0.2), gate=0.9)
-    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig())
+    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(), resolution_m=0.05)
     np.testing.assert_allclose(sc.ucb, [1.35, 1.24, 1.39])
     np.testing.assert_allclose(sc.ucb_norm, [0.11 / 0.15, 0.0, 1.0])
     np.testing.assert_allclose(sc.s, [0.5 * 0.1 + 0.5 * 0.11 / 0.15, 0.5 * 0.7, 0.5 * 0.2 + 0.5])
@@ -91,17 +91,19 @@ def test_ucb_blend_by_hand():
 def test_gate_below_threshold_zeroes_the_vlm():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
     ans = JudgeAnswer(1, (0.0, 1.0), gate=0.49)
-    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig())  # threshold 0.50
+    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(), resolution_m=0.05)  # threshold 0.50
     assert not sc.gate_open and sc.source == "vlm_gate_closed"
     np.testing.assert_allclose(sc.p_vlm, [0.0, 0.0])
     np.testing.assert_allclose(sc.s, [0.5, 0.0])
-    at = score_frontiers(fr, JudgeAnswer(1, (0.0, 1.0), gate=0.50), BVMConfig(), ScoringConfig())
+    at = score_frontiers(
+        fr, JudgeAnswer(1, (0.0, 1.0), gate=0.50), BVMConfig(), ScoringConfig(), resolution_m=0.05
+    )
     assert at.gate_open  # Perception_PR >= threshold passes
 
 
 def test_no_answer_scores_on_ucb_alone_and_says_so():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
-    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig(), "late")
+    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig(), "late", resolution_m=0.05)
     np.testing.assert_allclose(sc.s, sc.ucb_norm)
     assert sc.source == "ucb_only:late"
 
@@ -113,7 +115,11 @@ def test_minmax_ties_are_all_ones():
 def test_answer_for_the_wrong_number_of_frontiers_is_an_error():
     with pytest.raises(ValueError, match="judge answered for 1 frontiers, the decision had 2"):
         score_frontiers(
-            _frontiers([(0.5, 0.2), (0.4, 0.1)]), JudgeAnswer(1, (1.0,), None), BVMConfig(), ScoringConfig()
+            _frontiers([(0.5, 0.2), (0.4, 0.1)]),
+            JudgeAnswer(1, (1.0,), None),
+            BVMConfig(),
+            ScoringConfig(),
+            resolution_m=0.05,
         )
 
 
@@ -231,7 +237,7 @@ def test_minmax_edge_cases():
 
 def test_no_answer_scores_carry_ucb_and_no_vlm():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
-    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig())
+    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig(), resolution_m=0.05)
     assert sc.source == "ucb_only:no_judge"
     np.testing.assert_allclose(sc.ucb, [1.35, 1.24])
     np.testing.assert_array_equal(sc.p_vlm, [0.0, 0.0])
@@ -243,7 +249,9 @@ def test_no_answer_scores_carry_ucb_and_no_vlm():
 
 def test_answer_without_a_gate_is_open_and_blended():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
-    sc = score_frontiers(fr, JudgeAnswer(1, (0, 1), None), BVMConfig(), ScoringConfig(w=0.25))
+    sc = score_frontiers(
+        fr, JudgeAnswer(1, (0, 1), None), BVMConfig(), ScoringConfig(w=0.25), resolution_m=0.05
+    )
     assert sc.gate_open is True and sc.gate is None and sc.source == "vlm"
     assert sc.p_vlm.dtype == np.float64
     np.testing.assert_allclose(sc.s, [0.25 * 1.0, 0.75 * 1.0 + 0.25 * 0.0])
@@ -251,7 +259,9 @@ def test_answer_without_a_gate_is_open_and_blended():
 
 def test_open_gate_passes_its_value_through():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04)])
-    sc = score_frontiers(fr, JudgeAnswer(1, (0.3, 0.7), 0.8), BVMConfig(beta=0.0), ScoringConfig())
+    sc = score_frontiers(
+        fr, JudgeAnswer(1, (0.3, 0.7), 0.8), BVMConfig(beta=0.0), ScoringConfig(), resolution_m=0.05
+    )
     assert sc.gate == 0.8 and sc.gate_open is True
     np.testing.assert_allclose(sc.ucb, [0.5, 0.9])  # beta 0: the mean alone
     np.testing.assert_allclose(sc.s, [0.5 * 0.3 + 0.0, 0.5 * 0.7 + 0.5])
@@ -263,7 +273,7 @@ def test_scores_are_float64_whatever_the_frontier_statistics_are():
         Frontier((0, 10 * i), 10, np.float32(m), np.float32(v), 5.0)
         for i, (m, v) in enumerate([(0.1, 0.2), (0.7, 0.3)])
     ]
-    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig())
+    sc = score_frontiers(fr, None, BVMConfig(), ScoringConfig(), resolution_m=0.05)
     assert sc.ucb.dtype == np.float64
     expected = np.float64(np.float32(0.1)) + 1.7 * np.sqrt(np.float64(np.float32(0.2)))
     assert sc.ucb[0] == expected
@@ -272,21 +282,29 @@ def test_scores_are_float64_whatever_the_frontier_statistics_are():
 def test_closed_gate_with_judged_veto_zeroes_only_the_frontier_in_view():
     fr = _frontiers([(0.5, 0.25), (0.9, 0.04), (0.2, 0.49)])  # ucb_norm 0.11/0.15, 0, 1 (above)
     ans = JudgeAnswer(3, (0.6, 0.3, 0.1), gate=0.2, judged=0)
-    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(gate_veto="judged"))
+    sc = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(gate_veto="judged"), resolution_m=0.05)
     assert not sc.gate_open and sc.source == "vlm_judged_vetoed"
     np.testing.assert_allclose(sc.p_vlm, [0.0, 0.3, 0.1])
     np.testing.assert_allclose(sc.s, [0.5 * 0.11 / 0.15, 0.15, 0.05 + 0.5])
     # The paper's rule discards the whole choice; an open gate vetoes nothing.
-    paper = score_frontiers(fr, ans, BVMConfig(), ScoringConfig())
+    paper = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(), resolution_m=0.05)
     np.testing.assert_allclose(paper.p_vlm, [0.0, 0.0, 0.0])
     assert paper.source == "vlm_gate_closed"
     opened = score_frontiers(
-        fr, JudgeAnswer(3, (0.6, 0.3, 0.1), 0.7, judged=0), BVMConfig(), ScoringConfig(gate_veto="judged")
+        fr,
+        JudgeAnswer(3, (0.6, 0.3, 0.1), 0.7, judged=0),
+        BVMConfig(),
+        ScoringConfig(gate_veto="judged"),
+        resolution_m=0.05,
     )
     np.testing.assert_allclose(opened.p_vlm, [0.6, 0.3, 0.1])
     # A judge that does not say which frontier its gate judged falls back to the paper's rule.
     unknown = score_frontiers(
-        fr, JudgeAnswer(3, (0.6, 0.3, 0.1), 0.2), BVMConfig(), ScoringConfig(gate_veto="judged")
+        fr,
+        JudgeAnswer(3, (0.6, 0.3, 0.1), 0.2),
+        BVMConfig(),
+        ScoringConfig(gate_veto="judged"),
+        resolution_m=0.05,
     )
     np.testing.assert_allclose(unknown.p_vlm, [0.0, 0.0, 0.0])
     assert unknown.source == "vlm_gate_closed"
@@ -298,13 +316,13 @@ def test_minmax_p_vlm_puts_the_judges_ranking_on_the_ucb_scale():
     )  # ucb_norm 0.11/0.15, 0, 1, 0.11/0.15
     ans = JudgeAnswer(3, (0.45, 0.35, 0.2, 0.0), gate=0.9, judged=1)  # frontier 3 unmarked
     cfg = ScoringConfig(p_vlm_scale="minmax")
-    sc = score_frontiers(fr, ans, BVMConfig(), cfg)
+    sc = score_frontiers(fr, ans, BVMConfig(), cfg, resolution_m=0.05)
     np.testing.assert_allclose(sc.p_vlm, [1.0, 0.6, 0.0, 0.0])  # (p - 0.2) / 0.25 over the ranked three
     u0 = 0.11 / 0.15
     np.testing.assert_allclose(sc.s, [0.5 + 0.5 * u0, 0.3, 0.5, 0.5 * u0])
     assert int(np.argmax(sc.s)) == 0
     # With the raw softmax the UCB term's spread decides: frontier 2 (p 0.2, ucb 1) wins.
-    raw = score_frontiers(fr, ans, BVMConfig(), ScoringConfig())
+    raw = score_frontiers(fr, ans, BVMConfig(), ScoringConfig(), resolution_m=0.05)
     np.testing.assert_allclose(raw.s, [0.225 + 0.5 * u0, 0.175, 0.6, 0.5 * u0])
     assert int(np.argmax(raw.s)) == 2
     # The gate vetoes before the scaling: the judged frontier is out of the ranking.
@@ -313,12 +331,13 @@ def test_minmax_p_vlm_puts_the_judges_ranking_on_the_ucb_scale():
         JudgeAnswer(3, ans.p_vlm, 0.1, judged=0),
         BVMConfig(),
         ScoringConfig(p_vlm_scale="minmax", gate_veto="judged"),
+        resolution_m=0.05,
     )
     np.testing.assert_allclose(closed.p_vlm, [0.0, 1.0, 0.0, 0.0])
     # One ranked frontier, or ties, get 1; a closed gate under the paper's rule leaves zeros.
     np.testing.assert_allclose(rank_scale(np.array([0.0, 0.4])), [0.0, 1.0])
     np.testing.assert_allclose(rank_scale(np.array([0.5, 0.5, 0.0])), [1.0, 1.0, 0.0])
-    paper = score_frontiers(fr, JudgeAnswer(3, ans.p_vlm, 0.1, judged=0), BVMConfig(), cfg)
+    paper = score_frontiers(fr, JudgeAnswer(3, ans.p_vlm, 0.1, judged=0), BVMConfig(), cfg, resolution_m=0.05)
     np.testing.assert_allclose(paper.p_vlm, [0.0, 0.0, 0.0, 0.0])
 
 
@@ -329,15 +348,15 @@ def test_distance_weight_scales_scores_by_path_distance():
     ]
     cfg = ScoringConfig(distance_weight=0.4)
     # distances min-max: 0, 0.4, 1 -> factors 1, 0.84, 0.6.
-    sc = score_frontiers(fr, JudgeAnswer(1, (0.1, 0.7, 0.2), 0.9), BVMConfig(), cfg)
+    sc = score_frontiers(fr, JudgeAnswer(1, (0.1, 0.7, 0.2), 0.9), BVMConfig(), cfg, resolution_m=0.05)
     np.testing.assert_allclose(sc.s, [0.05 + 0.5 * 0.11 / 0.15, 0.35 * 0.84, (0.1 + 0.5) * 0.6])
-    alone = score_frontiers(fr, None, BVMConfig(), cfg)
+    alone = score_frontiers(fr, None, BVMConfig(), cfg, resolution_m=0.05)
     np.testing.assert_allclose(alone.s, [0.11 / 0.15, 0.0, 0.6])
     assert int(np.argmax(alone.s)) == 0  # the far frontier's better UCB no longer wins the walk
-    assert int(np.argmax(score_frontiers(fr, None, BVMConfig(), ScoringConfig()).s)) == 2
-    one = score_frontiers(fr[:1], None, BVMConfig(), cfg)
+    assert int(np.argmax(score_frontiers(fr, None, BVMConfig(), ScoringConfig(), resolution_m=0.05).s)) == 2
+    one = score_frontiers(fr[:1], None, BVMConfig(), cfg, resolution_m=0.05)
     np.testing.assert_allclose(one.s, [0.6])  # a lone frontier: a uniform factor, still chosen
-    full = score_frontiers(fr, None, BVMConfig(), ScoringConfig(distance_weight=1.0))
+    full = score_frontiers(fr, None, BVMConfig(), ScoringConfig(distance_weight=1.0), resolution_m=0.05)
     np.testing.assert_allclose(full.s, [0.11 / 0.15, 0.0, 0.0])  # lambda 1: the farthest scores nothing
 
 
@@ -364,12 +383,16 @@ def test_utility_per_metre_by_hand():
 
 def test_per_metre_keeps_a_near_tie_a_tie_where_min_max_sends_the_robot_far():
     near, far = Frontier((0, 0), 10, 0.49, 0.0, 20.0), Frontier((0, 50), 10, 0.50, 0.0, 120.0)
-    paper = score_frontiers([near, far], None, BVMConfig(beta=0.0), ScoringConfig())
+    paper = score_frontiers([near, far], None, BVMConfig(beta=0.0), ScoringConfig(), resolution_m=0.05)
     assert int(np.argmax(paper.s)) == 1 and paper.s[0] == 0.0  # 0.01 of UCB decides: 6 m for nothing
-    per = score_frontiers([near, far], None, BVMConfig(beta=0.0), ScoringConfig(per_metre_m=2.0))
+    per = score_frontiers(
+        [near, far], None, BVMConfig(beta=0.0), ScoringConfig(per_metre_m=2.0), resolution_m=0.05
+    )
     assert int(np.argmax(per.s)) == 0  # 0.98 x 2/3 against 1 x 2/8
     # A frontier worth twice as much is still worth the walk when it is near enough.
     rich = Frontier((0, 50), 10, 1.0, 0.0, 40.0)  # 2 m
-    per = score_frontiers([near, rich], None, BVMConfig(beta=0.0), ScoringConfig(per_metre_m=2.0))
+    per = score_frontiers(
+        [near, rich], None, BVMConfig(beta=0.0), ScoringConfig(per_metre_m=2.0), resolution_m=0.05
+    )
     np.testing.assert_allclose(per.s, [0.49 * 2 / 3, 0.5])
     assert int(np.argmax(per.s)) == 1

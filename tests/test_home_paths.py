@@ -41,21 +41,46 @@ def test_each_path_gives_its_own_startup_error(call, error, setting):
     assert str(info.value) == f"{setting} '{NOBODY}': {SAYS}"
 
 
-def test_the_checkpoint_dir_of_edge_run_is_exit_6():
+def test_a_bare_tilde_without_a_home_says_so(monkeypatch):
+    import pwd
+
+    def no_entry(uid):
+        raise KeyError(uid)
+
+    monkeypatch.delenv("HOME", raising=False)
+    monkeypatch.setattr(pwd, "getpwuid", no_entry)  # a container's uid with no passwd line
+    with pytest.raises(ValueError) as info:
+        expand_home("~/maps", "checkpoint dir")
+    assert str(info.value) == (
+        "checkpoint dir '~/maps': no home directory to expand its '~' to (HOME is unset and this user has"
+        " no home in the password database on this machine)"
+    )
+
+
+@pytest.mark.parametrize("source", ["--checkpoint-dir", "runtime.checkpoint_dir", "$STATE_DIRECTORY"])
+def test_the_checkpoint_dir_of_edge_run_names_where_it_came_from(source, monkeypatch):
+    import dataclasses
+
     from edge.config.loader import load_profile
     from edge.runtime.app import checkpoint_dir
 
-    with pytest.raises(CheckpointStorageError, match="checkpoint dir '~no_such_user_q7/x'") as info:
-        checkpoint_dir(load_profile("go1"), NOBODY)
-    assert info.value.exit_code == EXIT_CHECKPOINT
+    cfg = load_profile("go1")
+    override = NOBODY if source == "--checkpoint-dir" else None
+    if source == "runtime.checkpoint_dir":
+        cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, checkpoint_dir=NOBODY))
+    monkeypatch.setenv("STATE_DIRECTORY", NOBODY if source == "$STATE_DIRECTORY" else "")
+    with pytest.raises(CheckpointStorageError) as info:
+        checkpoint_dir(cfg, override)
+    assert str(info.value) == f"{source} '{NOBODY}': {SAYS}" and info.value.exit_code == EXIT_CHECKPOINT
 
 
-@pytest.mark.parametrize("flag", ["--goals", "--checkpoint-dir", "--working-directory"])
+@pytest.mark.parametrize("flag", ["--profile", "--goals", "--checkpoint-dir", "--working-directory"])
 def test_service_install_refuses_it_in_one_line(flag, tmp_path, capsys):
     units = tmp_path / "units"
-    assert main(["service", "install", "--unit-dir", str(units), flag, NOBODY]) == 2
+    value = NOBODY + ".yaml" if flag == "--profile" else NOBODY
+    assert main(["service", "install", "--unit-dir", str(units), flag, value]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"edge service install: {flag} '{NOBODY}': {SAYS}"]
+    assert err == [f"edge service install: {flag} '{value}': {SAYS}"]
     assert not units.exists()
 
 
@@ -63,5 +88,9 @@ def test_service_install_expands_home_in_the_goals_path(tmp_path, capsys, monkey
     # The goals file was tested for existence before '~' was expanded: '~/goals.yaml' was "missing".
     monkeypatch.setenv("HOME", str(tmp_path))
     (tmp_path / "goals.yaml").write_text("- {object: chair}\n")
-    assert main(["service", "install", "--dry-run", "--profile", "go1", "--goals", "~/goals.yaml"]) == 0
-    assert f"--goals {tmp_path / 'goals.yaml'}" in capsys.readouterr().out
+    (tmp_path / "robot.yaml").write_text("extends: go1\n")
+    assert (
+        main(["service", "install", "--dry-run", "--profile", "~/robot.yaml", "--goals", "~/goals.yaml"]) == 0
+    )
+    out = capsys.readouterr().out
+    assert f"--goals {tmp_path / 'goals.yaml'}" in out and f"--profile {tmp_path / 'robot.yaml'}" in out

@@ -30,8 +30,8 @@ from sim_harness.recording import VERSION, Recorder, end_of, replay, verify
 from sim_harness.team import Team
 
 
-def test_manifest_states_what_the_recording_holds(recording):
-    man = json.loads((recording / "manifest.json").read_text())
+def test_manifest_states_what_the_recording_holds(parity_recording):
+    man = json.loads((parity_recording / "manifest.json").read_text())
     assert man["complete"] and man["version"] == VERSION == 2
     assert [(g["index"], g["category"], g["modality"], g["steps"], g["end"]) for g in man["goals"]] == [
         (0, "chair", "object", 5, "agents_done"),
@@ -39,24 +39,24 @@ def test_manifest_states_what_the_recording_holds(recording):
         (2, "chair", "image", 5, "agents_done"),
     ]
     assert man["steps"] == 15 and man["counts"] == {"goal": 3, "step": 15}
-    assert man["events"]["lines"] == 18 == len(event_lines(recording))
-    meta = json.loads((recording / "meta.json").read_text())
+    assert man["events"]["lines"] == 18 == len(event_lines(parity_recording))
+    meta = json.loads((parity_recording / "meta.json").read_text())
     assert (meta["format"], meta["agents"], meta["event_types"]) == ("anygoal-recording", 2, ["goal", "step"])
 
 
-def test_whole_recording_replays_identically(recording):
-    report = replay(recording)
+def test_whole_recording_replays_identically(parity_recording):
+    report = replay(parity_recording)
     assert report.identical and report.problem is None and report.mismatches == []
     assert report.steps == 15
 
 
-def test_image_goal_and_detections_round_trip(recording):
-    _, _, events = verify(recording)
+def test_image_goal_and_detections_round_trip(parity_recording):
+    _, _, events = verify(parity_recording)
     img = [e for e in events if e["type"] == "goal"][2]["image"]
-    np.testing.assert_array_equal(np.load(recording / "obs" / img), GOALS[2].image)
+    np.testing.assert_array_equal(np.load(parity_recording / "obs" / img), GOALS[2].image)
     from sim_harness.recording import load_observations
 
-    with np.load(recording / "obs" / "000000.npz") as z:
+    with np.load(parity_recording / "obs" / "000000.npz") as z:
         a, b = load_observations(z, 2)
     depth, ids = shoot(recording_cfg(), BOXES, Pose2D(0.0, 0.0, 0.0))
     np.testing.assert_array_equal(a.depth, depth)
@@ -64,23 +64,26 @@ def test_image_goal_and_detections_round_trip(recording):
     assert (a.goal_detections[0].confidence, a.goal_detections[0].label) == (0.8, "chair")
     assert [d.label for d in a.object_detections] == ["sofa"] and b.object_detections == ()
     assert a.relevance == 0.25 and b.relevance is None
-    with np.load(recording / "obs" / "000001.npz") as z:
+    with np.load(parity_recording / "obs" / "000001.npz") as z:
         assert load_observations(z, 2)[0].goal_detections is None  # the detector did not run
 
 
-def test_cut_in_half_is_refused(copy):
-    lines = event_lines(copy)
-    write_event_lines(copy, lines[:9])  # goal 0 (6 lines), goal 1 and 2 of its 5 steps
-    report = replay(copy)
+def test_cut_in_half_is_refused(recording_copy):
+    lines = event_lines(recording_copy)
+    write_event_lines(recording_copy, lines[:9])  # goal 0 (6 lines), goal 1 and 2 of its 5 steps
+    report = replay(recording_copy)
     assert not report.identical and report.steps == 0
-    assert report.problem == f"{copy / 'events.jsonl'}:9: goal 1 has 2 of its 5 steps (cut or lines missing)"
+    assert (
+        report.problem
+        == f"{recording_copy / 'events.jsonl'}:9: goal 1 has 2 of its 5 steps (cut or lines missing)"
+    )
 
 
-def test_cut_mid_line_is_refused(copy):
-    raw = (copy / "events.jsonl").read_bytes()
-    (copy / "events.jsonl").write_bytes(raw[: len(raw) // 2])
-    problem = replay(copy).problem
-    assert problem.startswith(f"{copy / 'events.jsonl'}:") and "not a JSON line" in problem
+def test_cut_mid_line_is_refused(recording_copy):
+    raw = (recording_copy / "events.jsonl").read_bytes()
+    (recording_copy / "events.jsonl").write_bytes(raw[: len(raw) // 2])
+    problem = replay(recording_copy).problem
+    assert problem.startswith(f"{recording_copy / 'events.jsonl'}:") and "not a JSON line" in problem
     assert "the manifest lists 18 lines" in problem
 
 
@@ -121,9 +124,9 @@ def _swap(lines, i, j):
     ],
     ids=["last goal removed", "middle goal removed", "steps reordered", "step dropped", "goal line dropped"],
 )
-def test_missing_or_reordered_lines_are_refused(copy, edit, where, expected):
-    write_event_lines(copy, edit(event_lines(copy)))
-    assert replay(copy).problem == f"{copy / 'events.jsonl'}{where}: {expected}"
+def test_missing_or_reordered_lines_are_refused(recording_copy, edit, where, expected):
+    write_event_lines(recording_copy, edit(event_lines(recording_copy)))
+    assert replay(recording_copy).problem == f"{recording_copy / 'events.jsonl'}{where}: {expected}"
 
 
 def _halve_depth(obs):
@@ -134,61 +137,67 @@ def _halve_depth(obs):
     np.savez_compressed(obs, **arrays)
 
 
-def test_changed_observation_is_caught_by_its_digest(copy):
-    obs = copy / "obs" / "000003.npz"
+def test_changed_observation_is_caught_by_its_digest(recording_copy):
+    obs = recording_copy / "obs" / "000003.npz"
     _halve_depth(obs)
-    assert replay(copy).problem == f"{obs}: differs from the digest recorded at {copy / 'events.jsonl'}:5"
+    assert (
+        replay(recording_copy).problem
+        == f"{obs}: differs from the digest recorded at {recording_copy / 'events.jsonl'}:5"
+    )
 
 
-def test_changed_observation_changes_the_decisions(copy):
+def test_changed_observation_changes_the_decisions(recording_copy):
     """Re-sealed, the edit is what another camera would have given: the runtime must decide otherwise."""
-    obs = copy / "obs" / "000001.npz"
+    obs = recording_copy / "obs" / "000001.npz"
     _halve_depth(obs)
-    reseal(copy)
-    report = replay(copy)
+    reseal(recording_copy)
+    report = replay(recording_copy)
     assert report.problem is None and not report.identical
     assert report.mismatches[0].startswith("events.jsonl:3: step 1: ")
 
 
-def test_missing_observation_file_is_refused(copy):
-    (copy / "obs" / "000014.npz").unlink()
-    assert replay(copy).problem == f"{copy / 'obs' / '000014.npz'}: missing (the observations of step 14)"
+def test_missing_observation_file_is_refused(recording_copy):
+    (recording_copy / "obs" / "000014.npz").unlink()
+    assert (
+        replay(recording_copy).problem
+        == f"{recording_copy / 'obs' / '000014.npz'}: missing (the observations of step 14)"
+    )
 
 
-def test_trace_only_change_is_caught(copy):
-    lines = event_lines(copy)
+def test_trace_only_change_is_caught(recording_copy):
+    lines = event_lines(recording_copy)
     rec = json.loads(lines[2])
     assert rec["type"] == "step"
     rec["traces"][1]["mode"] = "goal" if rec["traces"][1].get("mode") != "goal" else "explore"
     lines[2] = json.dumps(rec) + "\n"
-    write_event_lines(copy, lines)
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}: content differs from the manifest's digest (18 lines, manifest 18): "
-        "edited or reordered"
+    write_event_lines(recording_copy, lines)
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}: content differs from the manifest's digest"
+        " (18 lines, manifest 18): edited or reordered"
     )
-    reseal(copy)  # as if recorded by code whose traces differ while its actions do not
-    report = replay(copy)
+    reseal(recording_copy)  # as if recorded by code whose traces differ while its actions do not
+    report = replay(recording_copy)
     assert report.problem is None
     assert report.mismatches == ["events.jsonl:3: step 1: decision trace differs"]
 
 
-def test_changed_action_is_caught(copy):
-    lines = event_lines(copy)
+def test_changed_action_is_caught(recording_copy):
+    lines = event_lines(recording_copy)
     rec = json.loads(lines[1])
     rec["actions"][0] = "TURN_RIGHT" if rec["actions"][0] != "TURN_RIGHT" else "TURN_LEFT"
     lines[1] = json.dumps(rec) + "\n"
-    write_event_lines(copy, lines)
-    reseal(copy)
-    (first,) = replay(copy, max_report=1).mismatches
+    write_event_lines(recording_copy, lines)
+    reseal(recording_copy)
+    (first,) = replay(recording_copy, max_report=1).mismatches
     assert first.startswith("events.jsonl:2: step 0: actions [") and "!= recorded [" in first
 
 
-def test_manifest_end_of_subtask_is_checked(copy):
-    man = json.loads((copy / "manifest.json").read_text())
+def test_manifest_end_of_subtask_is_checked(recording_copy):
+    man = json.loads((recording_copy / "manifest.json").read_text())
     man["goals"][0]["end"] = "stop"
-    (copy / "manifest.json").write_text(json.dumps(man))
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:7: goal 0 ends by agents_done, the manifest says stop"
+    (recording_copy / "manifest.json").write_text(json.dumps(man))
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}:7: goal 0 ends by agents_done, the manifest says stop"
     )
 
 
@@ -204,37 +213,40 @@ def test_crashed_run_is_a_partial_recording(tmp_path):
     )
 
 
-def test_recording_never_closed_is_refused(copy):
-    (copy / "manifest.json").unlink()
-    assert replay(copy).problem == (
-        f"{copy / 'manifest.json'}: missing (the recording was never closed: the run did not finish)"
+def test_recording_never_closed_is_refused(recording_copy):
+    (recording_copy / "manifest.json").unlink()
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'manifest.json'}: missing"
+        " (the recording was never closed: the run did not finish)"
     )
 
 
-def test_other_format_versions_are_refused(copy):
-    meta = json.loads((copy / "meta.json").read_text())
+def test_other_format_versions_are_refused(recording_copy):
+    meta = json.loads((recording_copy / "meta.json").read_text())
     del meta["format"], meta["version"]  # what version 1 wrote
-    (copy / "meta.json").write_text(json.dumps(meta))
-    assert replay(copy).problem == (
-        f"{copy / 'meta.json'}: anygoal-recording version 1; this replay reads anygoal-recording "
+    (recording_copy / "meta.json").write_text(json.dumps(meta))
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'meta.json'}: anygoal-recording version 1; this replay reads anygoal-recording "
         "version 2 (record again)"
     )
 
 
-def test_unknown_event_type_is_refused(copy):
-    lines = event_lines(copy)
-    write_event_lines(copy, [*lines[:2], json.dumps({"type": "vlm", "answer": "A"}) + "\n", *lines[2:]])
-    reseal(copy)
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:3: unknown event type 'vlm' (format 2 has goal, step)"
+def test_unknown_event_type_is_refused(recording_copy):
+    lines = event_lines(recording_copy)
+    write_event_lines(
+        recording_copy, [*lines[:2], json.dumps({"type": "vlm", "answer": "A"}) + "\n", *lines[2:]]
+    )
+    reseal(recording_copy)
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}:3: unknown event type 'vlm' (format 2 has goal, step)"
     )
 
 
-def test_malformed_manifest_is_refused(copy):
-    (copy / "manifest.json").write_text(
+def test_malformed_manifest_is_refused(recording_copy):
+    (recording_copy / "manifest.json").write_text(
         json.dumps({"format": "anygoal-recording", "version": 2, "complete": True})
     )
-    assert "malformed manifest" in replay(copy).problem
+    assert "malformed manifest" in replay(recording_copy).problem
 
 
 @pytest.mark.parametrize(
@@ -245,40 +257,44 @@ def test_end_of_a_subtask(actions, end):
     assert end_of(actions) == end
 
 
-def test_replay_cli_exit_status(recording, copy, capsys):
-    assert main(["replay", str(recording)]) == 0
+def test_replay_cli_exit_status(parity_recording, recording_copy, capsys):
+    assert main(["replay", str(parity_recording)]) == 0
     assert capsys.readouterr().out == "replay identical: 15 steps, every action and decision trace matched\n"
-    lines = event_lines(copy)
+    lines = event_lines(recording_copy)
     rec = json.loads(lines[2])
     rec["traces"][0]["decision_marker"] = 1
     lines[2] = json.dumps(rec) + "\n"
-    write_event_lines(copy, lines)
-    reseal(copy)
+    write_event_lines(recording_copy, lines)
+    reseal(recording_copy)
     differs = subprocess.run(  # the real command line, as CI runs it
-        [sys.executable, "-m", "sim_harness", "replay", str(copy)], capture_output=True, text=True
+        [sys.executable, "-m", "sim_harness", "replay", str(recording_copy)], capture_output=True, text=True
     )
     assert differs.returncode == 1 and differs.stdout == ""
     assert differs.stderr.splitlines() == [
         "events.jsonl:3: step 1: decision trace differs",
         "replay differs after 15 steps",
     ]
-    write_event_lines(copy, lines[:5])
-    assert main(["replay", str(copy)]) == 1
+    write_event_lines(recording_copy, lines[:5])
+    assert main(["replay", str(recording_copy)]) == 1
     assert capsys.readouterr().err == (
-        f"replay refused: {copy / 'events.jsonl'}:5: goal 0 has 4 of its 5 steps (cut or lines missing)\n"
+        f"replay refused: {recording_copy / 'events.jsonl'}:5:"
+        " goal 0 has 4 of its 5 steps (cut or lines missing)\n"
     )
-    assert main(["replay", str(copy / "nowhere")]) == 1
-    assert capsys.readouterr().err == f"replay refused: {copy / 'nowhere'}: not a recording directory\n"
+    assert main(["replay", str(recording_copy / "nowhere")]) == 1
+    assert (
+        capsys.readouterr().err
+        == f"replay refused: {recording_copy / 'nowhere'}: not a recording directory\n"
+    )
 
 
-def test_poses_and_stamps_round_trip(recording):
+def test_poses_and_stamps_round_trip(parity_recording):
     from sim_harness.recording import load_observations
 
-    with np.load(recording / "obs" / "000000.npz") as z:
+    with np.load(parity_recording / "obs" / "000000.npz") as z:
         a, b = load_observations(z, 2)
     assert (a.pose, b.pose) == (Pose2D(0.0, 0.0, 0.0), Pose2D(-0.5, 0.5, math.pi / 2))
     assert a.stamp == b.stamp == 0.0
-    with np.load(recording / "obs" / "000002.npz") as z:
+    with np.load(parity_recording / "obs" / "000002.npz") as z:
         assert load_observations(z, 2)[1].stamp == 1.0
 
 
@@ -320,9 +336,9 @@ def test_runner_style_finally_marks_the_recording_partial(tmp_path):
     )
 
 
-def test_a_killed_run_leaves_no_manifest_even_over_an_old_one(recording, tmp_path):
+def test_a_killed_run_leaves_no_manifest_even_over_an_old_one(parity_recording, tmp_path):
     root = tmp_path / "r"
-    shutil.copytree(recording, root)
+    shutil.copytree(parity_recording, root)
     rec = Recorder(root, recording_cfg(), 1)  # recording again into the same directory, then SIGKILL
     rec.goal(GOALS[0], 0.0, 3)
     assert replay(root).problem == (

@@ -29,12 +29,12 @@ from sim_harness.recording import Recorder, end_of, replay, verify
 from sim_harness.team import Team
 
 
-def test_cut_mid_line_names_the_line(copy):
-    raw = (copy / "events.jsonl").read_bytes()
-    (copy / "events.jsonl").write_bytes(raw[: raw.index(b"\n", len(raw) // 2) - 10])
+def test_cut_mid_line_names_the_line(recording_copy):
+    raw = (recording_copy / "events.jsonl").read_bytes()
+    (recording_copy / "events.jsonl").write_bytes(raw[: raw.index(b"\n", len(raw) // 2) - 10])
     n = raw[: len(raw) // 2].count(b"\n") + 1
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:{n}: not a JSON line (cut or edited; the manifest lists 18 lines)"
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}:{n}: not a JSON line (cut or edited; the manifest lists 18 lines)"
     )
 
 
@@ -51,22 +51,22 @@ def test_cut_mid_line_names_the_line(copy):
         lambda m: m["events"].pop("sha256"),
     ],
 )
-def test_malformed_manifests_are_refused(copy, change):
-    man = read_manifest(copy)
+def test_malformed_manifests_are_refused(recording_copy, change):
+    man = read_manifest(recording_copy)
     change(man)
-    (copy / "manifest.json").write_text(json.dumps(man))
-    assert replay(copy).problem == (
-        f"{copy / 'manifest.json'}: malformed manifest (needs goals, steps and events.lines/sha256)"
+    (recording_copy / "manifest.json").write_text(json.dumps(man))
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'manifest.json'}: malformed manifest (needs goals, steps and events.lines/sha256)"
     )
 
 
-def test_manifest_line_count_is_checked(copy):
-    man = read_manifest(copy)
+def test_manifest_line_count_is_checked(recording_copy):
+    man = read_manifest(recording_copy)
     man["events"]["lines"] = 19
-    (copy / "manifest.json").write_text(json.dumps(man))
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}: content differs from the manifest's digest (18 lines, manifest 19): "
-        "edited or reordered"
+    (recording_copy / "manifest.json").write_text(json.dumps(man))
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}: content differs from the manifest's digest"
+        " (18 lines, manifest 19): edited or reordered"
     )
 
 
@@ -88,55 +88,58 @@ def test_manifest_line_count_is_checked(copy):
         ("events.jsonl", None, "missing (the goals and steps)"),
     ],
 )
-def test_unreadable_recording_files(copy, name, content, what):
-    path = copy / name
+def test_unreadable_recording_files(recording_copy, name, content, what):
+    path = recording_copy / name
     if content is None:
         path.unlink()
     else:
         path.write_text(content)
-    assert replay(copy).problem == f"{path}: {what}"
+    assert replay(recording_copy).problem == f"{path}: {what}"
 
 
-def test_goal_lines_must_match_the_manifest(copy):
-    edit_event_line(copy, 6, lambda r: r.__setitem__("category", "bed"))
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:7: goal 1 ('bed') where goal 1 ('sofa') was expected "
+def test_goal_lines_must_match_the_manifest(recording_copy):
+    edit_event_line(recording_copy, 6, lambda r: r.__setitem__("category", "bed"))
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}:7: goal 1 ('bed') where goal 1 ('sofa') was expected "
         "(reordered or missing lines)"
     )
 
 
-def test_a_goal_beyond_the_manifest_is_refused(copy):
-    lines = event_lines(copy)
+def test_a_goal_beyond_the_manifest_is_refused(recording_copy):
+    lines = event_lines(recording_copy)
     extra = json.loads(lines[0])
     extra["index"] = 3
-    write_event_lines(copy, [*lines, json.dumps(extra) + "\n"])
-    reseal(copy)
-    assert replay(copy).problem == f"{copy / 'events.jsonl'}:19: goal 3 beyond the manifest's 3 goals"
+    write_event_lines(recording_copy, [*lines, json.dumps(extra) + "\n"])
+    reseal(recording_copy)
+    assert (
+        replay(recording_copy).problem
+        == f"{recording_copy / 'events.jsonl'}:19: goal 3 beyond the manifest's 3 goals"
+    )
 
 
-def test_a_step_of_another_goal_is_refused(copy):
-    edit_event_line(copy, 3, lambda r: r.__setitem__("goal", 1))
-    assert replay(copy).problem == (
-        f"{copy / 'events.jsonl'}:4: step 2 of goal 1 where step 2 of goal 0 was expected "
+def test_a_step_of_another_goal_is_refused(recording_copy):
+    edit_event_line(recording_copy, 3, lambda r: r.__setitem__("goal", 1))
+    assert replay(recording_copy).problem == (
+        f"{recording_copy / 'events.jsonl'}:4: step 2 of goal 1 where step 2 of goal 0 was expected "
         "(reordered or missing lines)"
     )
 
 
-def test_goal_image_is_checked(copy):
-    img = copy / "obs" / "goal_000010.npy"
+def test_goal_image_is_checked(recording_copy):
+    img = recording_copy / "obs" / "goal_000010.npy"
     assert img.is_file()
     np.save(img, np.zeros((4, 4, 3), np.uint8))
-    where = f"{copy / 'events.jsonl'}:13"
-    assert replay(copy).problem == f"{img}: missing or differs from its digest at {where}"
+    where = f"{recording_copy / 'events.jsonl'}:13"
+    assert replay(recording_copy).problem == f"{img}: missing or differs from its digest at {where}"
     img.unlink()
-    assert replay(copy).problem == f"{img}: missing or differs from its digest at {where}"
+    assert replay(recording_copy).problem == f"{img}: missing or differs from its digest at {where}"
 
 
-def test_mismatches_are_reported_up_to_the_limit(copy):
+def test_mismatches_are_reported_up_to_the_limit(recording_copy):
     for k in (1, 8):
-        edit_event_line(copy, k, lambda r: r["actions"].__setitem__(1, "STOP"))
-    assert len(replay(copy).mismatches) == 2
-    (only,) = replay(copy, max_report=1).mismatches
+        edit_event_line(recording_copy, k, lambda r: r["actions"].__setitem__(1, "STOP"))
+    assert len(replay(recording_copy).mismatches) == 2
+    (only,) = replay(recording_copy, max_report=1).mismatches
     assert only.startswith("events.jsonl:2: step 0: actions [")
 
 
@@ -211,16 +214,16 @@ class _Payload:
         return (Path.touch, (self.marker,))
 
 
-def test_a_recording_never_unpickles(copy, tmp_path):
+def test_a_recording_never_unpickles(recording_copy, tmp_path):
     """Observation files are plain arrays: one that carries a pickle is refused, never executed."""
     marker = tmp_path / "unpickled"
-    obs = copy / "obs" / "000000.npz"
+    obs = recording_copy / "obs" / "000000.npz"
     with np.load(obs) as z:
         arrays = dict(z)
     arrays["a0_depth"] = np.array([_Payload(marker)], dtype=object)
     np.savez(obs, **arrays)  # savez pickles object arrays
-    reseal(copy)
-    report = replay(copy)
+    reseal(recording_copy)
+    report = replay(recording_copy)
     assert report.problem == (
         f"{obs}: the observations of step 0: unreadable "
         "(Object arrays cannot be loaded when allow_pickle=False)"
@@ -234,42 +237,42 @@ def test_an_object_array_goal_image_is_not_recorded(tmp_path):
         rec.goal(Goal("image", "chair", image=np.array([object()], dtype=object)), 0.0, 3)
 
 
-def test_a_foreign_format_is_named(copy):
-    meta = json.loads((copy / "meta.json").read_text())
+def test_a_foreign_format_is_named(recording_copy):
+    meta = json.loads((recording_copy / "meta.json").read_text())
     meta["format"] = "rosbag2"
-    (copy / "meta.json").write_text(json.dumps(meta))
-    report = replay(copy)
+    (recording_copy / "meta.json").write_text(json.dumps(meta))
+    report = replay(recording_copy)
     assert report.problem == (
-        f"{copy / 'meta.json'}: rosbag2 version 2; this replay reads anygoal-recording version 2 "
+        f"{recording_copy / 'meta.json'}: rosbag2 version 2; this replay reads anygoal-recording version 2 "
         "(record again)"
     )
     assert report.mismatches == [] and report.steps == 0
 
 
-def test_an_invalid_recorded_config_is_a_problem_naming_the_file(copy):
-    meta = json.loads((copy / "meta.json").read_text())
+def test_an_invalid_recorded_config_is_a_problem_naming_the_file(recording_copy):
+    meta = json.loads((recording_copy / "meta.json").read_text())
     meta["config"]["bvm"]["beta"] = -1
-    (copy / "meta.json").write_text(json.dumps(meta))
-    assert replay(copy).problem == (
-        f"config error: bvm.beta = -1 (in {copy / 'meta.json'}): expected a number in [0, 100]"
+    (recording_copy / "meta.json").write_text(json.dumps(meta))
+    assert replay(recording_copy).problem == (
+        f"config error: bvm.beta = -1 (in {recording_copy / 'meta.json'}): expected a number in [0, 100]"
     )
 
 
-def test_a_json_line_that_is_not_an_event_is_refused(copy):
-    lines = event_lines(copy)
-    write_event_lines(copy, [*lines[:2], "[1, 2]\n", *lines[2:]])
-    reseal(copy)
+def test_a_json_line_that_is_not_an_event_is_refused(recording_copy):
+    lines = event_lines(recording_copy)
+    write_event_lines(recording_copy, [*lines[:2], "[1, 2]\n", *lines[2:]])
+    reseal(recording_copy)
     assert (
-        replay(copy).problem
-        == f"{copy / 'events.jsonl'}:3: unknown event type None (format 2 has goal, step)"
+        replay(recording_copy).problem
+        == f"{recording_copy / 'events.jsonl'}:3: unknown event type None (format 2 has goal, step)"
     )
 
 
-def test_at_most_ten_mismatches_by_default(copy):
+def test_at_most_ten_mismatches_by_default(recording_copy):
     for k in range(1, 18):
         if k not in (0, 6, 12, 5, 11, 17):  # not the goal lines, nor the last step of a goal (its end)
-            edit_event_line(copy, k, lambda r: r["actions"].__setitem__(1, "STOP"))
-    report = replay(copy)
+            edit_event_line(recording_copy, k, lambda r: r["actions"].__setitem__(1, "STOP"))
+    report = replay(recording_copy)
     assert len(report.mismatches) == 10 and report.steps == 12  # stopped at the 10th, step 11
 
 
@@ -295,19 +298,19 @@ def test_masks_of_any_width_and_dtype_round_trip(tmp_path):
     np.testing.assert_array_equal(det.mask, ids == CHAIR.id)
 
 
-def test_a_goal_image_that_carries_a_pickle_is_refused(copy, tmp_path):
+def test_a_goal_image_that_carries_a_pickle_is_refused(recording_copy, tmp_path):
     marker = tmp_path / "unpickled"
-    img = copy / "obs" / "goal_000010.npy"
+    img = recording_copy / "obs" / "goal_000010.npy"
     np.save(img, np.array([_Payload(marker)], dtype=object), allow_pickle=True)
-    lines = event_lines(copy)
+    lines = event_lines(recording_copy)
     rec = json.loads(lines[12])
     import hashlib
 
     rec["image_sha256"] = hashlib.sha256(img.read_bytes()).hexdigest()
     lines[12] = json.dumps(rec) + "\n"
-    write_event_lines(copy, lines)
-    reseal(copy)
-    assert replay(copy).problem == (
+    write_event_lines(recording_copy, lines)
+    reseal(recording_copy)
+    assert replay(recording_copy).problem == (
         f"{img}: goal image: unreadable (Object arrays cannot be loaded when allow_pickle=False)"
     )
     assert not marker.exists()
@@ -345,9 +348,9 @@ def _retrace(rec) -> None:
 
 @pytest.mark.parametrize("change", [_flip, _retrace], ids=["action", "trace"])
 @pytest.mark.parametrize("step", [0, 7, 14], ids=["first", "middle", "last"])
-def test_tampering_at_any_step_is_a_mismatch(copy, capsys, step, change):
-    _tamper(copy, step, change)
-    assert main(["replay", str(copy)]) == 1
+def test_tampering_at_any_step_is_a_mismatch(recording_copy, capsys, step, change):
+    _tamper(recording_copy, step, change)
+    assert main(["replay", str(recording_copy)]) == 1
     err = capsys.readouterr().err.splitlines()
     assert err[-1] == "replay differs after 15 steps"
     assert err[0].startswith(f"events.jsonl:{step + 2 + step // 5}: step {step}: ")
@@ -364,16 +367,19 @@ def test_tampering_at_any_step_is_a_mismatch(copy, capsys, step, change):
         (lambda r: r.__setitem__("judge", [[{"decision": 1}], []]), "judge[0][0]: missing key 'n_frontiers'"),
     ],
 )
-def test_a_malformed_step_line_is_one_line(copy, capsys, change, why):
-    edit_event_line(copy, 8, change)
-    assert main(["replay", str(copy)]) == 1
-    assert capsys.readouterr().err == f"replay refused: {copy / 'events.jsonl'}:9: {why}\n"
+def test_a_malformed_step_line_is_one_line(recording_copy, capsys, change, why):
+    edit_event_line(recording_copy, 8, change)
+    assert main(["replay", str(recording_copy)]) == 1
+    assert capsys.readouterr().err == f"replay refused: {recording_copy / 'events.jsonl'}:9: {why}\n"
 
 
-def test_a_malformed_goal_line_is_one_line(copy, capsys):
-    edit_event_line(copy, 6, lambda r: r.pop("modality"))
-    assert main(["replay", str(copy)]) == 1
-    assert capsys.readouterr().err == f"replay refused: {copy / 'events.jsonl'}:7: missing key 'modality'\n"
+def test_a_malformed_goal_line_is_one_line(recording_copy, capsys):
+    edit_event_line(recording_copy, 6, lambda r: r.pop("modality"))
+    assert main(["replay", str(recording_copy)]) == 1
+    assert (
+        capsys.readouterr().err
+        == f"replay refused: {recording_copy / 'events.jsonl'}:7: missing key 'modality'\n"
+    )
 
 
 @pytest.mark.parametrize(
@@ -383,8 +389,8 @@ def test_a_malformed_goal_line_is_one_line(copy, capsys):
         (None, "unreadable (File is not a zip file)"),
     ],
 )
-def test_an_observation_file_that_does_not_load_is_one_line(copy, capsys, damage, why):
-    obs = copy / "obs" / "000009.npz"
+def test_an_observation_file_that_does_not_load_is_one_line(recording_copy, capsys, damage, why):
+    obs = recording_copy / "obs" / "000009.npz"
     if damage is None:
         obs.write_bytes(obs.read_bytes()[:100])
     else:
@@ -392,6 +398,6 @@ def test_an_observation_file_that_does_not_load_is_one_line(copy, capsys, damage
             arrays = dict(z)
         damage(arrays)
         np.savez_compressed(obs, **arrays)
-    reseal(copy)
-    assert main(["replay", str(copy)]) == 1
+    reseal(recording_copy)
+    assert main(["replay", str(recording_copy)]) == 1
     assert capsys.readouterr().err == f"replay refused: {obs}: the observations of step 9: {why}\n"

@@ -169,6 +169,9 @@ def test_stop_confirmations_are_logged_with_truth_and_replay_identically(tmp_pat
         )
         assert rec["outcome"] == ("confirmed" if rec["posterior"] >= v.confirm_threshold else "refused")
         assert rec["truth"]["d_goal_m"] is not None
+        # on a goal, the judge's own truth is logged: whether it was in plain sight (builtin backend)
+        assert ("in_sight" in rec["truth"]) == (rec["truth"]["d_goal_m"] <= 0.5)
+    assert any("in_sight" in r["truth"] for r in asked)
     for rec in confirms:
         if rec["outcome"] == "skipped":  # under 0.3 of the 80-step budget left: no question asked
             assert rec["steps_left"] < 0.3 * 80 and "p_yes" not in rec
@@ -185,6 +188,34 @@ def test_stop_confirmations_are_logged_with_truth_and_replay_identically(tmp_pat
     assert sum(a["n_frontiers"] == 0 for a in answers) == len(asked)  # confirmations are recorded
     report = replay(out / "recording")
     assert report.identical, report.mismatches
+
+
+def test_the_confirmation_summary_counts_a_first_no_asked_again_as_a_no(tmp_path):
+    from edge.config.loader import load_profile
+    from sim_harness.decision_log import RunLog
+
+    log = RunLog(tmp_path, load_profile("sim_goat"))
+    on, off = {"d_goal_m": 0.2, "in_sight": True}, {"d_goal_m": 3.0}
+    behind = {"d_goal_m": 0.2, "in_sight": False}  # on the goal, behind a wall: No is right
+    for outcome, truth in [
+        ("asked_again", on),
+        ("confirmed", on),
+        ("asked_again", off),
+        ("refused", off),
+        ("refused", behind),
+        ("confirmed", off),
+    ]:
+        log._count_confirm({"outcome": outcome, "truth": truth})
+    c = log.summary()["confirm"]
+    assert (c["asked"], c["confirmed"], c["refused"], c["asked_again"]) == (6, 2, 2, 2)
+    assert c["refused_on_goal"] == 0 and c["confirmed_off_goal"] == 1
+    assert c["right_share"] == pytest.approx(4 / 6)  # wrong: the first No on the goal, the Yes off it
+    log.close()
+    (tmp_path / "q").mkdir()
+    quiet = RunLog(tmp_path / "q", load_profile("sim_goat"))
+    quiet._count_confirm({"outcome": "confirmed", "truth": on})
+    assert "asked_again" not in quiet.summary()["confirm"]  # the experiment off: metrics.json as before
+    quiet.close()
 
 
 def test_both_replay_judges_give_no_answer_to_a_question_the_recording_answered_differently():

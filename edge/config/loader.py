@@ -374,6 +374,14 @@ def check_consistency(cfg: EdgeConfig, source: str | None = None) -> None:
         cfg.stop_gate.max_stop_distance_m,
         f"a number >= nav.stop_distance_m ({nav.stop_distance_m:g})",
     )
+    # Scoring: two ways of charging for the walk; per_metre_m would silently replace the other.
+    sc = cfg.scoring
+    need(
+        sc.per_metre_m == 0.0 or sc.distance_weight == 0.0,
+        "scoring.per_metre_m",
+        sc.per_metre_m,
+        f"0 while scoring.distance_weight is set ({sc.distance_weight:g}): use one of the two",
+    )
     k = cfg.fmm.dilation_kernel_cells
     need(k is None or k % 2 == 1, "fmm.dilation_kernel_cells", k, "an odd integer or null")
     parse_stages(cfg.vlm.stages, source)

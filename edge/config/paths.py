@@ -7,6 +7,7 @@ own start-up error, so the operator gets one line naming the setting, not a trac
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -15,6 +16,9 @@ def expand_home(path: str | Path, what: str) -> Path:
     try:
         return Path(path).expanduser()
     except RuntimeError:
+        text = str(path)
+        own = text == "~" or text.startswith(("~/", "~" + os.sep))
+        why = "HOME is unset and this user has no home in the password database" if own else "no such user"
         raise ValueError(
-            f"{what} {str(path)!r}: no home directory to expand its '~' to (no such user on this machine)"
+            f"{what} {text!r}: no home directory to expand its '~' to ({why} on this machine)"
         ) from None

@@ -181,7 +181,9 @@ class Exploration:
             answer, why = self.ask_judge(st, obs, frontiers, crop, report)
             detail = self.questions.detail() if why != "no_judge" else None
             self.late.track(why, self.questions.decisions, anchors, kind, st.goal_index, prev, trace)
-        scores = score_frontiers(frontiers, answer, cfg.bvm, cfg.scoring, why, cfg.map.resolution_m)
+        scores = score_frontiers(
+            frontiers, answer, cfg.bvm, cfg.scoring, why, resolution_m=cfg.map.resolution_m
+        )
         if detail:
             ev["vlm"] = detail
         alloc = allocate(scores.s, anchors, list(peer_targets), prev, cfg.allocator)

@@ -1,14 +1,16 @@
 """Frontier scores: UCB on the value map (Eq. 2), blended with the judge (Eq. 3), and the is-worth gate.
 
-Three departures from the paper, all off by default (``scoring.gate_veto: all``,
-``scoring.p_vlm_scale: raw``, ``scoring.distance_weight: 0``): the gate asks whether the direction in
-view is worth pursuing, so a closed gate can veto that frontier only (``judged``) instead of
-discarding the whole frontier choice; Eq. 3 blends a min-max normalised UCB term, spread over [0, 1],
-with a raw softmax whose top letters differ by a few tenths, so at w = 0.5 the UCB term decides most
-choices; ``minmax`` puts the judge's ranking on the same scale, which makes w the weight it claims
-to be; and a path-distance term makes a far frontier pay for the walk, which the UCB ranking
-alone ignores (nearest-frontier exploration beat it without one); it scales scores down so they stay
-non-negative for the allocator's multiplicative penalty and hysteresis.
+Four departures from the paper, all off by default (``scoring.gate_veto: all``,
+``scoring.p_vlm_scale: raw``, ``scoring.distance_weight: 0``, ``scoring.per_metre_m: 0``): the gate
+asks whether the direction in view is worth pursuing, so a closed gate can veto that frontier only
+(``judged``) instead of discarding the whole frontier choice; Eq. 3 blends a min-max normalised UCB
+term, spread over [0, 1], with a raw softmax whose top letters differ by a few tenths, so at w = 0.5
+the UCB term decides most choices; ``minmax`` puts the judge's ranking on the same scale, which makes
+w the weight it claims to be; and a path-distance term makes a far frontier pay for the walk, which
+the UCB ranking alone ignores (nearest-frontier exploration beat it without one); it scales scores
+down so they stay non-negative for the allocator's multiplicative penalty and hysteresis;
+``per_metre_m`` instead scores a frontier's worth per metre walked (``per_metre``), keeping UCB's
+ratios.
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ def score_frontiers(
     bvm: BVMConfig,
     cfg: ScoringConfig,
     why_no_answer: str = "no_judge",
-    resolution_m: float = 0.05,
+    *,
+    resolution_m: float,
 ) -> Scores:
     u = ucb([f.mu for f in frontiers], [f.var for f in frontiers], bvm.beta)  # float64, whatever the stats
     un = minmax(u)

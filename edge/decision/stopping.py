@@ -8,9 +8,11 @@ distance and the best match score of this goal's sightings near the agent; a ref
 the candidate is the goal: no answer stops as without the check, and so does a goal with less than
 ``vlm.confirm_min_budget_left`` of its budget left; with ``vlm.confirm_prior`` the Yes is weighed by
 what the detector saw of the candidate (``stop_evidence``); a No holds the spot off for
-``vlm.confirm_hold_steps`` (``confirm``) and re-plans. With ``verify.enabled`` a STOP DistGate allows
-must first be backed by the candidate's views (``verification``): short of views the agent closes in
-for another look (``Closer``), a refuted candidate is held off until new evidence.
+``vlm.confirm_hold_steps`` (``confirm``) and re-plans; with ``vlm.confirm_second_look`` the first No
+at a spot closes in instead (``Closer``) and asks once more, and only a second No there holds it.
+With ``verify.enabled`` a STOP DistGate allows must first be backed by the candidate's views
+(``verification``): short of views the agent closes in for another look (``Closer``), a refuted
+candidate is held off until new evidence.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ class Stopping:
         self.grid = grid
         self.questions = questions
         self.replan = replan
-        self.counts: Counter[str] = Counter()  # stop confirmations: confirmed, refused, unanswered, skipped
+        # stop confirmations: confirmed, refused, asked_again, unanswered, skipped
+        self.counts: Counter[str] = Counter()
         self.verification = Verification(cfg.verify, grid)
 
     def at_goal(

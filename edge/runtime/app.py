@@ -131,9 +131,21 @@ def _with_overrides(cfg: EdgeConfig, args) -> EdgeConfig:
 def checkpoint_dir(cfg: EdgeConfig, override: str | None) -> Path:
     """--checkpoint-dir, else runtime.checkpoint_dir, else $STATE_DIRECTORY (systemd's
     StateDirectory=), else ~/.local/state/anygoal-edge."""
-    chosen = override or cfg.runtime.checkpoint_dir or os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    state = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    chosen, what = next(
+        (
+            (v, w)
+            for v, w in (
+                (override, "--checkpoint-dir"),
+                (cfg.runtime.checkpoint_dir, "runtime.checkpoint_dir"),
+                (state, "$STATE_DIRECTORY"),
+            )
+            if v
+        ),
+        ("~/.local/state/anygoal-edge", "the default checkpoint dir"),
+    )
     try:
-        return expand_home(chosen or "~/.local/state/anygoal-edge", "checkpoint dir")
+        return expand_home(chosen, what)
     except ValueError as exc:
         raise CheckpointStorageError(str(exc)) from None
 

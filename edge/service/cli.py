@@ -47,7 +47,6 @@ def _abs(path: str | None, what: str) -> str | None:
 
 def main_install(args: argparse.Namespace) -> int:
     profile = args.profile
-    cfg = load(profile)  # a broken config fails here (exit 2), not at the robot's next boot
     try:
         if profile.endswith((".yaml", ".yml")) or os.sep in profile:
             profile = _abs(profile, "--profile")
@@ -57,6 +56,7 @@ def main_install(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"edge service install: {exc}", file=sys.stderr)
         return 2
+    cfg = load(profile)  # a broken config fails here (exit 2), not at the robot's next boot
     if args.user is not None:
         try:
             pwd.getpwnam(args.user)
