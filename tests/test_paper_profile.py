@@ -61,6 +61,7 @@ PAPER = {
     "scoring.gate_veto": "all",  # l.1052 Perception_PR < tau_worth sets p_VLM(.) <- 0, every frontier
     "scoring.p_vlm_scale": "raw",  # l.1056-1057 s = (1 - w) p_VLM + w U~, only U~ min-max normalised
     "scoring.distance_weight": 0.0,  # l.1056 the blend has no distance term
+    "scoring.per_metre_m": 0.0,  # l.1056 ... nor a cost per metre
     "decision.policy": "anygoal",  # l.1054-1064 blend, separation penalty, hysteresis
     "decision.revisit": False,  # l.1046-1047 frontiers from the explored boundary only: no revisit tours
     "memory.enabled": False,  # l.1038-1043 a goal is found by detection and the BVM only: no object memory

@@ -8,6 +8,8 @@ vlm:
 scoring:
   gate_veto: all
   p_vlm_scale: raw
+  distance_weight: 0.0       # the blend has no distance term ...
+  per_metre_m: 0.0           # ... nor a cost per metre
 nav:
   stop_distance_m: 1.0
 stop_gate:
