@@ -286,10 +286,17 @@ def test_a_silent_estop_publisher_holds_within_the_heartbeat(system):
     thread.join(1)
     silent_at = beating["last"]
     assert wait_for(lambda: s.rt.holds.holding, timeout=3)
-    zero = next(t for t, msg in list(s.vel) if t > silent_at + 0.3 and msg.linear.x == msg.angular.z == 0.0)
-    assert zero - silent_at <= 0.5 + 0.1, f"held {zero - silent_at:.3f} s after the last e-stop message"
+    # Held within the heartbeat and one safety tick (0.1 s) of the last e-stop message: every twist
+    # after that is zero. (Not "after the first zero twist": the motion itself sends zero twists
+    # between actions, and a move may follow one before the hold; that flaked once on CI.)
+    deadline = silent_at + 0.5 + 0.1
+    time.sleep(max(0.0, deadline + 1.0 - time.monotonic()))  # a second of holding to look at
+    vel = list(s.vel)
+    late = _moving(vel, since=deadline)
+    assert late == [], f"moved {late[0] - silent_at:.3f} s after the last e-stop message"
+    zeros = [t for t, msg in vel if silent_at < t <= deadline and msg.linear.x == msg.angular.z == 0.0]
+    assert zeros, "the hold's zero twist must go out within the heartbeat and one tick"
     assert "no e-stop message for" in s.rt.holds.reason and "estop_heartbeat_s 0.5" in s.rt.holds.reason
-    assert _moving(s.vel, since=zero + 0.05) == []
 
 
 @pytest.mark.parametrize(
