@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from calibration.labels import ON_GOAL_M, ON_GOAL_POINT_M, landed_on_goal, leads_towards
+from calibration.labels import ON_GOAL_M, ON_GOAL_POINT_M, asked_on_goal, landed_on_goal, leads_towards
 from calibration.readers import CalibrationError
 from edge.decision.stop_evidence import FEATURES, logit, posterior
 
@@ -120,8 +120,7 @@ def label_confirms(records: Iterable[dict], operator, on_goal_m: float | None) -
             continue
         truth = rec.get("truth")
         if truth is not None:
-            positive = landed_on_goal(truth.get("d_goal_m"), ON_GOAL_M if on_goal_m is None else on_goal_m)
-            positive = positive and truth.get("in_sight", True)  # the goal behind a wall: No is right
+            positive = asked_on_goal(truth, ON_GOAL_M if on_goal_m is None else on_goal_m)
         else:
             g = goal_position(rec, {}, operator)
             if g is None:

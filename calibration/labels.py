@@ -33,3 +33,10 @@ def best_index(distances: list[float]) -> int | None:
 
 def landed_on_goal(d_goal_m: float | None, tolerance_m: float = ON_GOAL_M) -> bool:
     return d_goal_m is not None and math.isfinite(d_goal_m) and d_goal_m <= tolerance_m
+
+
+def asked_on_goal(truth: dict, tolerance_m: float = ON_GOAL_M) -> bool:
+    """A stop confirmation's truth: its candidate landed on a goal instance, and where the log says
+    (``in_sight``: the simulated judge's truth), that instance was in plain sight; older logs and
+    robot logs: distance alone."""
+    return landed_on_goal(truth.get("d_goal_m"), tolerance_m) and truth.get("in_sight", True)

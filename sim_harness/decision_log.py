@@ -36,7 +36,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from calibration.labels import landed_on_goal
+from calibration.labels import asked_on_goal, landed_on_goal
 from calibration.readers import detection_record
 from edge.config.schema import EdgeConfig
 from edge.mapping.goal_projector import check_detection
@@ -86,11 +86,6 @@ def instance_in_sight(backend, instances):
         return any(backend.sees_instance_from(pose, g) for g in near)
 
     return in_sight
-
-
-def confirm_truth(truth: dict) -> bool:
-    """Whether a confirmation asked about the goal: on it, and (where logged) in plain sight."""
-    return landed_on_goal(truth.get("d_goal_m")) and truth.get("in_sight", True)
 
 
 def room_lookup(scene):
@@ -348,7 +343,7 @@ class RunLog:
         outcome = rec["outcome"]
         self.counts[f"confirm:{outcome}"] += 1
         if outcome in ("confirmed", "refused", "asked_again") and "truth" in rec:
-            self.counts[f"confirm:{outcome}:on_goal_{confirm_truth(rec['truth'])}"] += 1
+            self.counts[f"confirm:{outcome}:on_goal_{asked_on_goal(rec['truth'])}"] += 1
 
     @staticmethod
     def _write(f, rec: dict) -> None:

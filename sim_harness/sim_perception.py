@@ -23,7 +23,7 @@ import numpy as np
 
 from edge.config.schema import EdgeConfig
 from edge.decision.goals import Goal
-from edge.geometry.transforms import CameraMount, Pose2D, depth_masks
+from edge.geometry.transforms import CameraMount, Pose2D, base_to_world, camera_to_base, depth_masks
 from edge.mapping.frame import intrinsics_from_config
 from edge.mapping.goal_projector import GoalDetection
 from edge.perception.interface import PerceptionInput, PerceptionOutput
@@ -32,7 +32,7 @@ from sim_harness.episodes import Subtask
 from sim_harness.perception_models import Preset, SimPerceptionConfig
 from sim_harness.scene import Prism, Scene
 from sim_harness.seeding import stable_rng, stable_seed
-from sim_harness.view_relevance import ViewRelevance, sampled_view
+from sim_harness.view_relevance import ViewRelevance, optical_xy, sampled_pixels
 
 
 @dataclass(frozen=True)
@@ -326,10 +326,11 @@ class SimulatedPerception:
     def _room_oracle(self, frame: PerceptionInput, hit: np.ndarray, pose: Pose2D, goal: Goal) -> float | None:
         """The ablation that reads the scene's room labels (the model before the CLIP-like one)."""
         r = self.model.relevance
-        view = sampled_view(frame.depth, hit, r.pixel_stride, self.intr, self.mount, pose)
-        if view is None:
+        sampled = sampled_pixels(frame.depth, hit, r.pixel_stride)
+        if sampled is None:
             return None
-        world = view[3]
+        opt = np.stack([*optical_xy(*sampled, self.intr), sampled[2]], 1)
+        world = base_to_world(camera_to_base(opt, self.mount), pose)
         room = self._geo.room_of(world[:, 0], world[:, 1])
         counts = np.bincount(room, minlength=len(self._geo.room_types) + 1)[1:]
         total = counts.sum()

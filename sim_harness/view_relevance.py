@@ -22,18 +22,23 @@ from sim_harness.perception_models import RelevanceModel
 from sim_harness.seeding import stable_rng
 
 
-def sampled_view(
-    depth: np.ndarray, hit: np.ndarray, stride: int, intr: Intrinsics, mount: CameraMount, pose: Pose2D
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """Every ``stride``-th pixel with valid depth: (rows, cols, depth z, map-frame points), or None
-    when none has any. What both relevance models (this one and the room-label ablation) score."""
+def sampled_pixels(
+    depth: np.ndarray, hit: np.ndarray, stride: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Every ``stride``-th pixel with valid depth: (rows, cols, depth z), or None when none has
+    any. What both relevance models (this one and the room-label ablation) score."""
     rows, cols = np.nonzero(hit[::stride, ::stride])
     if rows.size == 0:
         return None
     rows, cols = rows * stride, cols * stride
-    z = depth[rows, cols].astype(np.float64)
-    opt = np.stack([(cols - intr.cx) / intr.fx * z, (rows - intr.cy) / intr.fy * z, z], 1)
-    return rows, cols, z, base_to_world(camera_to_base(opt, mount), pose)
+    return rows, cols, depth[rows, cols].astype(np.float64)
+
+
+def optical_xy(
+    rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intr: Intrinsics
+) -> tuple[np.ndarray, np.ndarray]:
+    """Optical-frame x and y of pixels at depth z (the third coordinate is z itself)."""
+    return (cols - intr.cx) / intr.fx * z, (rows - intr.cy) / intr.fy * z
 
 
 class ViewRelevance:
@@ -78,10 +83,10 @@ class ViewRelevance:
         self, depth: np.ndarray, instance: np.ndarray, hit: np.ndarray, pose: Pose2D, goal: Goal
     ) -> float | None:
         m = self.model
-        view = sampled_view(depth, hit, m.pixel_stride, self.intr, self.mount, pose)
-        if view is None:
+        sampled = sampled_pixels(depth, hit, m.pixel_stride)
+        if sampled is None:
             return None
-        rows, cols, z, world = view
+        rows, cols, z = sampled
         ids = instance[rows, cols]
         miss = 1.0  # prod(1 - affinity * salience)
         present, counts = np.unique(ids, return_counts=True)
@@ -93,7 +98,9 @@ class ViewRelevance:
             a = min(1.0, max(0.0, a))
             if a > 0:
                 miss *= 1.0 - a * self.salience(count / rows.size, float(np.median(z[ids == oid])))
-        centre = world.mean(axis=0)  # the place the view looks at (affine: the mean's projection)
+        xo, yo = optical_xy(rows, cols, z, self.intr)  # the place the view looks at: its mean point
+        opt = np.array([[xo.mean(), yo.mean(), z.mean()]])
+        centre = base_to_world(camera_to_base(opt, self.mount), pose)[0]
         value = (
             m.low
             + (m.high - m.low) * (1.0 - miss)

@@ -80,9 +80,8 @@ class GoalState:
     goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
     refused: list[Refusal] = dataclasses.field(default_factory=list)  # stops the judge said No to
     places: list[Place] = dataclasses.field(default_factory=list)  # candidates and their views (verify)
-    asked_again: list[tuple[float, float]] = dataclasses.field(
-        default_factory=list
-    )  # spots given a second look
+    # spots the judge said No to once and was asked about again (vlm.confirm_second_look)
+    asked_again: list[tuple[float, float]] = dataclasses.field(default_factory=list)
 
 
 def bool_store(geometry) -> TileStore:
