@@ -86,6 +86,7 @@ def test_verdict_wants_a_second_view_then_verifies():
         "xy": [2.025, 0.0],
         "hits": 2,
         "misses": 0,
+        "rivals": 0,
         "views": 2,
         "tries": 1,
     }
@@ -172,3 +173,78 @@ def test_a_share_refutes_only_after_min_looks():
             v.observe(s, pose, [], True, view)
             got.append(v.verdict(s, 2.0, 0.0).reason)
         assert got == reasons
+
+
+# --- look-alikes: what the detector calls the place otherwise (verify.rival_ratio) --------------
+
+RIVAL = dataclasses.replace(CFG, rival_ratio=1.0)
+
+
+def _box(x0: float, y0: float, x1: float, y1: float) -> tuple[np.ndarray, np.ndarray]:
+    """The lattice cells of a box, as a projection gives them."""
+    r0, c0 = (int(v) for v in GRID.world_to_lattice(x0, y0))
+    r1, c1 = (int(v) for v in GRID.world_to_lattice(x1, y1))
+    rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
+    return rr.ravel(), cc.ravel()
+
+
+def test_a_place_the_detector_mostly_calls_something_else_is_a_look_alike():
+    """An armchair seen once as the goal's 'chair' and twice as 'armchair': refuted, and only
+    when rivals outnumber hits by more than the ratio (1 of each is not enough)."""
+    v, s = Verification(RIVAL, GRID), _state()
+    seat = _box(2.0, 0.0, 2.4, 0.4)  # 8 x 8 cells, 4 x 4 blocks of 0.10 m
+    pose = Pose2D(1.0, 0.0, 0.0)
+    v.observe(s, pose, [(2.2, 0.2)], True, None, [seat], [])
+    v.observe(s, pose, [], True, None, [], [seat])
+    assert (s.places[0].hits, s.places[0].rivals) == (1, 1)
+    assert v.verdict(s, 2.2, 0.2).reason == "more_views"  # 1 rival is not > 1.0 x 1 hit
+    v.observe(s, pose, [], True, None, [], [seat])
+    verdict = v.verdict(s, 2.2, 0.2)
+    assert (verdict.ok, verdict.reason, verdict.record(RIVAL)["rivals"]) == (False, "look_alike", 2)
+    assert s.refused[0].until_step == NEVER  # held off like any refuted place
+    # with the ratio off, the same evidence is only short of a view
+    v0, s0 = Verification(CFG, GRID), _state()
+    v0.observe(s0, pose, [(2.2, 0.2)], True, None, [seat], [])
+    for _ in range(2):
+        v0.observe(s0, pose, [], True, None, [], [seat])
+    assert v0.verdict(s0, 2.2, 0.2).reason == "more_views" and s0.places[0].rivals == 2
+
+
+def test_rivals_count_only_when_they_cover_the_place_like_a_goal_detection():
+    v, s = Verification(RIVAL, GRID), _state()
+    pose = Pose2D(1.0, 0.0, 0.0)
+    v.observe(s, pose, [(2.2, 0.2)], True, None, [_box(2.0, 0.0, 2.4, 0.4)], [])  # 16 blocks
+    v.observe(s, pose, [], True, None, [], [_box(2.0, 0.0, 2.1, 0.1)])  # a small thing on it: 1 block
+    v.observe(s, pose, [], True, None, [], [_box(2.3, 0.0, 3.5, 0.4)])  # a large one touching it
+    v.observe(s, pose, [], True, None, [], [_box(3.0, 0.0, 3.4, 0.4)])  # the table beside it
+    assert s.places[0].rivals == 0
+    # the same object under another label twice in one frame is one rival (one per frame)
+    seat = _box(2.0, 0.1, 2.4, 0.4)  # 12 of its 16 blocks, all of them its own
+    v.observe(s, pose, [], True, None, [], [seat, seat])
+    assert s.places[0].rivals == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from(["hit", "rival", "nothing"]), min_size=1, max_size=12))
+def test_a_look_alike_is_exactly_more_rivals_than_ratio_times_hits(events):
+    """Whatever the order of evidence, the verdict is look_alike iff rivals > 1.0 x hits (and
+    at least min_looks of them), and a place with the ratio off is never a look-alike."""
+    seat, pose = _box(2.0, 0.0, 2.4, 0.4), Pose2D(1.0, 0.0, 0.0)
+    for cfg in (RIVAL, CFG):
+        v, s = Verification(dataclasses.replace(cfg, max_tries=100), GRID), _state()
+        v.observe(s, pose, [(2.2, 0.2)], True, None, [seat], [])
+        for e in events:
+            hit = e == "hit"
+            v.observe(
+                s,
+                pose,
+                [(2.2, 0.2)] if hit else [],
+                True,
+                None,
+                [seat] if hit else [],
+                [seat] if e == "rival" else [],
+            )
+        p = s.places[0]
+        expect = cfg.rival_ratio > 0 and p.rivals > p.hits and p.hits + p.rivals >= cfg.min_looks
+        assert (v.verdict(s, 2.2, 0.2).reason == "look_alike") == expect
+        assert p.rivals == events.count("rival") and p.hits == 1 + events.count("hit")

@@ -272,6 +272,20 @@ class VerifyConfig:
     max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
     new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
     peer_views: bool = param(False, "a candidate only a peer's evidence backs needs own views and share too")
+    rival_ratio: float = param(
+        0.0,
+        "refute a candidate detected under other labels more than this many times per goal detection"
+        " (a look-alike); 0: off",
+        lo=0.0,
+        hi=100.0,
+    )
+    rival_overlap: float = param(
+        0.5,
+        "a detection under another label is the candidate's when this share of it is on it",
+        lo=0.01,
+        hi=1.0,
+    )
+    rival_cell_m: float = param(0.10, "cell side for that overlap (coarser than the map's)", lo=0.01, hi=1.0)
 
 
 @dataclass(frozen=True)

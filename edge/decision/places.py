@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from edge.decision.confirm import Refusal
 
 
@@ -23,6 +25,11 @@ class Place:
     tries: int = 0  # steps spent getting another view
     refusal: Refusal | None = None  # while refuted: the hold in GoalState.refused
     hits_at_refusal: int = 0
+    # Coarse map cells its goal detections covered, and the frames in which a detection under
+    # another label covered them (``verify.rival_ratio``): what the detector calls it otherwise.
+    cells: set[tuple[int, int]] = field(default_factory=set)
+    cell_total: int = 0  # coarse cells summed over its goal detections (their typical size)
+    rivals: int = 0
 
     @property
     def hits(self) -> int:
@@ -32,6 +39,13 @@ class Place:
     def share(self) -> float:
         n = self.hits + self.misses
         return self.hits / n if n else 0.0
+
+
+def coarse_cells(rows: np.ndarray, cols: np.ndarray, step: int) -> set[tuple[int, int]]:
+    """Lattice cells grouped into ``step`` x ``step`` blocks: the same object projected from two
+    poses covers different cells of its surface, but mostly the same blocks."""
+    rows, cols = np.asarray(rows) // step, np.asarray(cols) // step
+    return set(zip(rows.tolist(), cols.tolist(), strict=True))
 
 
 def distinct_views(views: list[tuple[float, float, float]], baseline_m: float, yaw_deg: float) -> int:

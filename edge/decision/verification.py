@@ -16,6 +16,13 @@ A place short of views is approached for another look (at most ``verify.max_trie
 is judged on its share alone). A place whose share falls short is *refuted*: held off, and not
 proposed again until it has been detected ``verify.new_hits`` more times (new evidence).
 
+A place is also refuted as a *look-alike* when the detector more often calls it something else
+(``verify.rival_ratio``, ApexNav's similar-object fusion): a detection under another label whose
+cells are mostly the place's, and about as many as one of its goal detections, is a *rival* of it
+(at most one per frame); with rivals > ``rival_ratio`` x hits the place is the other thing, seen
+now and then under the goal's name (a persistent confusion, which more views of it cannot cure,
+since each view confuses it again).
+
 A candidate with no place near it is stopped at unverified: on the agent's own evidence that is a
 large object whose nearest candidate cell lies beyond ``verify.place_radius_m`` of its sightings'
 mean. A candidate only a peer's evidence backs (the shared map's) is stopped at unverified too,
@@ -33,7 +40,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from edge.decision.confirm import Refusal
-from edge.decision.places import Place, distinct_views
+from edge.decision.places import Place, coarse_cells, distinct_views
 from edge.geometry.transforms import Pose2D
 
 if TYPE_CHECKING:  # the config only as a type: at run time, geometry, mapping and decision alone
@@ -46,7 +53,7 @@ NEVER = 2**62  # a refusal's expiry step that no budget reaches: lifted by new e
 @dataclass(frozen=True)
 class Verdict:
     ok: bool
-    reason: str  # "verified", "no_own_sighting", "tries_spent", "more_views", "refuted"
+    reason: str  # "verified", "no_own_sighting", "tries_spent", "more_views", "refuted", "look_alike"
     place: Place | None
 
     def record(self, cfg: VerifyConfig) -> dict:
@@ -59,6 +66,7 @@ class Verdict:
             "xy": [round(p.x, 3), round(p.y, 3)],
             "hits": p.hits,
             "misses": p.misses,
+            "rivals": p.rivals,
             "views": distinct_views(p.views, cfg.view_baseline_m, cfg.view_yaw_deg),
             "tries": p.tries,
         }
@@ -76,13 +84,18 @@ class Verification:
         hits: list[tuple[float, float]],
         detector_ran: bool,
         frame=None,
+        cells: list[tuple[np.ndarray, np.ndarray]] | None = None,
+        rivals: list[tuple[np.ndarray, np.ndarray]] = (),
     ) -> None:
         """File this frame's accepted goal detections (map (x, y) each) under their places, and
         count a miss for each place in view within range that none of them landed on. ``frame``:
-        the projected frame (its visibility), None when the detections were computed on another."""
+        the projected frame (its visibility), None when the detections were computed on another.
+        ``cells``: each hit's lattice (rows, cols), beside ``hits``; ``rivals``: the same for this
+        frame's accepted detections under other labels (both only for ``rival_ratio``)."""
         cfg = self.cfg
+        step = max(1, round(cfg.rival_cell_m / self.grid.resolution))
         touched: set[int] = set()
-        for x, y in hits:
+        for i, (x, y) in enumerate(hits):
             k = self._nearest(st.places, x, y)
             if k is None:
                 st.places.append(Place(x, y))
@@ -91,10 +104,16 @@ class Verification:
             n = p.hits
             p.x, p.y = (p.x * n + x) / (n + 1), (p.y * n + y) / (n + 1)
             p.views.append((pose.x, pose.y, pose.yaw))
+            if cells is not None:
+                own = coarse_cells(*cells[i], step)
+                p.cells |= own
+                p.cell_total += len(own)
             touched.add(k)
             if p.refusal is not None and p.hits - p.hits_at_refusal >= cfg.new_hits:
                 st.refused = [r for r in st.refused if r is not p.refusal]  # new evidence: look again
                 p.refusal = None
+        if rivals:
+            self._count_rivals(st.places, [coarse_cells(r, c, step) for r, c in rivals])
         if not detector_ran or frame is None or not frame.visible.size:
             return
         for k, p in enumerate(st.places):
@@ -114,6 +133,9 @@ class Verification:
             st.places.append(Place(x, y))
             k = len(st.places) - 1
         p = st.places[k]
+        if cfg.rival_ratio > 0 and p.hits + p.rivals >= cfg.min_looks and p.rivals > cfg.rival_ratio * p.hits:
+            self.refute(st, p)
+            return Verdict(False, "look_alike", p)
         if p.hits + p.misses >= cfg.min_looks and p.share < cfg.min_hit_share:
             self.refute(st, p)
             return Verdict(False, "refuted", p)
@@ -129,6 +151,21 @@ class Verification:
             p.refusal = Refusal(p.x, p.y, NEVER)
             p.hits_at_refusal = p.hits
             st.refused.append(p.refusal)
+
+    def _count_rivals(self, places: list[Place], rivals: list[set[tuple[int, int]]]) -> None:
+        """One rival per place and frame: a detection mostly on the place's cells, and covering
+        about as much of them as one of its goal detections does (not a small object beside or
+        on it, nor a large one that merely touches it)."""
+        share = self.cfg.rival_overlap
+        for p in places:
+            if not p.cells or not p.hits:
+                continue
+            typical = p.cell_total / p.hits
+            for r in rivals:
+                common = len(r & p.cells)
+                if r and common >= share * len(r) and common >= share * typical:
+                    p.rivals += 1
+                    break
 
     def _nearest(self, places: list[Place], x: float, y: float) -> int | None:
         best, k = self.cfg.place_radius_m, None
