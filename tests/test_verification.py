@@ -248,3 +248,18 @@ def test_a_look_alike_is_exactly_more_rivals_than_ratio_times_hits(events):
         expect = cfg.rival_ratio > 0 and p.rivals > p.hits and p.hits + p.rivals >= cfg.min_looks
         assert (v.verdict(s, 2.2, 0.2).reason == "look_alike") == expect
         assert p.rivals == events.count("rival") and p.hits == 1 + events.count("hit")
+
+
+def test_a_candidate_beyond_the_radius_is_its_place_when_that_place_covered_it():
+    """A sofa 2 m long seen from one end: its sightings' mean is 0.8 m from its far cell. Without
+    ``by_cells`` that cell has no place and a STOP there is unverified; with it, the place that
+    covered it needs its second view like any other."""
+    sofa = _box(2.0, 0.0, 4.0, 0.4)
+    for by_cells, reason in ((False, "no_own_sighting"), (True, "more_views")):
+        v, s = Verification(dataclasses.replace(CFG, by_cells=by_cells), GRID), _state()
+        v.observe(s, Pose2D(1.0, 0.0, 0.0), [(2.4, 0.2)], True, None, [sofa], [])
+        assert v.verdict(s, 3.9, 0.2).reason == reason
+    # a cell beside none of its blocks is still no place's
+    v, s = Verification(dataclasses.replace(CFG, by_cells=True), GRID), _state()
+    v.observe(s, Pose2D(1.0, 0.0, 0.0), [(2.4, 0.2)], True, None, [sofa], [])
+    assert v.verdict(s, 4.25, 0.2).reason == "no_own_sighting"

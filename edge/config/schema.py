@@ -272,6 +272,9 @@ class VerifyConfig:
     max_tries: int = param(8, "steps spent getting another view, then judged on its share", lo=0, hi=1000)
     new_hits: int = param(2, "a refuted candidate comes back after this many new detections", lo=1, hi=1000)
     peer_views: bool = param(False, "a candidate only a peer's evidence backs needs own views and share too")
+    by_cells: bool = param(
+        False, "a candidate beyond place_radius_m of every place is the place whose detections covered it"
+    )
     rival_ratio: float = param(
         0.0,
         "refute a candidate detected under other labels more than this many times per goal detection"
@@ -285,7 +288,9 @@ class VerifyConfig:
         lo=0.01,
         hi=1.0,
     )
-    rival_cell_m: float = param(0.10, "cell side for that overlap (coarser than the map's)", lo=0.01, hi=1.0)
+    rival_cell_m: float = param(
+        0.10, "cell side of a place's coverage (rivals, by_cells), coarser than the map's", lo=0.01, hi=1.0
+    )
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,9 @@ since each view confuses it again).
 
 A candidate with no place near it is stopped at unverified: on the agent's own evidence that is a
 large object whose nearest candidate cell lies beyond ``verify.place_radius_m`` of its sightings'
-mean. A candidate only a peer's evidence backs (the shared map's) is stopped at unverified too,
+mean, or a mask that took in what lies behind the object. With ``verify.by_cells`` such a cell is
+its place's when that place's detections covered it (their coarse cells), and is verified like any.
+A candidate only a peer's evidence backs (the shared map's) is stopped at unverified too,
 unless ``verify.peer_views``: then it becomes a place with no hits when first judged, and needs the
 same own views and hit share as any other. Without it a team's second robot stops on its peer's
 single sighting (measured in bench/RESULTS.md, issue 27).
@@ -127,6 +129,8 @@ class Verification:
         ``own``: the candidate is on the agent's own goal evidence (not only on a peer's)."""
         cfg = self.cfg
         k = self._nearest(st.places, x, y)
+        if k is None and cfg.by_cells:
+            k = self._covering(st.places, x, y)
         if k is None:
             if own or not cfg.peer_views:
                 return Verdict(True, "no_own_sighting", None)
@@ -166,6 +170,19 @@ class Verification:
                 if r and common >= share * len(r) and common >= share * typical:
                     p.rivals += 1
                     break
+
+    def _covering(self, places: list[Place], x: float, y: float) -> int | None:
+        """The place whose detections covered (x, y)'s block or one beside it, the nearest by its
+        mean where several did: a large object's far cell is still its place's."""
+        step = max(1, round(self.cfg.rival_cell_m / self.grid.resolution))
+        r, c = (int(v) // step for v in self.grid.world_to_lattice(x, y))
+        near = {(r + dr, c + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
+        best, k = math.inf, None
+        for i, p in enumerate(places):
+            d = math.hypot(p.x - x, p.y - y)
+            if d < best and not near.isdisjoint(p.cells):
+                best, k = d, i
+        return k
 
     def _nearest(self, places: list[Place], x: float, y: float) -> int | None:
         best, k = self.cfg.place_radius_m, None
