@@ -64,6 +64,8 @@ def _stop(f: Failure, agent: int, s: dict) -> str:
         f"step {s['step']} (agent {agent}): {gate}, candidate {_m(s.get('proj_dist'))} away, "
         f"{_m(t.get('d_goal_xy'))} from the goal (robot {_m(t.get('d_goal_robot'))}); by it: {near}"
     )
+    if s.get("verify"):
+        text += f"; verify: {s['verify']}"
     c = f.confirm_of(agent, s["step"])
     return text if c is None else f"{text}; judge: {c.get('outcome')}"
 
@@ -89,6 +91,12 @@ def _holds(f: Failure) -> list[str]:
             out.append(f"agent {i} held off its goal (stuck or shuttling) at steps {a0}-{a1}")
         for a0, a1, *_ in a.get("unreachable", []):
             out.append(f"agent {i} found its goal candidates unreachable at steps {a0}-{a1}")
+        for r in a.get("refuted", []):
+            why = "a look-alike" if r.get("reason") == "look_alike" else "its hit share"
+            out.append(
+                f"agent {i} refuted the candidate at {r.get('xy')} at step {r.get('step')} by {why} "
+                f"({r.get('hits')} hits, {r.get('misses')} misses, {r.get('rivals', 0)} rivals)"
+            )
     return out
 
 

@@ -13,6 +13,9 @@ reaches the runtime. Per agent:
 - ``stops``: every STOP proposal (DistGate's verdict, the candidate's distance, where the
   candidate is, and ``truth``: the robot's and the candidate's distances to the goal and the
   objects within the success distance of the candidate).
+- ``refuted``: every candidate place multi-view verification refuted (``verify``: its step, reason
+  (``refuted`` by its hit share, ``look_alike`` by its rivals), where, and its hits, misses and
+  rivals); a STOP proposal's record names the verdict that let it through (``verify``).
 - ``goal_held`` / ``unreachable``: step ranges the runtime held off its goal (stuck or
   shuttling) or found its goal candidates unreachable.
 - ``last_status``: the runtime's status at the agent's last step (``budget_exhausted:steps`` ...).
@@ -92,6 +95,7 @@ class AgentTrack:
         self.in_view = InView()
         self.path: list[list[float]] = []
         self.stops: list[dict] = []
+        self.refuted: list[dict] = []
         self.held = StepRanges()
         self.unreachable = StepRanges()
         self.last_status: str | None = None
@@ -102,6 +106,7 @@ class AgentTrack:
             "in_view": self.in_view.ranges,
             "path": self.path,
             "stops": self.stops,
+            "refuted": self.refuted,
             "goal_held": self.held.ranges,
             "unreachable": self.unreachable.ranges,
             "last_status": self.last_status,
@@ -153,13 +158,18 @@ class SubtaskTrack:
             a.held.add(step)
         if trace.get("goal_unreachable"):
             a.unreachable.add(step)
+        v = trace.get("verify")
+        if v and v.get("reason") in ("refuted", "look_alike"):
+            a.refuted.append(
+                {"step": step, **{k: v[k] for k in ("reason", "xy", "hits", "misses", "rivals") if k in v}}
+            )
         if "stop_gate" in trace:
             a.stops.append(self._stop(step, trace, p, grid))
         a.last_status, a.last_step = trace.get("status"), step
 
     def _stop(self, step: int, trace: dict, pose, grid) -> dict:
         gate = trace["stop_gate"]
-        xy = (trace.get("confirm") or {}).get("xy")
+        xy = (trace.get("confirm") or {}).get("xy") or (trace.get("verify") or {}).get("xy")
         if xy is None and trace.get("mode") == "goal" and trace.get("target") is not None:
             wx, wy = grid.lattice_to_world(*trace["target"])
             xy = [float(wx), float(wy)]
@@ -172,6 +182,7 @@ class SubtaskTrack:
             "proj_dist": _r(trace.get("proj_dist")),
             "xy": None if xy is None else [_r(xy[0]), _r(xy[1])],
             "action": trace.get("action"),
+            "verify": (trace.get("verify") or {}).get("reason"),
             "truth": {
                 "d_goal_robot": _r(self.distance(pose.x, pose.y)),
                 "d_goal_xy": None if xy is None else _r(self.distance(xy[0], xy[1])),

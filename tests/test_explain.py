@@ -117,10 +117,33 @@ def test_a_false_stop_at_another_object(world):
     assert [SOFA, "sofa"] in f.funnel["end"]["near"]
     (_, stop), *_ = f.stops()
     assert stop["allowed"] and stop["truth"]["d_goal_xy"] > 3.0  # the sofa, far from the chair
+    assert stop["verify"] == "verified"  # two views of it: multi-view verification cannot tell
     assert [SOFA, "sofa"] in stop["truth"]["near"]
     assert f.goal_detections() == [] and len(f.detections) > 0  # every detection was of the sofa
     assert all(d["truth"]["goal_px"] == 0 for d in f.detections)
     assert "false stop (the goal: goal never in view); false stop (other_object)" in funnel_lines(f)[0]
+
+
+def test_a_look_alike_refuted_by_what_else_the_detector_calls_it(world):
+    """The sofa detected as the chair in every frame, and as a sofa too: with ``verify.rival_ratio``
+    0.5 its place is a look-alike (rivals 4 > 0.5 x 4 hits), refuted and held off, and the false
+    stop above becomes a budget exhausted with the refutation in the funnel."""
+    root = world[0]
+    profile = root / "rival.yaml"
+    profile.write_text(world[2].read_text() + "verify:\n  rival_ratio: 0.5\n")
+    run = _run(world, "chair", "look_alike", 60, "--false-positive-rate", "1", profile=profile)
+    _, f = _only_failure(run)
+    assert (f.stage, f.ending) == ("never_in_view", "budget exhausted")
+    first = f.funnel["agents"][0]["refuted"][0]
+    assert (first["step"], first["reason"], first["hits"], first["rivals"]) == (10, "look_alike", 4, 4)
+    (_, stop), *_ = f.stops()
+    assert stop["verify"] == "look_alike" and stop["action"] != "STOP"
+    assert [SOFA, "sofa"] in stop["truth"]["near"]  # where the refuted candidate is: the sofa
+    text = "\n".join(funnel_lines(f))
+    assert (
+        f"refuted the candidate at {first['xy']} at step 10 by a look-alike (4 hits, 0 misses, 4 rivals)"
+        in text
+    )
 
 
 def test_budget_exhausted_after_a_refused_stop_at_the_goal(world, tmp_path):

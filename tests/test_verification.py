@@ -196,18 +196,30 @@ def test_a_place_the_detector_mostly_calls_something_else_is_a_look_alike():
     pose = Pose2D(1.0, 0.0, 0.0)
     v.observe(s, pose, [(2.2, 0.2)], True, None, [seat], [])
     v.observe(s, pose, [], True, None, [], [seat])
-    assert (s.places[0].hits, s.places[0].rivals) == (1, 1)
-    assert v.verdict(s, 2.2, 0.2).reason == "more_views"  # 1 rival is not > 1.0 x 1 hit
+    verdict = v.verdict(s, 2.2, 0.2)
+    assert verdict.reason == "more_views" and verdict.place.rivals == 1  # 1 rival is not > 1.0 x 1 hit
     v.observe(s, pose, [], True, None, [], [seat])
     verdict = v.verdict(s, 2.2, 0.2)
     assert (verdict.ok, verdict.reason, verdict.record(RIVAL)["rivals"]) == (False, "look_alike", 2)
     assert s.refused[0].until_step == NEVER  # held off like any refuted place
-    # with the ratio off, the same evidence is only short of a view
+    # with the ratio off, the same evidence is only short of a view (and no rivals are kept)
     v0, s0 = Verification(CFG, GRID), _state()
     v0.observe(s0, pose, [(2.2, 0.2)], True, None, [seat], [])
     for _ in range(2):
         v0.observe(s0, pose, [], True, None, [], [seat])
-    assert v0.verdict(s0, 2.2, 0.2).reason == "more_views" and s0.places[0].rivals == 2
+    assert v0.verdict(s0, 2.2, 0.2).reason == "more_views" and s0.rival_frames == []
+
+
+def test_what_it_was_called_on_the_way_counts_and_only_the_last_frames_are_kept():
+    """Seen twice as an armchair while approaching, then once as the chair: a look-alike at once.
+    With room for one frame only, one rival is kept, and it is not one too many."""
+    seat, pose = _box(2.0, 0.0, 2.4, 0.4), Pose2D(1.0, 0.0, 0.0)
+    for frames, reason in ((400, "look_alike"), (1, "more_views")):
+        v, s = Verification(dataclasses.replace(RIVAL, rival_frames=frames), GRID), _state()
+        v.observe(s, pose, [], True, None, [], [seat])
+        v.observe(s, pose, [], True, None, [], [seat])
+        v.observe(s, pose, [(2.2, 0.2)], True, None, [seat], [])
+        assert v.verdict(s, 2.2, 0.2).reason == reason and len(s.rival_frames) == min(2, frames)
 
 
 def test_rivals_count_only_when_they_cover_the_place_like_a_goal_detection():
@@ -217,11 +229,11 @@ def test_rivals_count_only_when_they_cover_the_place_like_a_goal_detection():
     v.observe(s, pose, [], True, None, [], [_box(2.0, 0.0, 2.1, 0.1)])  # a small thing on it: 1 block
     v.observe(s, pose, [], True, None, [], [_box(2.3, 0.0, 3.5, 0.4)])  # a large one touching it
     v.observe(s, pose, [], True, None, [], [_box(3.0, 0.0, 3.4, 0.4)])  # the table beside it
-    assert s.places[0].rivals == 0
+    assert v.verdict(s, 2.2, 0.2).place.rivals == 0
     # the same object under another label twice in one frame is one rival (one per frame)
     seat = _box(2.0, 0.1, 2.4, 0.4)  # 12 of its 16 blocks, all of them its own
     v.observe(s, pose, [], True, None, [], [seat, seat])
-    assert s.places[0].rivals == 1
+    assert v.verdict(s, 2.2, 0.2).place.rivals == 1
 
 
 @settings(max_examples=60, deadline=None)
@@ -245,9 +257,10 @@ def test_a_look_alike_is_exactly_more_rivals_than_ratio_times_hits(events):
                 [seat] if e == "rival" else [],
             )
         p = s.places[0]
-        expect = cfg.rival_ratio > 0 and p.rivals > p.hits and p.hits + p.rivals >= cfg.min_looks
+        rivals = events.count("rival") if cfg.rival_ratio > 0 else 0
+        expect = cfg.rival_ratio > 0 and rivals > p.hits and p.hits + rivals >= cfg.min_looks
         assert (v.verdict(s, 2.2, 0.2).reason == "look_alike") == expect
-        assert p.rivals == events.count("rival") and p.hits == 1 + events.count("hit")
+        assert p.rivals == rivals and p.hits == 1 + events.count("hit")
 
 
 def test_a_candidate_beyond_the_radius_is_its_place_when_that_place_covered_it():

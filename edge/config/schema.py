@@ -288,6 +288,9 @@ class VerifyConfig:
         lo=0.01,
         hi=1.0,
     )
+    rival_frames: int = param(
+        400, "frames with other labels' detections kept per goal for that", lo=1, hi=100000
+    )
     rival_cell_m: float = param(
         0.10, "cell side of a place's coverage (rivals, by_cells), coarser than the map's", lo=0.01, hi=1.0
     )

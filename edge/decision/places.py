@@ -29,7 +29,7 @@ class Place:
     # another label covered them (``verify.rival_ratio``): what the detector calls it otherwise.
     cells: set[tuple[int, int]] = field(default_factory=set)
     cell_total: int = 0  # coarse cells summed over its goal detections (their typical size)
-    rivals: int = 0
+    rivals: int = 0  # as last judged (verification._rivals_of)
 
     @property
     def hits(self) -> int:

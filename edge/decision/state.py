@@ -80,6 +80,9 @@ class GoalState:
     goal_hold_until: int | None = None  # no driving to goal candidates before this step (shuttled there)
     refused: list[Refusal] = dataclasses.field(default_factory=list)  # stops the judge said No to
     places: list[Place] = dataclasses.field(default_factory=list)  # candidates and their views (verify)
+    # per detector frame, the coarse cells of each detection under another label (verify.rival_ratio):
+    # kept from the goal's start, so what a candidate was called before its first goal detection counts
+    rival_frames: list[tuple[frozenset[tuple[int, int]], ...]] = dataclasses.field(default_factory=list)
     # spots the judge said No to once and was asked about again (vlm.confirm_second_look)
     asked_again: list[tuple[float, float]] = dataclasses.field(default_factory=list)
 

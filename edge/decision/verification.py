@@ -19,9 +19,10 @@ proposed again until it has been detected ``verify.new_hits`` more times (new ev
 A place is also refuted as a *look-alike* when the detector more often calls it something else
 (``verify.rival_ratio``, ApexNav's similar-object fusion): a detection under another label whose
 cells are mostly the place's, and about as many as one of its goal detections, is a *rival* of it
-(at most one per frame); with rivals > ``rival_ratio`` x hits the place is the other thing, seen
-now and then under the goal's name (a persistent confusion, which more views of it cannot cure,
-since each view confuses it again).
+(at most one per frame, counted over the goal's last ``verify.rival_frames`` frames with any, so
+also before the place's first goal detection: on the way to it); with rivals > ``rival_ratio`` x
+hits the place is the other thing, seen now and then under the goal's name (a persistent
+confusion, which more views of it cannot cure, since each view confuses it again).
 
 A candidate with no place near it is stopped at unverified: on the agent's own evidence that is a
 large object whose nearest candidate cell lies beyond ``verify.place_radius_m`` of its sightings'
@@ -114,8 +115,9 @@ class Verification:
             if p.refusal is not None and p.hits - p.hits_at_refusal >= cfg.new_hits:
                 st.refused = [r for r in st.refused if r is not p.refusal]  # new evidence: look again
                 p.refusal = None
-        if rivals:
-            self._count_rivals(st.places, [coarse_cells(r, c, step) for r, c in rivals])
+        if rivals and cfg.rival_ratio > 0:
+            st.rival_frames.append(tuple(frozenset(coarse_cells(r, c, step)) for r, c in rivals))
+            del st.rival_frames[: -cfg.rival_frames]
         if not detector_ran or frame is None or not frame.visible.size:
             return
         for k, p in enumerate(st.places):
@@ -137,6 +139,8 @@ class Verification:
             st.places.append(Place(x, y))
             k = len(st.places) - 1
         p = st.places[k]
+        if cfg.rival_ratio > 0:
+            p.rivals = self._rivals_of(p, st.rival_frames)
         if cfg.rival_ratio > 0 and p.hits + p.rivals >= cfg.min_looks and p.rivals > cfg.rival_ratio * p.hits:
             self.refute(st, p)
             return Verdict(False, "look_alike", p)
@@ -156,20 +160,21 @@ class Verification:
             p.hits_at_refusal = p.hits
             st.refused.append(p.refusal)
 
-    def _count_rivals(self, places: list[Place], rivals: list[set[tuple[int, int]]]) -> None:
-        """One rival per place and frame: a detection mostly on the place's cells, and covering
-        about as much of them as one of its goal detections does (not a small object beside or
-        on it, nor a large one that merely touches it)."""
-        share = self.cfg.rival_overlap
-        for p in places:
-            if not p.cells or not p.hits:
-                continue
-            typical = p.cell_total / p.hits
-            for r in rivals:
+    def _rivals_of(self, p: Place, frames) -> int:
+        """Frames with a detection under another label mostly on the place's cells, and covering
+        about as much of them as one of its goal detections does (not a small object beside or on
+        it, nor a large one that merely touches it); at most one per frame."""
+        if not p.cells or not p.hits:
+            return 0
+        share, typical = self.cfg.rival_overlap, p.cell_total / p.hits
+        n = 0
+        for frame in frames:
+            for r in frame:
                 common = len(r & p.cells)
                 if r and common >= share * len(r) and common >= share * typical:
-                    p.rivals += 1
+                    n += 1
                     break
+        return n
 
     def _covering(self, places: list[Place], x: float, y: float) -> int | None:
         """The place whose detections covered (x, y)'s block or one beside it, the nearest by its
