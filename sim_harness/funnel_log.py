@@ -13,9 +13,10 @@ reaches the runtime. Per agent:
 - ``stops``: every STOP proposal (DistGate's verdict, the candidate's distance, where the
   candidate is, and ``truth``: the robot's and the candidate's distances to the goal and the
   objects within the success distance of the candidate).
-- ``refuted``: every candidate place multi-view verification refuted (``verify``: its step, reason
-  (``refuted`` by its hit share, ``look_alike`` by its rivals), where, and its hits, misses and
-  rivals); a STOP proposal's record names the verdict that let it through (``verify``).
+- ``refuted``: every refutation by multi-view verification that put a spot on hold (``verify``: its
+  step, reason (``refuted`` by its hit share, ``look_alike`` by its rivals), the place's mean, the
+  candidate, and the place's hits, misses and rivals); a STOP proposal's record names the verdict
+  it met (``verify``), and its ``xy`` is the candidate's.
 - ``goal_held`` / ``unreachable``: step ranges the runtime held off its goal (stuck or
   shuttling) or found its goal candidates unreachable.
 - ``last_status``: the runtime's status at the agent's last step (``budget_exhausted:steps`` ...).
@@ -159,17 +160,16 @@ class SubtaskTrack:
         if trace.get("goal_unreachable"):
             a.unreachable.add(step)
         v = trace.get("verify")
-        if v and v.get("reason") in ("refuted", "look_alike"):
-            a.refuted.append(
-                {"step": step, **{k: v[k] for k in ("reason", "xy", "hits", "misses", "rivals") if k in v}}
-            )
+        if v and v.get("new_hold"):
+            keep = ("reason", "xy", "candidate", "hits", "misses", "rivals")
+            a.refuted.append({"step": step, **{k: v[k] for k in keep if k in v}})
         if "stop_gate" in trace:
             a.stops.append(self._stop(step, trace, p, grid))
         a.last_status, a.last_step = trace.get("status"), step
 
     def _stop(self, step: int, trace: dict, pose, grid) -> dict:
         gate = trace["stop_gate"]
-        xy = (trace.get("confirm") or {}).get("xy") or (trace.get("verify") or {}).get("xy")
+        xy = (trace.get("confirm") or {}).get("xy") or (trace.get("verify") or {}).get("candidate")
         if xy is None and trace.get("mode") == "goal" and trace.get("target") is not None:
             wx, wy = grid.lattice_to_world(*trace["target"])
             xy = [float(wx), float(wy)]

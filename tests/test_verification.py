@@ -156,7 +156,7 @@ def test_a_refuted_place_is_held_off_until_new_evidence():
     v.observe(s, pose, [(2.0, 0.1)], True, view)
     assert len(s.refused) == 1  # one new detection is not enough (verify.new_hits = 2)
     v.observe(s, Pose2D(1.5, 0.0, 0.0), [(2.0, 0.0)], True, view)
-    assert s.refused == [] and s.places[0].refusal is None  # new evidence: it may be proposed again
+    assert s.refused == [] and s.places[0].refusals == []  # new evidence: it may be proposed again
 
 
 def test_a_share_refutes_only_after_min_looks():
@@ -192,7 +192,7 @@ def test_a_place_the_detector_mostly_calls_something_else_is_a_look_alike():
     """An armchair seen once as the goal's 'chair' and twice as 'armchair': refuted, and only
     when rivals outnumber hits by more than the ratio (1 of each is not enough)."""
     v, s = Verification(RIVAL, GRID), _state()
-    seat = _box(2.0, 0.0, 2.4, 0.4)  # 8 x 8 cells, 4 x 4 blocks of 0.10 m
+    seat = _box(2.0, 0.0, 2.4, 0.4)  # the seat's cells, in 0.10 m blocks
     pose = Pose2D(1.0, 0.0, 0.0)
     v.observe(s, pose, [(2.2, 0.2)], True, None, [seat], [])
     v.observe(s, pose, [], True, None, [], [seat])
@@ -264,7 +264,7 @@ def test_a_look_alike_is_exactly_more_rivals_than_ratio_times_hits(events):
 
 
 def test_a_candidate_beyond_the_radius_is_its_place_when_that_place_covered_it():
-    """A sofa 2 m long seen from one end: its sightings' mean is 0.8 m from its far cell. Without
+    """A sofa 2 m long seen from one end: its sighting's mean is 1.5 m from its far cell. Without
     ``by_cells`` that cell has no place and a STOP there is unverified; with it, the place that
     covered it needs its second view like any other."""
     sofa = _box(2.0, 0.0, 4.0, 0.4)
@@ -275,4 +275,27 @@ def test_a_candidate_beyond_the_radius_is_its_place_when_that_place_covered_it()
     # a cell beside none of its blocks is still no place's
     v, s = Verification(dataclasses.replace(CFG, by_cells=True), GRID), _state()
     v.observe(s, Pose2D(1.0, 0.0, 0.0), [(2.4, 0.2)], True, None, [sofa], [])
-    assert v.verdict(s, 4.25, 0.2).reason == "no_own_sighting"
+    assert v.verdict(s, 4.25, 0.2).reason == "no_own_sighting"  # 3 blocks past its last one
+    assert v.verdict(s, 4.05, 0.2).reason == "more_views"  # the block beside its last one
+
+
+def test_a_refuted_place_holds_off_the_far_cell_it_was_refuted_at():
+    """Refuted at its far cell (1.5 m from its mean, beyond the 1.0 m the pursuit holds candidates
+    off around a spot), the place holds that cell too; judged again there, nothing new is held;
+    new detections lift both holds. Before, the far cell stayed a candidate: driven to and refuted
+    again, step after step."""
+    sofa, pose = _box(2.0, 0.0, 4.0, 0.4), Pose2D(1.0, 0.0, 0.0)
+    v, s = Verification(dataclasses.replace(CFG, by_cells=True), GRID, hold_radius_m=1.0), _state()
+    v.observe(s, pose, [(2.4, 0.2)], True, None, [sofa], [])
+    view = _frame(0.0, -1.0, 4.5, 1.0)
+    v.observe(s, pose, [], True, view)
+    v.observe(s, pose, [], True, view)  # 1 hit, 2 misses: share 1/3 < 0.5
+    verdict = v.verdict(s, 3.9, 0.2)
+    assert (verdict.reason, verdict.new_hold, verdict.record(CFG)["new_hold"]) == ("refuted", True, True)
+    assert [(r.x, r.y, r.until_step) for r in s.refused] == [(2.4, 0.2, NEVER), (3.9, 0.2, NEVER)]
+    again = v.verdict(s, 3.8, 0.2)  # within 1.0 m of the far hold: nothing new
+    assert (again.reason, again.new_hold, "new_hold" in again.record(CFG)) == ("refuted", False, False)
+    assert len(s.refused) == 2
+    v.observe(s, pose, [(2.4, 0.2)], True, None, [sofa], [])
+    v.observe(s, Pose2D(1.5, 0.0, 0.0), [(2.4, 0.2)], True, None, [sofa], [])
+    assert s.refused == [] and s.places[0].refusals == []  # new evidence lifts both

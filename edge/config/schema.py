@@ -278,13 +278,15 @@ class VerifyConfig:
     rival_ratio: float = param(
         0.0,
         "refute a candidate detected under other labels more than this many times per goal detection"
-        " (a look-alike); 0: off",
+        " (a look-alike); 0: off. Needs other labels' detections (memory.enabled, a perception.vocabulary"
+        " without the goal's synonyms or sub-categories)",
         lo=0.0,
         hi=100.0,
     )
     rival_overlap: float = param(
         0.5,
-        "a detection under another label is the candidate's when this share of it is on it",
+        "a detection under another label is the candidate's when this share of it is on it, and it"
+        " covers this share of a typical goal detection of it",
         lo=0.01,
         hi=1.0,
     )

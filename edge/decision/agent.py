@@ -160,17 +160,21 @@ class Agent:
                     )
             if self.cfg.verify.enabled:
                 hits = [(s.x, s.y) for s in self.state.sightings[before:]]  # this frame's sightings
-                cells = [(p.rows, p.cols) for p in report.projections if p.accepted]
-                goal = self.state.session.goal.label.strip().lower()
-                rivals = [
-                    (p.rows, p.cols)
-                    for d, p in report.others
-                    if p.accepted and d.label.strip().lower() != goal
-                ]
+                v = self.cfg.verify
+                cells = rivals = None
+                if v.by_cells or v.rival_ratio > 0:  # the places' coverage, in step with ``hits``
+                    cells = [(p.rows, p.cols) for p in report.projections if p.accepted]
+                if v.rival_ratio > 0:
+                    goal = self.state.session.goal.label.strip().lower()
+                    rivals = [
+                        (p.rows, p.cols)
+                        for d, p in report.others
+                        if p.accepted and d.label.strip().lower() != goal
+                    ]
                 # misses only where the detections are this frame's (not an older frame's, async)
                 frame = self.mapper.last_frame if obs.detected_on is None else None
                 self.stopping.verification.observe(
-                    self.state, obs.pose, hits, detections is not None, frame, cells, rivals
+                    self.state, obs.pose, hits, detections is not None, frame, cells, rivals or ()
                 )
         self._last_pose = obs.pose
         self._last_report = report

@@ -23,10 +23,10 @@ class Place:
     views: list[tuple[float, float, float]] = field(default_factory=list)  # robot (x, y, yaw) per hit
     misses: int = 0
     tries: int = 0  # steps spent getting another view
-    refusal: Refusal | None = None  # while refuted: the hold in GoalState.refused
+    # while refuted: its holds in GoalState.refused (its mean, and far cells refuted with it)
+    refusals: list[Refusal] = field(default_factory=list)
     hits_at_refusal: int = 0
-    # Coarse map cells its goal detections covered, and the frames in which a detection under
-    # another label covered them (``verify.rival_ratio``): what the detector calls it otherwise.
+    # coarse map cells its goal detections covered (``verify.by_cells``, ``verify.rival_ratio``)
     cells: set[tuple[int, int]] = field(default_factory=set)
     cell_total: int = 0  # coarse cells summed over its goal detections (their typical size)
     rivals: int = 0  # as last judged (verification._rivals_of)

@@ -57,7 +57,7 @@ class Stopping:
         self.replan = replan
         # stop confirmations: confirmed, refused, asked_again, unanswered, skipped
         self.counts: Counter[str] = Counter()
-        self.verification = Verification(cfg.verify, grid)
+        self.verification = Verification(cfg.verify, grid, cfg.vlm.confirm_radius_m)
 
     def at_goal(
         self, st: GoalState, obs: Observation, seen_from: Pose2D | None, near: Near, trace, own: bool = True
@@ -71,7 +71,10 @@ class Stopping:
             return action
         if self.cfg.verify.enabled:
             verdict = self.verification.verdict(st, near[0], near[1], own)
-            trace["verify"] = verdict.record(self.cfg.verify)
+            trace["verify"] = {
+                **verdict.record(self.cfg.verify),
+                "candidate": [round(near[0], 3), round(near[1], 3)],
+            }
             if verdict.reason == "more_views":
                 return Closer(near)
             if not verdict.ok:

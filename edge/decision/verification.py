@@ -58,12 +58,13 @@ class Verdict:
     ok: bool
     reason: str  # "verified", "no_own_sighting", "tries_spent", "more_views", "refuted", "look_alike"
     place: Place | None
+    new_hold: bool = False  # this verdict put a new spot on hold (a refutation, or a far cell of one)
 
     def record(self, cfg: VerifyConfig) -> dict:
         p = self.place
         if p is None:
             return {"ok": self.ok, "reason": self.reason}
-        return {
+        out = {
             "ok": self.ok,
             "reason": self.reason,
             "xy": [round(p.x, 3), round(p.y, 3)],
@@ -73,11 +74,17 @@ class Verdict:
             "views": distinct_views(p.views, cfg.view_baseline_m, cfg.view_yaw_deg),
             "tries": p.tries,
         }
+        if self.new_hold:
+            out["new_hold"] = True
+        return out
 
 
 class Verification:
-    def __init__(self, cfg: VerifyConfig, grid):
+    def __init__(self, cfg: VerifyConfig, grid, hold_radius_m: float = 0.0):
+        """``hold_radius_m``: how far from a held spot candidates are held off (the pursuit's
+        ``vlm.confirm_radius_m``), so that a refuted place's far cell gets a spot of its own."""
         self.cfg = cfg
+        self.hold_radius_m = hold_radius_m
         self.grid = grid
 
     def observe(
@@ -93,8 +100,9 @@ class Verification:
         """File this frame's accepted goal detections (map (x, y) each) under their places, and
         count a miss for each place in view within range that none of them landed on. ``frame``:
         the projected frame (its visibility), None when the detections were computed on another.
-        ``cells``: each hit's lattice (rows, cols), beside ``hits``; ``rivals``: the same for this
-        frame's accepted detections under other labels (both only for ``rival_ratio``)."""
+        ``cells``: each hit's lattice (rows, cols), beside ``hits`` (for ``by_cells`` and
+        ``rival_ratio``; None: no coverage kept); ``rivals``: the same for this frame's accepted
+        detections under other labels (for ``rival_ratio``)."""
         cfg = self.cfg
         step = max(1, round(cfg.rival_cell_m / self.grid.resolution))
         touched: set[int] = set()
@@ -112,9 +120,10 @@ class Verification:
                 p.cells |= own
                 p.cell_total += len(own)
             touched.add(k)
-            if p.refusal is not None and p.hits - p.hits_at_refusal >= cfg.new_hits:
-                st.refused = [r for r in st.refused if r is not p.refusal]  # new evidence: look again
-                p.refusal = None
+            if p.refusals and p.hits - p.hits_at_refusal >= cfg.new_hits:
+                held = {id(r) for r in p.refusals}
+                st.refused = [r for r in st.refused if id(r) not in held]  # new evidence: look again
+                p.refusals = []
         if rivals and cfg.rival_ratio > 0:
             st.rival_frames.append(tuple(frozenset(coarse_cells(r, c, step)) for r, c in rivals))
             del st.rival_frames[: -cfg.rival_frames]
@@ -142,11 +151,9 @@ class Verification:
         if cfg.rival_ratio > 0:
             p.rivals = self._rivals_of(p, st.rival_frames)
         if cfg.rival_ratio > 0 and p.hits + p.rivals >= cfg.min_looks and p.rivals > cfg.rival_ratio * p.hits:
-            self.refute(st, p)
-            return Verdict(False, "look_alike", p)
+            return Verdict(False, "look_alike", p, self.refute(st, p, x, y))
         if p.hits + p.misses >= cfg.min_looks and p.share < cfg.min_hit_share:
-            self.refute(st, p)
-            return Verdict(False, "refuted", p)
+            return Verdict(False, "refuted", p, self.refute(st, p, x, y))
         if distinct_views(p.views, cfg.view_baseline_m, cfg.view_yaw_deg) >= cfg.min_views:
             return Verdict(True, "verified", p)
         if p.tries >= cfg.max_tries:
@@ -154,11 +161,23 @@ class Verification:
         p.tries += 1
         return Verdict(False, "more_views", p)
 
-    def refute(self, st: GoalState, p: Place) -> None:
-        if p.refusal is None:
-            p.refusal = Refusal(p.x, p.y, NEVER)
+    def refute(self, st: GoalState, p: Place, x: float, y: float) -> bool:
+        """Hold the place off (at its mean) and the candidate (x, y) where no hold of the place
+        covers it: with ``by_cells`` a candidate can be a large object's cell far from the mean,
+        which the mean's hold would leave to be driven to and refuted again, step after step.
+        Whether a new spot went on hold."""
+        new = []
+        if not p.refusals:
             p.hits_at_refusal = p.hits
-            st.refused.append(p.refusal)
+            new.append((p.x, p.y))
+        held = [(r.x, r.y) for r in p.refusals] + new
+        if all(math.hypot(hx - x, hy - y) > self.hold_radius_m for hx, hy in held):
+            new.append((x, y))
+        for sx, sy in new:
+            r = Refusal(sx, sy, NEVER)
+            p.refusals.append(r)
+            st.refused.append(r)
+        return bool(new)
 
     def _rivals_of(self, p: Place, frames) -> int:
         """Frames with a detection under another label mostly on the place's cells, and covering

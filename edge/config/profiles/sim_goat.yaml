@@ -31,7 +31,7 @@ scoring:
 verify:
   enabled: true            # a STOP needs two views of the candidate and its hit share (RESULTS, #27); not in the paper
   peer_views: true         # ... a candidate only a peer saw too: its own two views (RESULTS, #27, N = 2)
-  by_cells: true           # ... a candidate beyond 0.6 m of its place's mean is still its place's (RESULTS, stop 25)
+  by_cells: true           # ... a candidate beyond 0.6 m of its place's mean is still its place's (RESULTS, "Decision experiments of stop 25")
 nav:
   forward_m: 0.25
   turn_deg: 30.0
