@@ -161,7 +161,7 @@ class Agent:
             if self.cfg.verify.enabled:
                 hits = [(s.x, s.y) for s in self.state.sightings[before:]]  # this frame's sightings
                 v = self.cfg.verify
-                cells = rivals = None
+                cells, rivals = None, []
                 if v.by_cells or v.rival_ratio > 0:  # the places' coverage, in step with ``hits``
                     cells = [(p.rows, p.cols) for p in report.projections if p.accepted]
                 if v.rival_ratio > 0:
@@ -174,7 +174,7 @@ class Agent:
                 # misses only where the detections are this frame's (not an older frame's, async)
                 frame = self.mapper.last_frame if obs.detected_on is None else None
                 self.stopping.verification.observe(
-                    self.state, obs.pose, hits, detections is not None, frame, cells, rivals or ()
+                    self.state, obs.pose, hits, detections is not None, frame, cells, rivals
                 )
         self._last_pose = obs.pose
         self._last_report = report

@@ -86,6 +86,7 @@ class Verification:
         self.cfg = cfg
         self.hold_radius_m = hold_radius_m
         self.grid = grid
+        self.block = max(1, round(cfg.rival_cell_m / grid.resolution))  # lattice cells per coarse block
 
     def observe(
         self,
@@ -103,8 +104,7 @@ class Verification:
         ``cells``: each hit's lattice (rows, cols), beside ``hits`` (for ``by_cells`` and
         ``rival_ratio``; None: no coverage kept); ``rivals``: the same for this frame's accepted
         detections under other labels (for ``rival_ratio``)."""
-        cfg = self.cfg
-        step = max(1, round(cfg.rival_cell_m / self.grid.resolution))
+        cfg, step = self.cfg, self.block
         touched: set[int] = set()
         for i, (x, y) in enumerate(hits):
             k = self._nearest(st.places, x, y)
@@ -198,8 +198,7 @@ class Verification:
     def _covering(self, places: list[Place], x: float, y: float) -> int | None:
         """The place whose detections covered (x, y)'s block or one beside it, the nearest by its
         mean where several did: a large object's far cell is still its place's."""
-        step = max(1, round(self.cfg.rival_cell_m / self.grid.resolution))
-        r, c = (int(v) // step for v in self.grid.world_to_lattice(x, y))
+        r, c = (int(v) // self.block for v in self.grid.world_to_lattice(x, y))
         near = {(r + dr, c + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
         best, k = math.inf, None
         for i, p in enumerate(places):
