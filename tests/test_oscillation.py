@@ -5,14 +5,16 @@ driven to again)."""
 from __future__ import annotations
 
 import itertools
+import math
 
 from helpers import level_cfg, shoot
 from hypothesis import given
 from hypothesis import strategies as st
 
+from edge.decision.actions import Action
 from edge.decision.agent import Agent, Observation
 from edge.decision.goals import Goal
-from edge.decision.oscillation import shuttle_trips
+from edge.decision.oscillation import loop_erased, retrace_path, shuttle_trips
 from edge.demo.boxworld import Box
 from edge.geometry.transforms import Pose2D
 from edge.mapping.goal_projector import GoalDetection
@@ -66,6 +68,34 @@ def test_trips_count_label_changes_and_do_not_depend_on_where(labels, dx, dy):
         assert shuttle_trips([*path[:i], (dx + 1.0, dy + 1.0), *path[i:]], 0.1) == 0
 
 
+def test_loop_erasure_by_hand():
+    D = (0.0, 0.5)
+    assert loop_erased([], 0.1) == []
+    assert loop_erased([A, B, C], 0.1) == [A, B, C]
+    assert loop_erased([A, B, A, B, A], 0.1) == [A]  # a shuttle erases to where it began
+    assert loop_erased([A, B, C, (0.27, 0.03), D], 0.1) == [A, B, D]  # back near B: C is cut out
+    # Backing out: the trail ends at the way in (B), the path to it is what is left.
+    assert retrace_path([A, B, C, D, C, D, C], [C, D], 0.1, 1) == [B]
+    assert retrace_path([A, B, C, D, C, D], [C, D], 0.1, 2) == [C, B, A]  # at D: through C
+    assert retrace_path([C, D, C, D], [C, D], 0.1, 2) == []  # never left the two spots
+    assert retrace_path([A, B, C, D], [C, D], 0.1, 5) == [C, B, A]  # as far as the trail goes
+
+
+@given(
+    steps=st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3)), min_size=1, max_size=40),
+)
+def test_a_loop_erased_trail_is_a_simple_path_from_the_first_spot_to_the_last(steps):
+    """Spots on a 0.25 m lattice, tolerance 0.1: the path starts at the first spot and ends at the
+    last, visits no spot twice, and every spot on it is one of the trail's."""
+    trail = [(0.25 * x, 0.25 * y) for x, y in steps]
+    path = loop_erased(trail, 0.1)
+    assert path[0] == trail[0] and path[-1] == trail[-1]
+    assert all(a != b for a, b in itertools.combinations(path, 2)) and set(path) <= set(trail)
+    # Each step of the path is one the trail took (it only cuts loops out).
+    moves = set(itertools.pairwise(trail))
+    assert all(m in moves for m in itertools.pairwise(path))
+
+
 def _drive(agent, cfg, poses, detect=None, boxes=()):
     """Feed the agent the given poses whatever it asks for (a livelock, imposed from outside);
     ``interrupted`` keeps it from calling an unmoved FORWARD a collision."""
@@ -103,6 +133,26 @@ def test_a_shuttle_on_the_way_to_a_frontier_blacklists_it_at_once():
     nxt = res[k + 1].trace
     assert nxt["eval"]["due"] == "target given up"
     assert tuple(before) in agent.state.blacklist and res[k + 1].target != before
+
+
+def test_after_a_shuttle_the_agent_backs_out_the_way_it_came_before_planning_again():
+    cfg = level_cfg(**{"nav.stuck_window_steps": 200})
+    agent = Agent(cfg)
+    agent.start_goal(Goal("object", "unicorn"), 0.0)
+    way_in = [Pose2D(-1.0 + 0.25 * (t // 2), 0.0, 0.0) for t in range(8)]  # (-1, 0) .. (-0.25, 0)
+    res = _drive(agent, cfg, way_in + _shuttle_poses(24))
+    k = next(i for i, r in enumerate(res) if "shuttle" in r.trace)
+    # It fired at THERE: the way in passes HERE, then four spots clear of both (nav's default).
+    assert k == len(res) - 1 and cfg.nav.shuttle_retrace_spots == 4
+    assert res[k].trace["shuttle"]["retrace_spots"] == 5
+    # Facing +x at THERE, HERE lies behind: turn round (the scripted pose does not turn), then
+    # at HERE facing -x, FORWARD to (-0.25, 0) with no forward guard asked; no evaluation between.
+    nxt = _drive(agent, cfg, [THERE] * 6 + [Pose2D(0.0, 0.0, math.pi)])
+    assert [r.trace["mode"] for r in nxt] == ["retrace"] * 7 and "eval" not in nxt[0].trace
+    assert nxt[0].trace["retrace"] == {"to": [0.0, 0.0], "spots_left": 5}
+    assert nxt[0].action in (Action.TURN_LEFT, Action.TURN_RIGHT)
+    assert nxt[6].trace["retrace"] == {"to": [-0.25, 0.0], "spots_left": 4}
+    assert nxt[6].action == Action.FORWARD
 
 
 def test_turning_in_place_and_going_somewhere_are_not_shuttles():

@@ -3,6 +3,8 @@ hand-made poses and a hand-built goal state, without an Agent or a map."""
 
 from __future__ import annotations
 
+import math
+
 from helpers import make_cfg
 
 from edge.decision.actions import Action
@@ -91,8 +93,9 @@ def test_a_shuttle_gives_a_goal_target_up_at_once_and_holds_the_goal():
         "target_kind": "goal",
         "dropped_target": [5, 5],
         "count": 1,
+        "retrace_spots": 0,  # the trail never left the two spots: nothing to back out along
     }
-    assert trace["mode"] == "shuttle" and st.target is None and replans == [1]
+    assert trace["mode"] == "shuttle" and st.target is None and replans == [1] and not rec.retracing
     assert st.goal_hold_until == 10 + 1 + 50  # after this turn, nav.goal_hold_steps
     assert len(rec.positions) == 0 and len(rec.progress) == 0
 
@@ -123,3 +126,65 @@ def test_a_new_goal_clears_the_detectors():
     rec.start_goal()
     assert not rec.turning and rec.stuck_on is None and len(rec.progress) == 0
     assert rec.recoveries == 1  # counted over the agent's life
+
+
+# A pocket: the agent came up the line x = 0 (y = 0 ... 0.75), stepped to P = (0, 1.0) and then
+# shuttled between P and Q = (0.25, 1.0) (a gap out of the pocket its forward guard refuses).
+WAY_IN = [Pose2D(0.0, 0.25 * i, math.pi / 2) for i in range(4)]
+P, Q = Pose2D(0.0, 1.0, 0.0), Pose2D(0.25, 1.0, math.pi)
+
+
+def _shuttled_in_the_pocket(**nav):
+    rec, st, _, _ = _setup(shuttle_window_steps=6, **nav)
+    for p in WAY_IN:
+        assert rec.check(st, Action.FORWARD, p, {}) == Action.FORWARD
+    back_and_forth = [P, Q] * 3
+    for p in back_and_forth[:-1]:
+        assert rec.check(st, Action.FORWARD, p, {}) == Action.FORWARD
+    trace: dict = {}
+    assert rec.check(st, Action.FORWARD, back_and_forth[-1], trace) == Action.TURN_LEFT
+    return rec, st, trace
+
+
+def test_after_a_shuttle_the_agent_backs_out_the_way_it_came_through_the_other_spot():
+    rec, _, trace = _shuttled_in_the_pocket(shuttle_retrace_spots=2)
+    # At Q: back through P (the way in passes it), then two spots clear of both: (0, 0.75), (0, 0.5).
+    assert trace["shuttle"]["retrace_spots"] == 3 and rec.retracing
+    assert rec.retrace == [(0.0, 1.0), (0.0, 0.75), (0.0, 0.5)]
+    assert rec.retrace_left == 3 * (6 + 2)  # a half turn and a FORWARD per spot, and one spare FORWARD
+    turn = math.radians(30.0)
+    # Facing away from P (yaw pi at Q, P is at bearing pi): FORWARD, no forward guard asked.
+    t: dict = {}
+    assert rec.back_out(Q, False, turn, t) == Action.FORWARD
+    assert t == {"mode": "retrace", "retrace": {"to": [0.0, 1.0], "spots_left": 3}}
+    # At P facing west: (0, 0.75) is to the south, 90 degrees to the left of west.
+    assert rec.back_out(Pose2D(0.0, 1.0, math.pi), False, turn, {}) == Action.TURN_LEFT
+    assert rec.retrace == [(0.0, 0.75), (0.0, 0.5)]  # P was reached and dropped
+    # Within the spot's tolerance (0.4 of a FORWARD, 0.1 m) counts as there.
+    assert rec.back_out(Pose2D(0.05, 0.7, -math.pi / 2), False, turn, {}) == Action.FORWARD
+    assert rec.retrace == [(0.0, 0.5)]
+    done: dict = {}
+    assert rec.back_out(Pose2D(0.0, 0.52, -math.pi / 2), False, turn, done) is None
+    assert done == {"retrace": {"ended": "out"}} and not rec.retracing
+
+
+def test_backing_out_ends_when_a_forward_is_blocked_or_its_steps_are_spent():
+    rec, _, _ = _shuttled_in_the_pocket(shuttle_retrace_spots=2)
+    t: dict = {}
+    assert rec.back_out(Q, True, math.radians(30.0), t) is None
+    assert t == {"retrace": {"ended": "blocked"}} and not rec.retracing
+    rec, _, _ = _shuttled_in_the_pocket(shuttle_retrace_spots=1)
+    assert rec.retrace == [(0.0, 1.0), (0.0, 0.75)] and rec.retrace_left == 16
+    # Never getting anywhere (the turns do not turn it): 16 steps, then it gives up.
+    acts = [rec.back_out(Q, False, math.radians(30.0), tr := {}) for _ in range(17)]
+    assert acts[:16] == [Action.FORWARD] * 16 and acts[16] is None and tr == {"retrace": {"ended": "spent"}}
+
+
+def test_the_trail_spans_goals_and_backing_out_can_be_switched_off():
+    rec, _, trace = _shuttled_in_the_pocket(shuttle_retrace_spots=0)
+    assert trace["shuttle"]["retrace_spots"] == 0 and not rec.retracing
+    # every change of spot, the shuttle's too (loop erasure takes those out when it is read)
+    way_in = [(0.0, 0.0), (0.0, 0.25), (0.0, 0.5), (0.0, 0.75)]
+    assert list(rec.trail) == way_in + [(0.0, 1.0), (0.25, 1.0)] * 3
+    rec.start_goal()  # the building did not change with the goal: the trail stays
+    assert len(rec.trail) == 10 and not rec.retracing

@@ -191,6 +191,14 @@ class NavConfig:
         lo=3,
         hi=1000,
     )
+    shuttle_retrace_spots: int = param(
+        4,
+        "after a shuttle, back out along the way the agent came to this many spots clear of the two it"
+        " shuttled between (each the reverse of a move it made), then plan afresh (0: only give the"
+        " target up)",
+        lo=0,
+        hi=64,
+    )
     goal_hold_steps: int = param(
         50,
         "shuttling or stuck twice on the way to a goal candidate: drive to no candidate for this many"

@@ -12,7 +12,8 @@ Per step: map the frame; then on the shared map
    extract frontiers, score them (UCB ⊕ judge), allocate with the peers' targets, and follow the
    FMM plan to the chosen anchor;
 and watch the progress: no progress while motion is wanted rotates in place to re-map, then
-re-plans without the target it was stuck on; a shuttle between two spots gives the target up.
+re-plans without the target it was stuck on; a shuttle between two spots gives the target up and
+backs out along the way the agent came.
 
 The agent is a short loop over its policies, each in its own module and each given the goal's
 state (``state.GoalState``) explicitly: ``pursuit`` (goal candidates, remembered objects),
@@ -207,6 +208,10 @@ class Agent:
 
         if self.recovery.turning:
             return self._finish(self.recovery.turn(st, trace), "running", trace)
+        if self.recovery.retracing:  # backing out of a shuttle: None when done, decide afresh
+            back = self.recovery.back_out(pose, self.motion.blocked, self.motion.turn, trace)
+            if back is not None:
+                return self._finish(back, "running", trace)
         if not bool(self.geometry.inside(*start)):
             action = self.motion.return_inside(pose, shared, trace)
         else:

@@ -5,6 +5,11 @@ forward guard refuses (the escape heading leads back to where the plan starts ag
 short-term goal that a FORWARD overshoots from either side. Re-planning on the same map repeats
 the same two moves, so the stuck detector's patient first recovery (rotate and keep the target)
 only spends the budget; a shuttle is answered at once by giving up the target.
+
+Giving up is not enough where every target lies through the same gap (a pocket the agent drove
+into): each new target shuttles there again and the agent stays for the rest of the budget. So
+the agent also backs out along the way it came (``retrace_path``): each move of that is the
+reverse of one it made, which the body has already cleared.
 """
 
 from __future__ import annotations
@@ -39,3 +44,37 @@ def shuttle_trips(positions: Sequence[tuple[float, float]], tol_m: float) -> int
             trips += 1
         last = k
     return trips
+
+
+def loop_erased(trail: Sequence[tuple[float, float]], tol_m: float) -> list[tuple[float, float]]:
+    """The spots of ``trail`` (oldest first) with every loop cut out: a spot within ``tol_m`` of one
+    already on the path returns the path to it. What is left leads from the first spot to the last
+    without visiting any spot twice."""
+    path: list[tuple[float, float]] = []
+    for p in trail:
+        for i, q in enumerate(path):
+            if math.dist(p, q) <= tol_m:
+                del path[i + 1 :]
+                break
+        else:
+            path.append(p)
+    return path
+
+
+def retrace_path(
+    trail: Sequence[tuple[float, float]], spots: Sequence[tuple[float, float]], tol_m: float, beyond: int
+) -> list[tuple[float, float]]:
+    """The spots to drive back through (nearest first) to leave the shuttle's ``spots``: the
+    loop-erased ``trail`` backwards from the agent's spot (its last), through the shuttle's other
+    spot where the way out passes it, to ``beyond`` spots clear of both; [] when the trail never
+    left them (nothing to back out along)."""
+    path = loop_erased(trail, tol_m)[:-1][::-1]
+    out: list[tuple[float, float]] = []
+    clear = 0
+    for p in path:
+        out.append(p)
+        if all(math.dist(p, s) > tol_m for s in spots):
+            clear += 1
+            if clear == beyond:
+                break
+    return out if clear else []

@@ -4,7 +4,10 @@ Stuck: no progress (``nav.stuck_min_progress_m``) over ``nav.stuck_window_steps`
 motion is wanted: rotate in place (``nav.recovery_turn_deg``) to re-map, then re-plan. The first
 recovery keeps the target (a tight spot: re-map and re-plan); stuck again on the same one, it is
 given up for this goal. Shuttle: moving back and forth between two spots (``oscillation``) over
-``nav.shuttle_window_steps`` gives the target up at once. Giving a target up: a frontier is
+``nav.shuttle_window_steps`` gives the target up at once, and then backs out along the way the
+agent came (``nav.shuttle_retrace_spots`` spots clear of the shuttle, ``oscillation.retrace_path``)
+before anything is planned again: where every target lies through the gap it shuttled at, giving
+targets up alone leaves it there for the rest of the budget. Giving a target up: a frontier is
 blacklisted, a memory forgotten, and goal candidates are not driven to for ``nav.goal_hold_steps``.
 """
 
@@ -15,9 +18,9 @@ from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from edge.decision.actions import Action
+from edge.decision.actions import Action, action_towards
 from edge.decision.memory import ObjectMemory
-from edge.decision.oscillation import shuttle_trips
+from edge.decision.oscillation import retrace_path, shuttle_trips
 from edge.decision.state import GoalState
 from edge.geometry.transforms import Pose2D
 
@@ -40,12 +43,19 @@ class Recovery:
         self.turns_left = 0
         self.recoveries = 0
         self.stuck_on: tuple[int, int] | None = None  # the target of the last recovery
+        # The spots the agent stood on, oldest first, across goals (the building does not change
+        # with the goal), and the spots still to back out through after a shuttle, nearest first.
+        self.spot_m = 0.4 * nav.forward_m  # as the shuttle detector's spots
+        self.trail: deque[tuple[float, float]] = deque(maxlen=64)
+        self.retrace: list[tuple[float, float]] = []
+        self.retrace_left = 0  # steps the backing out may still take
 
     def start_goal(self) -> None:
         self.progress.clear()
         self.positions.clear()
         self.turns_left = 0
         self.stuck_on = None
+        self.retrace, self.retrace_left = [], 0
 
     @property
     def turning(self) -> bool:
@@ -62,6 +72,30 @@ class Recovery:
             self.replan()
         return Action.TURN_LEFT
 
+    @property
+    def retracing(self) -> bool:
+        """Backing out after a shuttle: ``back_out`` gives this step's action."""
+        return bool(self.retrace)
+
+    def back_out(self, pose: Pose2D, blocked: bool, turn_rad: float, trace) -> Action | None:
+        """One step back along the way the agent came: turn to the next spot, or FORWARD to it.
+        No forward guard: each move is the reverse of one the body made (a blocked FORWARD, or
+        the step allowance spent, ends the backing out). None: done, plan afresh this step."""
+        while self.retrace and math.dist((pose.x, pose.y), self.retrace[0]) <= self.spot_m:
+            self.retrace.pop(0)
+        self.retrace_left -= 1
+        if blocked or self.retrace_left < 0 or not self.retrace:
+            why = "blocked" if blocked else "spent" if self.retrace and self.retrace_left < 0 else "out"
+            trace["retrace"] = {"ended": why}
+            self.retrace, self.retrace_left = [], 0
+            self.positions.clear()
+            self.progress.clear()
+            return None
+        x, y = self.retrace[0]
+        trace["mode"] = "retrace"
+        trace["retrace"] = {"to": [round(x, 3), round(y, 3)], "spots_left": len(self.retrace)}
+        return action_towards(pose.yaw, math.atan2(y - pose.y, x - pose.x), turn_rad)
+
     def check(self, st: GoalState, action: Action, pose: Pose2D, trace) -> Action:
         """The stuck detector: motion wanted but no progress over the window -> recovery."""
         nav = self.nav
@@ -72,6 +106,9 @@ class Recovery:
             return action  # no motion wanted this step (but an alternation with one is no progress)
         self.progress.append((pose.x, pose.y))
         self.positions.append((pose.x, pose.y))
+        here = (pose.x, pose.y)
+        if not self.trail or math.dist(self.trail[-1], here) > self.spot_m:
+            self.trail.append(here)
         if self._shuttled(st, trace):
             return Action.TURN_LEFT  # the target is given up: look around, decide afresh next step
         if len(self.progress) < self.progress.maxlen:
@@ -109,9 +146,14 @@ class Recovery:
         # A spot is 0.4 of a FORWARD across: turning in place keeps the position up to odometry
         # jitter, and two spots a shuttle moves between are at least 0.8 of a FORWARD apart (a
         # blocked FORWARD that moved less is the stuck detector's case).
-        trips = shuttle_trips(self.positions, 0.4 * nav.forward_m)
+        trips = shuttle_trips(self.positions, self.spot_m)
         if trips < nav.shuttle_min_trips:
             return False
+        if nav.shuttle_retrace_spots:
+            self.retrace = retrace_path(self.trail, self.positions, self.spot_m, nav.shuttle_retrace_spots)
+            # a turn of up to 180 degrees and a FORWARD per spot, with room for one FORWARD each
+            # that falls short
+            self.retrace_left = len(self.retrace) * (round(180.0 / nav.turn_deg) + 2)
         self.positions.clear()
         self.progress.clear()
         self.recoveries += 1
@@ -122,6 +164,7 @@ class Recovery:
             "target_kind": kind,
             "dropped_target": self.give_up(st),
             "count": self.recoveries,
+            "retrace_spots": len(self.retrace),
         }
         trace["mode"] = "shuttle"
         return True
