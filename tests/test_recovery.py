@@ -181,10 +181,17 @@ def test_backing_out_ends_when_a_forward_is_blocked_or_its_steps_are_spent():
 
 
 def test_the_trail_spans_goals_and_backing_out_can_be_switched_off():
-    rec, _, trace = _shuttled_in_the_pocket(shuttle_retrace_spots=0)
+    rec, st, trace = _shuttled_in_the_pocket(shuttle_retrace_spots=0)
     assert trace["shuttle"]["retrace_spots"] == 0 and not rec.retracing
-    # every change of spot, the shuttle's too (loop erasure takes those out when it is read)
+    # loop-erased as it is recorded: the shuttle adds its two spots once, however long it goes on
     way_in = [(0.0, 0.0), (0.0, 0.25), (0.0, 0.5), (0.0, 0.75)]
-    assert list(rec.trail) == way_in + [(0.0, 1.0), (0.25, 1.0)] * 3
+    assert list(rec.trail) == [*way_in, (0.0, 1.0), (0.25, 1.0)]
     rec.start_goal()  # the building did not change with the goal: the trail stays
-    assert len(rec.trail) == 10 and not rec.retracing
+    assert len(rec.trail) == 6 and not rec.retracing
+    for _ in range(100):  # a long shuttle does not push the way in out of the trail (64 spots)
+        rec.check(st, Action.FORWARD, P, {})
+        rec.check(st, Action.FORWARD, Q, {})
+    assert list(rec.trail)[:4] == way_in
+    # back at the start: the trail is cut back to it
+    rec.check(st, Action.FORWARD, WAY_IN[0], {})
+    assert list(rec.trail) == [(0.0, 0.0)]

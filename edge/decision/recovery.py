@@ -43,8 +43,9 @@ class Recovery:
         self.turns_left = 0
         self.recoveries = 0
         self.stuck_on: tuple[int, int] | None = None  # the target of the last recovery
-        # The spots the agent stood on, oldest first, across goals (the building does not change
-        # with the goal), and the spots still to back out through after a shuttle, nearest first.
+        # The way the agent came, oldest first and loop-erased (``_record``), across goals (the
+        # building does not change with the goal), and the spots still to back out through after
+        # a shuttle, nearest first.
         self.spot_m = 0.4 * nav.forward_m  # as the shuttle detector's spots
         self.trail: deque[tuple[float, float]] = deque(maxlen=64)
         self.retrace: list[tuple[float, float]] = []
@@ -106,9 +107,7 @@ class Recovery:
             return action  # no motion wanted this step (but an alternation with one is no progress)
         self.progress.append((pose.x, pose.y))
         self.positions.append((pose.x, pose.y))
-        here = (pose.x, pose.y)
-        if not self.trail or math.dist(self.trail[-1], here) > self.spot_m:
-            self.trail.append(here)
+        self._record((pose.x, pose.y))
         if self._shuttled(st, trace):
             return Action.TURN_LEFT  # the target is given up: look around, decide afresh next step
         if len(self.progress) < self.progress.maxlen:
@@ -137,6 +136,16 @@ class Recovery:
             self.replan()
             return action
         return self.turn(st, trace)
+
+    def _record(self, here: tuple[float, float]) -> None:
+        """Add the agent's spot to the trail, loop-erased as it goes: back on a spot of the trail,
+        the trail is cut back to it, so a shuttle (or a tour) never pushes the way in out of it."""
+        for i, q in enumerate(self.trail):
+            if math.dist(q, here) <= self.spot_m:
+                while len(self.trail) > i + 1:
+                    self.trail.pop()
+                return
+        self.trail.append(here)
 
     def _shuttled(self, st: GoalState, trace) -> bool:
         """Moving back and forth between two spots: give the target up now (see ``oscillation``)."""
