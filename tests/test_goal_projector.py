@@ -157,26 +157,6 @@ def test_evidence_the_image_cuts_off_does_not_decay_with_decay_min_in_view():
         np.testing.assert_allclose(after[after < before], before[after < before] * 0.6, rtol=1e-6)
 
 
-def test_no_decay_within_the_cameras_blind_range():
-    """The chair's front face 2.0 m ahead (its evidence cells at 2.03 to 2.14 m), detected, then
-    not: with ``blind_range_m`` 2.1 only its cells at least 2.1 m from the camera decay (by 0.6);
-    those nearer keep their evidence."""
-    cfg = level_cfg(**{"projector.blind_range_m": 2.1})
-    mapper = Mapper(cfg)
-    _, depth, _ = _detect(mapper, cfg, 0.8)
-    before = _ev(mapper)
-    mapper.update(depth, ORIGIN, None, [])
-    after = _ev(mapper)
-    g = GridSpec.from_config(cfg.map)
-    rows, cols = np.nonzero(before > 0)
-    cam = mapper.last_frame.camera_xy
-    x, y = g.lattice_to_world(rows + g.row0, cols + g.col0)
-    far = np.hypot(x - cam[0], y - cam[1]) >= 2.1
-    assert far.any() and (~far).any()
-    np.testing.assert_allclose(after[rows[far], cols[far]], before[rows[far], cols[far]] * 0.6, rtol=1e-6)
-    assert np.array_equal(after[rows[~far], cols[~far]], before[rows[~far], cols[~far]])
-
-
 @settings(max_examples=25, deadline=None)
 @given(yaw_deg=st.floats(-70.0, 70.0), share=st.floats(0.05, 1.0))
 def test_decay_min_in_view_only_ever_spares_cells_the_paper_rule_decays(yaw_deg, share):

@@ -72,25 +72,6 @@ def test_hits_file_under_places_and_misses_count_only_in_view_and_in_range():
     assert [(p.hits, p.misses) for p in s.places] == [(3, 1), (1, 0)]
 
 
-def test_no_misses_within_the_cameras_blind_range():
-    """A place 0.8 m from the camera, in view, not detected: with the blind range at 1 m it is under
-    or beside the image, so no miss; the place 2 m away still gets one; without a blind range both."""
-    for blind, misses in ((1.0, [0, 1]), (0.0, [1, 1])):
-        v, s = Verification(CFG, GRID, blind_range_m=blind), _state()
-        v.observe(s, Pose2D(0.0, 0.0, 0.0), [(0.8, 0.0), (2.0, 0.0)], True, None)
-        view = _frame(0.0, -1.0, 6.0, 1.0)
-        view.camera_xy = (0.0, 0.0)
-        v.observe(s, Pose2D(0.0, 0.0, 0.0), [], True, view)
-        assert [p.misses for p in s.places] == misses
-    # the camera, not the robot's centre, sets the range (a camera 0.3 m ahead of it)
-    v, s = Verification(CFG, GRID, blind_range_m=1.0), _state()
-    v.observe(s, Pose2D(0.0, 0.0, 0.0), [(1.2, 0.0)], True, None)
-    view = _frame(0.0, -1.0, 6.0, 1.0)
-    view.camera_xy = (0.3, 0.0)
-    v.observe(s, Pose2D(0.0, 0.0, 0.0), [], True, view)
-    assert s.places[0].misses == 0
-
-
 def test_verdict_wants_a_second_view_then_verifies():
     v, s = Verification(CFG, GRID), _state()
     v.observe(s, Pose2D(1.0, 0.0, 0.0), [(2.0, 0.0)], True, None)

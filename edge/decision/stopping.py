@@ -57,9 +57,7 @@ class Stopping:
         self.replan = replan
         # stop confirmations: confirmed, refused, asked_again, unanswered, skipped
         self.counts: Counter[str] = Counter()
-        self.verification = Verification(
-            cfg.verify, grid, cfg.vlm.confirm_radius_m, cfg.projector.blind_range_m
-        )
+        self.verification = Verification(cfg.verify, grid, cfg.vlm.confirm_radius_m)
 
     def at_goal(
         self, st: GoalState, obs: Observation, seen_from: Pose2D | None, near: Near, trace, own: bool = True

@@ -5,9 +5,7 @@ angle. The systems that cut false stops most keep evidence per target across vie
 target-centric fusion) and count "in view but not detected" against it. So every accepted goal
 detection is filed under a *place* (its sightings within ``verify.place_radius_m``), with the pose it
 was seen from; on every detector step a place within ``verify.range_m`` whose cell is in view and
-that got no detection gets a *miss* (not within ``projector.blind_range_m`` of the camera: a goal
-that close is under the image's lowest ray or wider than the image, and seldom detected). A STOP at
-a place needs
+that got no detection gets a *miss*. A STOP at a place needs
 
 - at least ``verify.min_views`` distinct views: robot positions ``verify.view_baseline_m`` apart or
   headings ``verify.view_yaw_deg`` apart (a second, closer look counts), and
@@ -82,14 +80,11 @@ class Verdict:
 
 
 class Verification:
-    def __init__(self, cfg: VerifyConfig, grid, hold_radius_m: float = 0.0, blind_range_m: float = 0.0):
+    def __init__(self, cfg: VerifyConfig, grid, hold_radius_m: float = 0.0):
         """``hold_radius_m``: how far from a held spot candidates are held off (the pursuit's
-        ``vlm.confirm_radius_m``), so that a refuted place's far cell gets a spot of its own.
-        ``blind_range_m``: no misses for places closer than this to the camera
-        (``projector.blind_range_m``: under or beside the image there)."""
+        ``vlm.confirm_radius_m``), so that a refuted place's far cell gets a spot of its own."""
         self.cfg = cfg
         self.hold_radius_m = hold_radius_m
-        self.blind_range_m = blind_range_m
         self.grid = grid
         self.block = max(1, round(cfg.rival_cell_m / grid.resolution))  # lattice cells per coarse block
 
@@ -134,12 +129,8 @@ class Verification:
             del st.rival_frames[: -cfg.rival_frames]
         if not detector_ran or frame is None or not frame.visible.size:
             return
-        blind = self.blind_range_m
-        cx, cy = frame.camera_xy if blind > 0.0 else (pose.x, pose.y)
         for k, p in enumerate(st.places):
             if k in touched or math.hypot(p.x - pose.x, p.y - pose.y) > cfg.range_m:
-                continue
-            if blind > 0.0 and math.hypot(p.x - cx, p.y - cy) < blind:
                 continue
             if self._in_view(frame, p.x, p.y):
                 p.misses += 1

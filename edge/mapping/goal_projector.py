@@ -194,8 +194,6 @@ class GoalProjector:
             seen[res.rows - r0, res.cols - c0] = True
         looked = in_view | obstacles
         decayed = looked[sl] & ~seen & (win > 0)
-        if self.cfg.blind_range_m > 0.0 and decayed.any():
-            decayed &= self._beyond(work, frame.camera_xy, self.cfg.blind_range_m)
         if self.cfg.decay_min_in_view > 0.0 and decayed.any():
             decayed &= self._mostly_in_view(work, rect, looked)
         win[decayed] *= np.float32(self.cfg.decay_rate)
@@ -204,15 +202,6 @@ class GoalProjector:
             win[rr, cc] = 1.0 - (1.0 - win[rr, cc]) * (1.0 - np.float32(res.confidence))
         self.store.write(work, {"evidence": win}, seen | decayed)
         return results
-
-    def _beyond(self, rect: Rect, xy: tuple[float, float], range_m: float) -> np.ndarray:
-        """``rect``-shaped: the cells whose centres lie at least ``range_m`` from ``xy``. Closer
-        than the camera's blind range a goal is under its lowest ray or wider than its image:
-        not detecting it there is no evidence against it."""
-        g = self.grid
-        dx = g.origin_x + (np.arange(rect[2], rect[3]) + 0.5) * g.resolution - xy[0]
-        dy = g.origin_y + (np.arange(rect[0], rect[1]) + 0.5) * g.resolution - xy[1]
-        return (dy * dy)[:, None] + (dx * dx)[None, :] >= range_m * range_m
 
     def _mostly_in_view(self, work: Rect, rect: Rect, looked: np.ndarray) -> np.ndarray:
         """``work``-shaped: the cells of evidence clusters of which at least
