@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import level_cfg, shoot, wall_ahead
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from edge.demo.boxworld import Box
 from edge.geometry.grid import GridSpec
@@ -135,46 +133,6 @@ def test_evidence_out_of_view_does_not_decay():
     depth, _ = shoot(cfg, [*_scene(), Box(-3.0, -6.0, 0.0, -2.9, 6.0, 2.5)], looking_away)
     mapper.update(depth, looking_away, None, [])
     assert np.array_equal(_ev(mapper), before)
-
-
-def test_evidence_the_image_cuts_off_does_not_decay_with_decay_min_in_view():
-    """The chair's 20 evidence cells, seen straight on; then the camera turns left until the
-    image's edge cuts the chair (44 degrees: 4754 of its 9336 pixels at 36 degrees, and 6 of its 20
-    cells in view). With the paper's rule those 6 decay; with ``decay_min_in_view`` 0.35 the
-    cluster is less than that share in view and keeps its evidence; straight on (all 20 in view)
-    it decays as before."""
-    for share, yaw_deg, decayed in ((0.0, 44, 6), (0.35, 44, 0), (0.35, 0, 20), (0.35, 36, 12)):
-        cfg = level_cfg(**{"projector.decay_min_in_view": share})
-        mapper = Mapper(cfg)
-        _detect(mapper, cfg, 0.8)
-        before = _ev(mapper)
-        turned = Pose2D(0.0, 0.0, np.radians(yaw_deg))
-        depth, _ = shoot(cfg, _scene(), turned)
-        mapper.update(depth, turned, None, [])
-        after = _ev(mapper)
-        assert (before > 0).sum() == 20
-        assert ((after < before) & (before > 0)).sum() == decayed, (share, yaw_deg)
-        np.testing.assert_allclose(after[after < before], before[after < before] * 0.6, rtol=1e-6)
-
-
-@settings(max_examples=25, deadline=None)
-@given(yaw_deg=st.floats(-70.0, 70.0), share=st.floats(0.05, 1.0))
-def test_decay_min_in_view_only_ever_spares_cells_the_paper_rule_decays(yaw_deg, share):
-    """Whatever the view and the share, a cell decays with the share rule only if it decays with
-    the paper's, by the same factor, and a cluster decays whole or not at all (one chair, one
-    cluster)."""
-    out = {}
-    for sh in (0.0, share):
-        cfg = level_cfg(**{"projector.decay_min_in_view": sh})
-        mapper = Mapper(cfg)
-        _detect(mapper, cfg, 0.8)
-        before = _ev(mapper)
-        turned = Pose2D(0.0, 0.0, np.radians(yaw_deg))
-        depth, _ = shoot(cfg, _scene(), turned)
-        mapper.update(depth, turned, None, [])
-        out[sh] = _ev(mapper) < before
-    assert not (out[share] & ~out[0.0]).any()
-    assert not out[share].any() or np.array_equal(out[share], out[0.0])
 
 
 def test_goal_switch_resets_evidence_only():

@@ -437,13 +437,6 @@ class ProjectorConfig:
     confidence_threshold: float = param(0.30, "detections below this are ignored", lo=0, hi=1)
     decay_rate: float = param(0.6, "evidence multiplier where the goal was expected but not seen", lo=0, hi=1)
     map_threshold: float = param(0.5, "evidence at or above this makes a goal candidate", lo=0, hi=1)
-    decay_min_in_view: float = param(
-        0.0,
-        "evidence decays only in clusters of which at least this share is in view (a goal the image"
-        " cuts off is seldom detected); 0: wherever it is in view (the paper)",
-        lo=0,
-        hi=1,
-    )
     max_depth_spread_m: float = param(
         1.5, "P90-P10 of depth inside one mask above this: not one object", lo=0, hi=100
     )

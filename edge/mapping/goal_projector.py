@@ -13,16 +13,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from edge.config.schema import ProjectorConfig
 from edge.geometry.grid import GridSpec
 from edge.geometry.transforms import Pose2D
 from edge.mapping.frame import MapGeometry, ProjectedFrame
-from edge.mapping.tiles import Clock, Layer, Rect, TileStore, grow, intersect, union
-
-_JOIN = 2  # cells: evidence this close together is one cluster (``_mostly_in_view``)
+from edge.mapping.tiles import Clock, Layer, Rect, TileStore, intersect, union
 
 
 @dataclass(frozen=True)
@@ -192,38 +189,13 @@ class GoalProjector:
         seen = np.zeros(win.shape, dtype=bool)
         for res in accepted:
             seen[res.rows - r0, res.cols - c0] = True
-        looked = in_view | obstacles
-        decayed = looked[sl] & ~seen & (win > 0)
-        if self.cfg.decay_min_in_view > 0.0 and decayed.any():
-            decayed &= self._mostly_in_view(work, rect, looked)
+        decayed = (in_view[sl] | obstacles[sl]) & ~seen & (win > 0)
         win[decayed] *= np.float32(self.cfg.decay_rate)
         for res in accepted:
             rr, cc = res.rows - r0, res.cols - c0
             win[rr, cc] = 1.0 - (1.0 - win[rr, cc]) * (1.0 - np.float32(res.confidence))
         self.store.write(work, {"evidence": win}, seen | decayed)
         return results
-
-    def _mostly_in_view(self, work: Rect, rect: Rect, looked: np.ndarray) -> np.ndarray:
-        """``work``-shaped: the cells of evidence clusters of which at least
-        ``decay_min_in_view`` lies in this view (``looked`` over ``rect``). A goal the image cuts
-        off (close up through a narrow lens, or half behind a wall) is seldom detected, so not
-        seeing it there is no evidence against it. Clusters are the evidence cells joined across
-        gaps of up to ``_JOIN`` cells (strided depth leaves holes in one object's cells), over a
-        margin of the largest object the projector accepts."""
-        m = max(1, math.ceil(self.cfg.max_depth_spread_m / self.grid.resolution))
-        big = grow(work, m)
-        ev = self.store.read(big, ("evidence",))["evidence"] > 0
-        view = np.zeros(ev.shape, dtype=bool)
-        ov = intersect(big, rect)  # not None: work lies inside rect
-        view[ov[0] - big[0] : ov[1] - big[0], ov[2] - big[2] : ov[3] - big[2]] = looked[
-            ov[0] - rect[0] : ov[1] - rect[0], ov[2] - rect[2] : ov[3] - rect[2]
-        ]
-        joined = cv2.dilate(ev.astype(np.uint8), np.ones((2 * _JOIN + 1,) * 2, np.uint8))
-        n, labels = cv2.connectedComponents(joined, connectivity=8)
-        total = np.bincount(labels[ev], minlength=n)
-        inside = np.bincount(labels[ev & view], minlength=n)
-        ok = inside >= self.cfg.decay_min_in_view * np.maximum(total, 1)
-        return ok[labels[m:-m, m:-m]]
 
     def _tiles_over(self, rect: Rect):
         tiles = self.store.tiles
