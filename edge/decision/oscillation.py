@@ -46,18 +46,22 @@ def shuttle_trips(positions: Sequence[tuple[float, float]], tol_m: float) -> int
     return trips
 
 
+def step_to(path: list[tuple[float, float]], p: tuple[float, float], tol_m: float) -> None:
+    """Extend a loop-erased ``path`` (oldest first, in place) by the spot ``p``: a spot within
+    ``tol_m`` of one already on it cuts the path back to that one, else it is appended."""
+    for i, q in enumerate(path):
+        if math.dist(p, q) <= tol_m:
+            del path[i + 1 :]
+            return
+    path.append(p)
+
+
 def loop_erased(trail: Sequence[tuple[float, float]], tol_m: float) -> list[tuple[float, float]]:
-    """The spots of ``trail`` (oldest first) with every loop cut out: a spot within ``tol_m`` of one
-    already on the path returns the path to it. What is left leads from the first spot to the last
-    without visiting any spot twice."""
+    """The spots of ``trail`` (oldest first) with every loop cut out (``step_to`` spot by spot).
+    What is left leads from the first spot to the last without visiting any spot twice."""
     path: list[tuple[float, float]] = []
     for p in trail:
-        for i, q in enumerate(path):
-            if math.dist(p, q) <= tol_m:
-                del path[i + 1 :]
-                break
-        else:
-            path.append(p)
+        step_to(path, p, tol_m)
     return path
 
 

@@ -20,9 +20,11 @@ from typing import TYPE_CHECKING
 
 from edge.decision.actions import Action, action_towards
 from edge.decision.memory import ObjectMemory
-from edge.decision.oscillation import retrace_path, shuttle_trips
+from edge.decision.oscillation import retrace_path, shuttle_trips, step_to
 from edge.decision.state import GoalState
 from edge.geometry.transforms import Pose2D
+
+TRAIL_SPOTS = 64  # spots of the way back kept (about 16 m at 0.25 m a FORWARD)
 
 if TYPE_CHECKING:  # the config only as a type: at run time, geometry, mapping and decision alone
     from edge.config.schema import NavConfig
@@ -47,7 +49,7 @@ class Recovery:
         # building does not change with the goal), and the spots still to back out through after
         # a shuttle, nearest first.
         self.spot_m = 0.4 * nav.forward_m  # as the shuttle detector's spots
-        self.trail: deque[tuple[float, float]] = deque(maxlen=64)
+        self.trail: list[tuple[float, float]] = []
         self.retrace: list[tuple[float, float]] = []
         self.retrace_left = 0  # steps the backing out may still take
 
@@ -138,14 +140,11 @@ class Recovery:
         return self.turn(st, trace)
 
     def _record(self, here: tuple[float, float]) -> None:
-        """Add the agent's spot to the trail, loop-erased as it goes: back on a spot of the trail,
-        the trail is cut back to it, so a shuttle (or a tour) never pushes the way in out of it."""
-        for i, q in enumerate(self.trail):
-            if math.dist(q, here) <= self.spot_m:
-                while len(self.trail) > i + 1:
-                    self.trail.pop()
-                return
-        self.trail.append(here)
+        """Add the agent's spot to the trail, loop-erased as it goes (``oscillation.step_to``), so a
+        shuttle (or a tour) never pushes the way in out of it; the oldest spots beyond
+        ``TRAIL_SPOTS`` go."""
+        step_to(self.trail, here, self.spot_m)
+        del self.trail[:-TRAIL_SPOTS]
 
     def _shuttled(self, st: GoalState, trace) -> bool:
         """Moving back and forth between two spots: give the target up now (see ``oscillation``)."""
